@@ -1,0 +1,141 @@
+"""Rigid-body dynamics of the planar PKM in task coordinates (SPEC §2).
+
+Bodies: EE point mass ``m_ee`` at ``X``; per leg a uniform rod ``m_leg`` from the slider ``B_i``
+to the EE attachment ``A_i``; per rail a slider point mass ``m_s``. ``T = ½ Ẋᵀ M(x) Ẋ``.
+Shapes: ``X, Xd, Xdd`` are ``(..., 2)`` in m, m/s, m/s²; forces in N; ``M`` is ``(..., 2, 2)``
+in kg. Every function works on numpy arrays and torch tensors and broadcasts over leading axes.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from pkmpipe.config import MachineConfig
+from pkmpipe.machine._array import constant, namespace, stack_last
+from pkmpipe.machine.kinematics import jacobian_dx, joint_velocity, slope_terms
+
+
+def _sym2(xp: Any, m11: Any, m12: Any, m22: Any) -> Any:
+    return xp.stack([stack_last(xp, [m11, m12]), stack_last(xp, [m12, m22])], -2)
+
+
+def mass_matrix(x: Any, machine: MachineConfig) -> Any:
+    """Task-space mass matrix ``M(x)`` (kg), shape ``(..., 2, 2)``."""
+    xp = namespace(x)
+    p, q = slope_terms(x, machine)
+    m = machine
+    m11 = m.m_ee + 2.0 * m.m_leg / 3.0 + (m.m_s + m.m_leg / 3.0) * (p * p + q * q)
+    m12 = (m.m_s + m.m_leg / 2.0) * (p + q)
+    m22 = (m.m_ee + 2.0 * m.m_s + 2.0 * m.m_leg) * xp.ones_like(p)
+    return _sym2(xp, m11, m12, m22)
+
+
+def mass_matrix_dx(x: Any, machine: MachineConfig) -> Any:
+    """``dM/dx`` (kg/m), shape ``(..., 2, 2)``; ``M`` does not depend on ``y``."""
+    xp = namespace(x)
+    p, q = slope_terms(x, machine)
+    dJ = jacobian_dx(x, machine)
+    dp, dq = dJ[..., 0, 0], dJ[..., 1, 0]
+    m = machine
+    d11 = (m.m_s + m.m_leg / 3.0) * 2.0 * (p * dp + q * dq)
+    d12 = (m.m_s + m.m_leg / 2.0) * (dp + dq)
+    return _sym2(xp, d11, d12, xp.zeros_like(p))
+
+
+def kinetic_energy(X: Any, Xd: Any, machine: MachineConfig) -> Any:
+    """``T = ½ Ẋᵀ M Ẋ`` (J), shape ``X.shape[:-1]``."""
+    M = mass_matrix(X[..., 0], machine)
+    return 0.5 * ((M @ Xd[..., None])[..., 0] * Xd).sum(-1)
+
+
+def coriolis(X: Any, Xd: Any, machine: MachineConfig) -> Any:
+    """Centrifugal/Coriolis force ``c = ẋ M' Ẋ - ½ [Ẋᵀ M' Ẋ, 0]`` (N), shape ``(..., 2)``."""
+    xp = namespace(X, Xd)
+    dM = mass_matrix_dx(X[..., 0], machine)
+    dMXd = (dM @ Xd[..., None])[..., 0]
+    quad = (dMXd * Xd).sum(-1)
+    xd = Xd[..., 0:1]
+    return xd * dMXd - 0.5 * stack_last(xp, [quad, xp.zeros_like(quad)])
+
+
+def gravity(X: Any, machine: MachineConfig) -> Any:
+    """Generalized gravity force ``G = ∂V/∂X`` (N), shape ``(..., 2)``; zero for ``g_y = 0``."""
+    xp = namespace(X)
+    m = machine
+    p, q = slope_terms(X[..., 0], machine)
+    k = m.m_s + m.m_leg / 2.0
+    gx = -m.g_y * k * (p + q)
+    gy = -m.g_y * (m.m_ee + m.m_leg + 2.0 * k) * xp.ones_like(p)
+    return stack_last(xp, [gx, gy])
+
+
+def _smooth_sign(xp: Any, v: Any, eps: float) -> Any:
+    return (2.0 / math.pi) * xp.arctan(v / eps)
+
+
+def joint_friction(qd: Any, machine: MachineConfig) -> Any:
+    """Viscous + smoothed dry friction ``F_v q̇ + F_c (2/π) atan(q̇/eps_f)`` (N), shape ``qd.shape``."""
+    xp = namespace(qd)
+    return machine.F_v * qd + machine.F_c * _smooth_sign(xp, qd, machine.eps_f)
+
+
+def task_contact_force(Xd: Any, machine: MachineConfig) -> Any:
+    """Task-space contact force ``C_v Ẋ + C_d (2/π) atan(Ẋ/eps_f)`` (N), shape ``(..., 2)``."""
+    xp = namespace(Xd)
+    if not machine.has_contact:
+        return 0.0 * Xd
+    Cv, Cd = constant(xp, machine.C_v, Xd), constant(xp, machine.C_d, Xd)
+    return Cv * Xd + Cd * _smooth_sign(xp, Xd, machine.eps_f)
+
+
+def decoupled_acceleration(Xd: Any, v: Any, machine: MachineConfig) -> Any:
+    """EE acceleration of the decoupled system ``Ẍ = v - C_dec f_c(Ẋ)`` (m/s², eq. 19)."""
+    if not machine.has_contact or all(c == 0.0 for c in machine.C_dec):
+        return v
+    xp = namespace(Xd, v)
+    return v - constant(xp, machine.C_dec, Xd) * task_contact_force(Xd, machine)
+
+
+def _solve_transpose_jacobian(xp: Any, x: Any, F: Any, machine: MachineConfig) -> Any:
+    """``J^{-T} F`` for ``J = [[p, 1], [q, 1]]`` in closed form, shape ``(..., 2)``."""
+    p, q = slope_terms(x, machine)
+    # J^T = [[p, q], [1, 1]];  J^{-T} = 1/(p - q) [[1, -q], [-1, p]]
+    det = p - q
+    return stack_last(xp, [(F[..., 0] - q * F[..., 1]) / det, (p * F[..., 1] - F[..., 0]) / det])
+
+
+def inverse_dynamics(X: Any, Xd: Any, Xdd: Any, machine: MachineConfig) -> Any:
+    """Actuator forces ``tau = J^{-T}(M Ẍ + c + G + f_c) + tau_f(J Ẋ)`` (N), shape ``(..., 2)`` (eq. 6)."""
+    xp = namespace(X, Xd, Xdd)
+    x = X[..., 0]
+    M = mass_matrix(x, machine)
+    F = (M @ Xdd[..., None])[..., 0] + coriolis(X, Xd, machine) + gravity(X, machine)
+    F = F + task_contact_force(Xd, machine)
+    return _solve_transpose_jacobian(xp, x, F, machine) + joint_friction(
+        joint_velocity(x, Xd, machine), machine
+    )
+
+
+def decoupling_force(X: Any, Xd: Any, v: Any, machine: MachineConfig) -> Any:
+    """Forces of the decoupling law (Theorem 1) for the new control ``v`` (m/s²), shape ``(..., 2)``."""
+    return inverse_dynamics(X, Xd, decoupled_acceleration(Xd, v, machine), machine)
+
+
+def forward_dynamics(X: Any, Xd: Any, tau: Any, machine: MachineConfig) -> Any:
+    """EE acceleration ``Ẍ = M^{-1}(Jᵀ(tau - tau_f) - c - G - f_c)`` (m/s²), shape ``(..., 2)``."""
+    xp = namespace(X, Xd, tau)
+    x = X[..., 0]
+    p, q = slope_terms(x, machine)
+    t = tau - joint_friction(joint_velocity(x, Xd, machine), machine)
+    JtT = stack_last(xp, [p * t[..., 0] + q * t[..., 1], t[..., 0] + t[..., 1]])
+    rhs = JtT - coriolis(X, Xd, machine) - gravity(X, machine) - task_contact_force(Xd, machine)
+    M = mass_matrix(x, machine)
+    det = M[..., 0, 0] * M[..., 1, 1] - M[..., 0, 1] ** 2
+    return stack_last(
+        xp,
+        [
+            (M[..., 1, 1] * rhs[..., 0] - M[..., 0, 1] * rhs[..., 1]) / det,
+            (M[..., 0, 0] * rhs[..., 1] - M[..., 0, 1] * rhs[..., 0]) / det,
+        ],
+    )
