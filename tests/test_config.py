@@ -1,0 +1,355 @@
+"""Configuration: SPEC defaults, TOML round trip, overrides, validation errors, hash."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+
+import pytest
+
+from pkmpipe.config import (
+    Config,
+    CostConfig,
+    LimitsConfig,
+    MachineConfig,
+    WorkspaceConfig,
+    load_config,
+    parse_override,
+)
+from pkmpipe.exceptions import ConfigError, PkmpipeError
+
+# --- defaults are SPEC's ------------------------------------------------------------------------
+
+
+def test_machine_defaults_are_spec_values(config):
+    m = config.machine
+    assert (m.r, m.R, m.L) == (0.75, 1.2030, 1.9725)
+    assert (m.m_ee, m.m_leg, m.m_s) == (200.0, 570.5, 70.0)
+    assert m.g_y == 0.0
+    assert (m.F_v, m.F_c, m.eps_f) == (150.0, 25.0, 0.005)
+    assert m.C_v == m.C_d == m.C_dec == (0.0, 0.0)
+    assert not m.has_contact
+
+
+def test_workspace_and_limits_defaults_are_spec_values(config):
+    w, lim = config.workspace, config.limits
+    assert (w.x_min, w.x_max, w.y_min, w.y_max) == (-0.8, 0.8, -1.72, -0.72)
+    assert (lim.h_min, lim.h_max) == (0.005, 0.7)
+    assert lim.tau_min == (-550.0, -700.0)
+    assert lim.tau_max == (550.0, 700.0)
+    assert (lim.v_max, lim.a_max) == (0.2, 2.0)
+    assert (lim.kappa_min, lim.kappa_max) == (1.0, 50.0)
+    assert lim.T_max == 10.0
+    assert lim.tol_pass == 1e-3
+
+
+def test_problem_cost_solver_defaults_are_spec_values(config):
+    assert (config.cost.w_e, config.cost.w_v, config.cost.w_t) == (1.0, 1.0, 1.0)
+    assert config.cost.quadrature == "interval"
+    assert config.problem.N == 20
+    assert config.problem.integrator == "exact"
+    assert config.problem.substeps == 8
+    assert config.solver.omega_star == config.solver.eta_star == 1e-7
+    assert 1.2 <= config.solver.mu_growth <= 10.0
+
+
+def test_dataset_cluster_train_defaults_are_spec_values(config):
+    assert config.dataset.n_trajectories == 200
+    assert config.dataset.min_distance == 0.2
+    assert (config.dataset.train_fraction, config.dataset.test_fraction) == (0.8, 0.1)
+    c = config.cluster
+    assert (c.radius, c.squash_factor, c.accept_ratio, c.reject_ratio) == (0.9, 0.5, 1.0, 0.7)
+    assert config.train.inputs == "state"
+    assert config.evaluate.perturbation == 0.05
+
+
+def test_keys_that_scripts_use_exist(config):
+    # SPEC §9: these dotted keys are an interface
+    data = config.to_dict()
+    for dotted in (
+        "machine.m_ee",
+        "limits.T_max",
+        "cost.w_t",
+        "dataset.n_trajectories",
+        "dataset.seed",
+        "train.inputs",
+    ):
+        section, key = dotted.split(".")
+        assert key in data[section], dotted
+    assert isinstance(config.dataset.seed, int)
+    assert isinstance(config.dataset.n_trajectories, int)
+
+
+def test_config_is_frozen(config):
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        config.machine.m_ee = 1.0  # type: ignore[misc]
+
+
+# --- TOML round trip ----------------------------------------------------------------------------
+
+
+def _non_default() -> Config:
+    return Config(
+        machine=MachineConfig(
+            m_ee=250.0, g_y=-9.81, C_v=(30.0, 40.0), C_d=(5.0, 5.0), C_dec=(0.01, 0.02)
+        ),
+        workspace=WorkspaceConfig(x_min=-0.5, x_max=0.6, y_min=-1.6, y_max=-0.9),
+        limits=LimitsConfig(
+            tau_min=(-15000.0, -16000.0),
+            tau_max=(16000.0, 17000.0),
+            T_max=8.5,
+            h_min=0.01,
+            kappa_max=5.0,
+        ),
+        cost=CostConfig(w_t=0.0, w_e=0.1 + 0.2, quadrature="left"),
+    ).with_overrides(
+        [
+            "problem.N=30",
+            "problem.integrator=abm4",
+            "dataset.seed=7",
+            "dataset.n_trajectories=12",
+            "train.inputs=state+goal",
+            "train.consequent=sugeno",
+            "evaluate.table2_N=[5, 7]",
+            "solver.mu_max=1e15",
+        ]
+    )
+
+
+@pytest.mark.parametrize("cfg", [Config(), _non_default()], ids=["default", "non-default"])
+def test_toml_round_trip(cfg):
+    text = cfg.to_toml()
+    back = Config.from_dict(tomllib.loads(text))
+    assert back == cfg
+    assert back.hash() == cfg.hash()
+    assert back.to_toml() == text
+
+
+def test_toml_is_complete(config):
+    data = tomllib.loads(config.to_toml())
+    for f in dataclasses.fields(Config):
+        section = getattr(config, f.name)
+        assert set(data[f.name]) == {g.name for g in dataclasses.fields(section)}
+
+
+def test_non_default_round_trip_keeps_values():
+    cfg = _non_default()
+    back = Config.from_dict(tomllib.loads(cfg.to_toml()))
+    assert back.cost.w_e == 0.1 + 0.2  # exact float, not a rounded print
+    assert back.machine.C_dec == (0.01, 0.02)
+    assert back.evaluate.table2_N == (5, 7)
+    assert back.problem.N == 30
+    assert back.train.inputs == "state+goal"
+
+
+def test_partial_dict_keeps_other_defaults():
+    cfg = Config.from_dict({"limits": {"T_max": 8}})
+    assert cfg.limits.T_max == 8.0
+    assert isinstance(cfg.limits.T_max, float)
+    assert cfg.replace(limits=LimitsConfig()) == Config()
+
+
+# --- overrides ----------------------------------------------------------------------------------
+
+
+def test_with_overrides(config):
+    cfg = config.with_overrides(
+        [
+            "machine.m_ee=250",
+            "limits.T_max=8.5",
+            "cost.w_t=0",
+            "dataset.n_trajectories=10",
+            "dataset.seed=99",
+            "train.inputs=state+goal",
+            "limits.tau_max=[600.0, 800.0]",
+            'problem.integrator="rk4"',
+        ]
+    )
+    assert cfg.machine.m_ee == 250.0
+    assert cfg.limits.T_max == 8.5
+    assert cfg.cost.w_t == 0.0
+    assert cfg.dataset.n_trajectories == 10
+    assert cfg.dataset.seed == 99
+    assert cfg.train.inputs == "state+goal"
+    assert cfg.limits.tau_max == (600.0, 800.0)
+    assert cfg.problem.integrator == "rk4"
+    # the rest is untouched, and the original is unchanged
+    assert cfg.machine.L == config.machine.L
+    assert config == Config()
+
+
+def test_later_override_wins_and_no_override_is_identity(config):
+    assert config.with_overrides(["limits.T_max=8", "limits.T_max=9"]).limits.T_max == 9.0
+    assert config.with_overrides([]) == config
+
+
+def test_parse_override():
+    assert parse_override("limits.T_max=8") == ("limits", "T_max", 8)
+    assert parse_override(" train.inputs = state+goal ") == ("train", "inputs", "state+goal")
+    assert parse_override("limits.tau_max=[1.0, 2.0]") == ("limits", "tau_max", [1.0, 2.0])
+
+
+@pytest.mark.parametrize("item", ["limits", "limits.T_max", "T_max=8", ".T_max=8", "limits.=8"])
+def test_malformed_override_raises(config, item):
+    with pytest.raises(ConfigError, match=r"expected section\.key=value"):
+        config.with_overrides([item])
+
+
+# --- bad inputs: ConfigError naming the field and the value -------------------------------------
+
+BAD_OVERRIDES = [
+    # (override, regex the message must match: field and value)
+    ("machine.m_ee=nan", r"machine\.m_ee = nan"),
+    ("limits.tau_max=[nan, 700.0]", r"limits\.tau_max\[0\] = nan"),
+    ("machine.m_ee=-5", r"machine\.m_ee = -5(\.0)? .*> 0"),
+    ("machine.L=-1.0", r"machine\.L = -1\.0"),
+    ("machine.F_v=-1", r"machine\.F_v = -1(\.0)? .*>= 0"),
+    ("limits.v_max=0", r"limits\.v_max = 0(\.0)?"),
+    ("limits.T_max=inf", r"limits\.T_max = inf"),
+    ("dataset.n_trajectories=0", r"dataset\.n_trajectories = 0"),
+    ("dataset.seed=-1", r"dataset\.seed = -1"),
+    ("limits.h_max=0.001", r"limits\.h_max = 0\.001 .*limits\.h_min = 0\.005"),
+    ("workspace.x_max=-0.9", r"workspace\.x_max = -0\.9 .*workspace\.x_min = -0\.8"),
+    ("workspace.y_min=-0.5", r"workspace\.y_max = -0\.72 .*workspace\.y_min = -0\.5"),
+    ("limits.tau_min=[10.0, -700.0]", r"limits\.tau_min\[0\] = 10\.0"),
+    ("limits.kappa_max=0.5", r"limits\.kappa_max = 0\.5"),
+    ("foo.bar=1", r"unknown section 'foo'"),
+    ("machine.mass=1", r"unknown key machine\.mass"),
+    ('machine.m_ee="heavy"', r"machine\.m_ee = 'heavy'.*number"),
+    ("machine.m_ee=heavy", r"machine\.m_ee = 'heavy'.*number"),
+    ("machine.m_ee=true", r"machine\.m_ee = True.*number"),
+    ("problem.N=20.5", r"problem\.N = 20\.5.*integer"),
+    ('problem.N="20"', r"problem\.N = '20'.*integer"),
+    ("problem.N=1", r"problem\.N = 1"),
+    ("limits.tau_max=[550.0, 700.0, 1.0]", r"limits\.tau_max = \[550\.0, 700\.0, 1\.0\].*2 values"),
+    ("limits.tau_max=[550.0]", r"limits\.tau_max = \[550\.0\].*2 values"),
+    ("limits.tau_max=550.0", r"limits\.tau_max = 550\.0.*list"),
+    ("machine.L=1.0", r"machine\.L = 1\.0 cannot reach"),
+    ("machine.R=0.7", r"machine\.R = 0\.7 .*machine\.r = 0\.75"),
+    ("cost.quadrature=simpson", r"cost\.quadrature = 'simpson'.*interval, left"),
+    ("problem.integrator=euler", r"problem\.integrator = 'euler'.*exact"),
+    ("train.inputs=goal", r"train\.inputs = 'goal'.*state\+goal"),
+    ("train.consequent=mamdani", r"train\.consequent = 'mamdani'"),
+    ("cost.w_t=-1", r"cost\.w_t = -1"),
+    ("cluster.reject_ratio=1.5", r"cluster\.reject_ratio = 1\.5"),
+    ("solver.mu_growth=20", r"solver\.mu_growth = 20(\.0)?"),
+    ("evaluate.table2_N=[1, 20]", r"evaluate\.table2_N = \[1, 20\]"),
+    ("evaluate.table2_N=[10.5]", r"evaluate\.table2_N\[0\] = 10\.5"),
+]
+
+
+@pytest.mark.parametrize(("item", "pattern"), BAD_OVERRIDES, ids=[b[0] for b in BAD_OVERRIDES])
+def test_bad_override_raises_config_error(config, item, pattern):
+    with pytest.raises(ConfigError, match=pattern) as info:
+        config.with_overrides([item])
+    assert isinstance(info.value, ValueError)
+    assert isinstance(info.value, PkmpipeError)
+
+
+def _float_fields() -> list[tuple[str, str]]:
+    out = []
+    for f in dataclasses.fields(Config):
+        section = getattr(Config(), f.name)
+        out += [
+            (f.name, g.name)
+            for g in dataclasses.fields(section)
+            if isinstance(getattr(section, g.name), float)
+        ]
+    return out
+
+
+@pytest.mark.parametrize(("section", "key"), _float_fields())
+def test_every_float_field_rejects_nan(config, section, key):
+    pattern = rf"{section}\.{key} = nan"
+    with pytest.raises(ConfigError, match=pattern):
+        Config.from_dict({section: {key: float("nan")}})
+    # also when the section is built directly (no parsing on the way)
+    bad = dataclasses.replace(getattr(config, section), **{key: float("nan")})
+    with pytest.raises(ConfigError, match=pattern):
+        config.replace(**{section: bad})
+
+
+def test_bad_values_in_dict_raise(config):
+    with pytest.raises(ConfigError, match=r"unknown configuration section 'nope'"):
+        Config.from_dict({"nope": {}})
+    with pytest.raises(ConfigError, match=r"unknown key machine\.zzz"):
+        Config.from_dict({"machine": {"zzz": 1.0}})
+    with pytest.raises(ConfigError, match=r"section 'machine' must be a table"):
+        Config.from_dict({"machine": 3})
+    with pytest.raises(ConfigError, match=r"workspace\.x_max = 0\.1 .*workspace\.x_min = 0\.5"):
+        Config.from_dict({"workspace": {"x_min": 0.5, "x_max": 0.1}})
+
+
+def test_invalid_sections_rejected_on_construction():
+    with pytest.raises(ConfigError, match=r"machine\.m_ee = -1\.0"):
+        Config(machine=MachineConfig(m_ee=-1.0))
+    with pytest.raises(ConfigError, match=r"machine\.L = 1\.0 cannot reach"):
+        Config(machine=MachineConfig(L=1.0))
+    # a workspace that the short legs can reach is fine
+    Config(machine=MachineConfig(L=1.0), workspace=WorkspaceConfig(x_min=-0.3, x_max=0.3))
+
+
+# --- load_config --------------------------------------------------------------------------------
+
+
+def test_load_config_file_then_overrides(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text('[machine]\nm_ee = 250.0\n\n[limits]\nT_max = 7\n[train]\ninputs = "state"\n')
+    cfg = load_config(path, ["limits.T_max=9"])
+    assert cfg.machine.m_ee == 250.0
+    assert cfg.limits.T_max == 9.0
+    assert load_config(str(path)).limits.T_max == 7.0
+    assert load_config() == Config()
+
+
+def test_load_config_missing_file(tmp_path):
+    path = tmp_path / "missing.toml"
+    with pytest.raises(ConfigError, match=r"missing\.toml: cannot read"):
+        load_config(path)
+
+
+def test_load_config_directory(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path)
+
+
+def test_load_config_invalid_toml(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("[machine\nm_ee = ")
+    with pytest.raises(ConfigError, match=r"bad\.toml: not valid TOML") as info:
+        load_config(path)
+    assert isinstance(info.value.__cause__, tomllib.TOMLDecodeError)
+
+
+def test_load_config_bad_value_in_file(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("[limits]\nh_min = 0.5\nh_max = 0.1\n")
+    with pytest.raises(ConfigError, match=r"limits\.h_max = 0\.1 .*limits\.h_min = 0\.5"):
+        load_config(path)
+
+
+# --- hash ---------------------------------------------------------------------------------------
+
+
+def test_hash_is_stable_and_changes_with_a_value(config):
+    h = config.hash()
+    assert h == Config().hash()
+    assert len(h) == 16
+    int(h, 16)
+    assert config.with_overrides(["machine.m_ee=200.0"]).hash() == h
+    assert config.with_overrides(["machine.m_ee=200.5"]).hash() != h
+    assert config.with_overrides(["dataset.seed=2025"]).hash() != h
+    assert config.with_overrides(["train.inputs=state+goal"]).hash() != h
+
+
+def test_hash_is_the_same_in_another_process(config):
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", "from pkmpipe.config import Config; print(Config().hash())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert out.stdout.strip() == config.hash()
