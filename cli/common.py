@@ -9,6 +9,7 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from pkmpipe.config import Config, load_config
 from pkmpipe.exceptions import PkmpipeError
@@ -43,7 +44,8 @@ def config_from(config_path: Path | None, overrides: list[str] | None) -> Config
 
 def fail(message: str, code: int = 1) -> typer.Exit:
     """Print a one-line error on stderr and return the exit to raise."""
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    # escape: messages quote user values, which may look like rich markup ("[/x]", "[bold]")
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     return typer.Exit(code=code)
 
 
