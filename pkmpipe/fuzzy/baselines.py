@@ -1,0 +1,242 @@
+"""Baseline regressors for comparison with NeFuMOP: an MLP (torch), k-NN and linear ridge.
+
+Same contract as the other estimators: the constructor stores hyperparameters; ``fit(X, Y)``
+(``X`` (n, d), ``Y`` (n, m) or (n,)) validates and returns ``self``; ``predict(X)`` returns
+``(n, m)`` (or ``(n,)`` if fitted on a 1-D ``Y``). Units are whatever the caller uses
+(normalized, for comparison with NeFuMOP's RMS).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from typing import Any, Self
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from pkmpipe.exceptions import ConfigError, DataError, NotFittedError
+
+__all__ = ["KNNRegressor", "MLPRegressor", "RidgeRegressor"]
+
+
+class _Base:
+    """Input/output validation shared by the baselines."""
+
+    def _fit_arrays(self, X: Any, Y: Any) -> tuple[np.ndarray, np.ndarray]:
+        Xa = _matrix("X", X)
+        Ya = np.asarray(Y, dtype=np.float64)
+        self._ravel = Ya.ndim == 1
+        if self._ravel:
+            Ya = Ya[:, None]
+        Ya = _matrix("Y", Ya)
+        if Ya.shape[0] != Xa.shape[0]:
+            raise DataError(f"Y has {Ya.shape[0]} rows; X has {Xa.shape[0]}")
+        self.n_inputs_ = Xa.shape[1]
+        self.n_outputs_ = Ya.shape[1]
+        return Xa, Ya
+
+    def _predict_arrays(self, X: Any) -> np.ndarray:
+        if not hasattr(self, "n_inputs_"):
+            raise NotFittedError(f"{type(self).__name__} is not fitted yet: call fit(X, Y) first")
+        return _matrix("X", X, ncols=self.n_inputs_)
+
+    def _out(self, P: np.ndarray) -> np.ndarray:
+        return P[:, 0] if self._ravel else P
+
+
+class RidgeRegressor(_Base):
+    """Linear least squares with an unpenalized intercept and a ridge weight ``alpha``."""
+
+    def __init__(self, alpha: float = 1e-8) -> None:
+        self.alpha = alpha
+
+    def fit(self, X: Any, Y: Any) -> Self:
+        if not (math.isfinite(self.alpha) and self.alpha >= 0.0):
+            raise ConfigError(f"alpha = {self.alpha} is not allowed: it must be >= 0")
+        Xa, Ya = self._fit_arrays(X, Y)
+        xm, ym = Xa.mean(axis=0), Ya.mean(axis=0)
+        A, B = Xa - xm, Ya - ym
+        if self.alpha > 0.0:
+            d = A.shape[1]
+            A = np.vstack([A, math.sqrt(self.alpha) * np.eye(d)])
+            B = np.vstack([B, np.zeros((d, B.shape[1]))])
+        self.coef_ = np.linalg.lstsq(A, B, rcond=None)[0]  # (d, m)
+        self.intercept_ = ym - xm @ self.coef_
+        return self
+
+    def predict(self, X: Any) -> np.ndarray:
+        Xa = self._predict_arrays(X)
+        return self._out(Xa @ self.coef_ + self.intercept_)
+
+
+class KNNRegressor(_Base):
+    """k-nearest-neighbour regression (Euclidean, ``scipy.spatial.cKDTree``).
+
+    ``weights="uniform"`` averages the neighbours; ``"distance"`` weights them by ``1/d``
+    (an exact match takes its own value).
+    """
+
+    def __init__(self, n_neighbors: int = 5, weights: str = "uniform") -> None:
+        self.n_neighbors = n_neighbors
+        self.weights = weights
+
+    def fit(self, X: Any, Y: Any) -> Self:
+        if self.weights not in ("uniform", "distance"):
+            raise ConfigError(
+                f"weights = {self.weights!r} is not allowed; allowed: uniform, distance"
+            )
+        if int(self.n_neighbors) < 1:
+            raise ConfigError(f"n_neighbors = {self.n_neighbors} must be at least 1")
+        Xa, Ya = self._fit_arrays(X, Y)
+        self._tree = cKDTree(Xa)
+        self._Y = Ya
+        return self
+
+    def predict(self, X: Any) -> np.ndarray:
+        Xa = self._predict_arrays(X)
+        k = min(int(self.n_neighbors), self._Y.shape[0])
+        dist, idx = self._tree.query(Xa, k=k)
+        dist, idx = dist.reshape(len(Xa), k), idx.reshape(len(Xa), k)
+        Yn = self._Y[idx]  # (n, k, m)
+        if self.weights == "uniform":
+            return self._out(Yn.mean(axis=1))
+        exact = dist <= 0.0
+        w = np.where(exact, 1.0, 0.0)
+        has_exact = exact.any(axis=1)
+        with np.errstate(divide="ignore"):
+            w[~has_exact] = 1.0 / dist[~has_exact]
+        w /= w.sum(axis=1, keepdims=True)
+        return self._out(np.einsum("nk,nkm->nm", w, Yn))
+
+
+class MLPRegressor(_Base):
+    """Fully connected tanh network trained full-batch (torch, CPU, float64, deterministic).
+
+    Inputs and outputs are standardized internally with the training data's mean and
+    standard deviation; weights start from a seeded generator (no global torch state).
+
+    Parameters
+    ----------
+    hidden : tuple of int
+        Hidden layer widths.
+    epochs : int
+        Full-batch optimizer steps (Adam) or outer iterations (L-BFGS, 20 inner each).
+    lr : float
+        Adam learning rate (ignored by L-BFGS, which uses a strong-Wolfe line search).
+    weight_decay : float
+        L2 penalty on the weights, in the standardized units.
+    optimizer : {"adam", "lbfgs"}
+    seed : int
+    """
+
+    def __init__(
+        self,
+        hidden: tuple[int, ...] = (32, 32),
+        epochs: int = 2000,
+        lr: float = 1e-2,
+        weight_decay: float = 0.0,
+        optimizer: str = "adam",
+        seed: int = 0,
+    ) -> None:
+        self.hidden = hidden
+        self.epochs = epochs
+        self.lr = lr
+        self.weight_decay = weight_decay
+        self.optimizer = optimizer
+        self.seed = seed
+
+    def fit(self, X: Any, Y: Any) -> Self:
+        import torch
+
+        from pkmpipe.fuzzy.nefumop import _torch_threads
+
+        if self.optimizer not in ("adam", "lbfgs"):
+            raise ConfigError(
+                f"optimizer = {self.optimizer!r} is not allowed; allowed: adam, lbfgs"
+            )
+        if int(self.epochs) < 1 or any(int(h) < 1 for h in self.hidden):
+            raise ConfigError(
+                f"epochs = {self.epochs} and hidden = {self.hidden} must be positive integers"
+            )
+        Xa, Ya = self._fit_arrays(X, Y)
+        self._xm, self._xs = Xa.mean(axis=0), _std(Xa)
+        self._ym, self._ys = Ya.mean(axis=0), _std(Ya)
+        Xt = torch.from_numpy((Xa - self._xm) / self._xs)
+        Yt = torch.from_numpy((Ya - self._ym) / self._ys)
+
+        gen = torch.Generator().manual_seed(int(self.seed))
+        sizes = [Xa.shape[1], *map(int, self.hidden), Ya.shape[1]]
+        params: list[torch.Tensor] = []
+        for fan_in, fan_out in itertools.pairwise(sizes):
+            bound = 1.0 / math.sqrt(fan_in)  # torch.nn.Linear's default init
+            W = (torch.rand(fan_in, fan_out, generator=gen, dtype=torch.float64) * 2 - 1) * bound
+            b = (torch.rand(fan_out, generator=gen, dtype=torch.float64) * 2 - 1) * bound
+            params += [W.requires_grad_(), b.requires_grad_()]
+
+        def loss_fn() -> torch.Tensor:
+            r = _mlp_forward(params, Xt) - Yt
+            loss = (r * r).mean()
+            if self.weight_decay > 0.0:
+                loss = loss + self.weight_decay * sum((W * W).sum() for W in params[::2])
+            return loss
+
+        self.loss_history_: list[float] = []
+        with _torch_threads():
+            if self.optimizer == "adam":
+                opt: torch.optim.Optimizer = torch.optim.Adam(params, lr=float(self.lr))
+                for _ in range(int(self.epochs)):
+                    opt.zero_grad()
+                    loss = loss_fn()
+                    loss.backward()
+                    opt.step()
+                    self.loss_history_.append(float(loss))
+            else:
+                lbfgs = torch.optim.LBFGS(params, max_iter=20, line_search_fn="strong_wolfe")
+
+                def closure() -> torch.Tensor:
+                    lbfgs.zero_grad()
+                    loss = loss_fn()
+                    loss.backward()
+                    return loss
+
+                for _ in range(int(self.epochs)):
+                    self.loss_history_.append(float(lbfgs.step(closure)))
+        self._weights = [p.detach().numpy().copy() for p in params]
+        return self
+
+    def predict(self, X: Any) -> np.ndarray:
+        Xa = self._predict_arrays(X)
+        h = (Xa - self._xm) / self._xs
+        for i in range(0, len(self._weights) - 2, 2):
+            h = np.tanh(h @ self._weights[i] + self._weights[i + 1])
+        out = h @ self._weights[-2] + self._weights[-1]
+        return self._out(out * self._ys + self._ym)
+
+
+def _mlp_forward(params: list[Any], X: Any) -> Any:
+    import torch
+
+    h = X
+    for i in range(0, len(params) - 2, 2):
+        h = torch.tanh(h @ params[i] + params[i + 1])
+    return h @ params[-2] + params[-1]
+
+
+def _std(A: np.ndarray) -> np.ndarray:
+    s = A.std(axis=0)
+    return np.where(s > 0.0, s, 1.0)
+
+
+def _matrix(name: str, A: Any, ncols: int | None = None) -> np.ndarray:
+    try:
+        M = np.asarray(A, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise DataError(f"{name} must be a numeric array: {e}") from e
+    if M.ndim != 2 or M.shape[0] < 1 or M.shape[1] < 1:
+        raise DataError(f"{name} has shape {M.shape}; expected a 2-D array (n, d) with n >= 1")
+    if ncols is not None and M.shape[1] != ncols:
+        raise DataError(f"{name} has {M.shape[1]} columns; expected {ncols}")
+    if not np.all(np.isfinite(M)):
+        raise DataError(f"{name} holds NaN or infinite values")
+    return M

@@ -1,0 +1,437 @@
+"""The online planner: a trained NeFuMOP in physical units, pure numpy, saved without pickle.
+
+``OnlinePlanner.load(DIR / "model").predict(inputs)`` maps states (``x, y, xd, yd`` or
+``x, y, xd, yd, xT, yT``; m, m/s) to ``tau1, tau2`` (N) and ``h`` (s). The input and output
+normalizations are folded into the model's arrays once, so a query is a handful of numpy
+operations on ``(n, k)`` arrays:
+
+    log w = [x'^2, x'] @ W + c            (x' = x - mid, Gaussian premises, expanded)
+    wbar  = softmax(log w)
+    Tsukamoto:  out = wbar @ P + (wbar * logit(clip(w))) @ S
+    Sugeno:     out = (wbar (x) [1, x']) @ Cs
+
+with ``W``, ``c``, ``P``, ``S``, ``Cs`` in physical units (the output scaling and offset
+included, since the ``wbar`` sum to one).
+
+Artifact: ``params.npz`` (plain float arrays, loaded with ``allow_pickle=False``) and
+``model.json`` (inputs, outputs, consequent kind, rule count, bounds).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from pkmpipe.exceptions import ArtifactError, DataError
+
+if TYPE_CHECKING:  # the planner never imports torch
+    from pkmpipe.fuzzy.nefumop import NeFuMOP, Normalizer
+
+__all__ = [
+    "DEFAULT_OUTPUTS",
+    "FORMAT",
+    "STATE_GOAL_INPUTS",
+    "STATE_INPUTS",
+    "OnlinePlanner",
+]
+
+FORMAT = "pkmpipe.online_planner"
+FORMAT_VERSION = 1
+STATE_INPUTS = ("x", "y", "xd", "yd")
+STATE_GOAL_INPUTS = ("x", "y", "xd", "yd", "xT", "yT")
+DEFAULT_OUTPUTS = ("tau1", "tau2", "h")
+_UNITS = {"x": "m", "y": "m", "xd": "m/s", "yd": "m/s", "xT": "m", "yT": "m",
+          "tau1": "N", "tau2": "N", "h": "s"}
+_KINDS = ("tsukamoto", "sugeno")
+_TINY = 1e-280
+_ONE = np.ones(1)
+
+
+class OnlinePlanner:
+    """A trained NeFuMOP in physical units (pure numpy inference).
+
+    Parameters
+    ----------
+    input_bounds : array_like of shape (2, d)
+        Training-split minima (row 0) and maxima (row 1) of the inputs, physical units.
+    output_bounds : array_like of shape (2, m)
+        Same for the outputs.
+    a, b : array_like of shape (k, d)
+        Premise centres and widths, normalized input units.
+    consequent : {"tsukamoto", "sugeno"}
+    p, s : array_like of shape (k, m), optional
+        Tsukamoto consequents (normalized output units).
+    coef : array_like of shape (k, d + 1, m), optional
+        Sugeno consequents ``[c_j0, c_j1 .. c_jd]`` (normalized units).
+    input_names, output_names : sequence of str
+        Column names (defaults: ``x, y, xd, yd[, xT, yT]`` and ``tau1, tau2, h``).
+    eps : float
+        Strength clipping of the Tsukamoto inversion (as trained).
+    metadata : mapping, optional
+        JSON-serializable extras written to ``model.json`` (e.g. training history).
+    """
+
+    def __init__(
+        self,
+        input_bounds: Any,
+        output_bounds: Any,
+        a: Any,
+        b: Any,
+        consequent: str = "tsukamoto",
+        p: Any = None,
+        s: Any = None,
+        coef: Any = None,
+        input_names: Sequence[str] | None = None,
+        output_names: Sequence[str] | None = None,
+        eps: float = 1e-6,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> None:
+        if consequent not in _KINDS:
+            raise DataError(
+                f"consequent = {consequent!r} is not allowed; allowed: {', '.join(_KINDS)}"
+            )
+        self.a = _array("a", a, 2)
+        self.b = _array("b", b, 2)
+        k, d = self.a.shape
+        if self.b.shape != (k, d) or not np.all(self.b > 0.0):
+            raise DataError(f"b must have the shape of a, {(k, d)}, and be > 0; got {self.b.shape}")
+        self.input_bounds = _bounds("input_bounds", input_bounds, d)
+        if consequent == "tsukamoto":
+            if p is None or s is None:
+                raise DataError("a tsukamoto planner needs p and s")
+            pa, sa = _array("p", p, 2), _array("s", s, 2)
+            m = pa.shape[1]
+            if pa.shape != (k, m) or sa.shape != (k, m):
+                raise DataError(f"p and s must have shape ({k}, m); got {pa.shape}, {sa.shape}")
+            self.p: np.ndarray | None = pa
+            self.s: np.ndarray | None = sa
+            self.coef: np.ndarray | None = None
+        else:
+            if coef is None:
+                raise DataError("a sugeno planner needs coef")
+            self.p = self.s = None
+            self.coef = _array("coef", coef, 3)
+            m = self.coef.shape[2]
+            if self.coef.shape != (k, d + 1, m):
+                raise DataError(f"coef must have shape ({k}, {d + 1}, m); got {self.coef.shape}")
+        self.output_bounds = _bounds("output_bounds", output_bounds, m)
+        if not 0.0 < eps < 0.5:
+            raise DataError(f"eps = {eps} is not allowed: it must lie in (0, 0.5)")
+        self.consequent = consequent
+        self.eps = float(eps)
+        self.input_names = tuple(input_names) if input_names is not None else _default_inputs(d)
+        self.output_names = (
+            tuple(output_names) if output_names is not None else _default_outputs(m)
+        )
+        if len(self.input_names) != d or len(self.output_names) != m:
+            raise DataError(
+                f"{len(self.input_names)} input names and {len(self.output_names)} output names "
+                f"for a model of {d} inputs and {m} outputs"
+            )
+        self.metadata = dict(metadata or {})
+        self._prepare()
+
+    @property
+    def n_inputs(self) -> int:
+        return int(self.a.shape[1])
+
+    @property
+    def n_outputs(self) -> int:
+        return int(self.output_bounds.shape[1])
+
+    @property
+    def n_rules(self) -> int:
+        return int(self.a.shape[0])
+
+    @classmethod
+    def from_estimator(
+        cls,
+        model: NeFuMOP,
+        x_norm: Normalizer,
+        y_norm: Normalizer,
+        input_names: Sequence[str] | None = None,
+        output_names: Sequence[str] | None = None,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> OnlinePlanner:
+        """The planner of a fitted :class:`NeFuMOP` and the normalizers of its training data."""
+        if not hasattr(model, "a_"):
+            from pkmpipe.exceptions import NotFittedError
+
+            raise NotFittedError("the NeFuMOP is not fitted yet: call fit first")
+        history = [[None if math.isnan(v) else float(v) for v in row] for row in model.history_]
+        meta: dict[str, Any] = {
+            "n_epochs": int(model.n_epochs_),
+            "best_epoch": int(model.best_epoch_),
+            "history_columns": ["train_rms", "check_rms", "damping"],
+            "history": history,
+        }
+        meta.update(metadata or {})
+        return cls(
+            input_bounds=x_norm.bounds_,
+            output_bounds=y_norm.bounds_,
+            a=model.a_,
+            b=model.b_,
+            consequent=model.consequent,
+            p=model.p_,
+            s=model.s_,
+            coef=model.coef_,
+            input_names=input_names,
+            output_names=output_names,
+            eps=model.eps,
+            metadata=meta,
+        )
+
+    # --- inference ---------------------------------------------------------------------------
+
+    def predict(self, inputs: Any) -> np.ndarray:
+        """Outputs in physical units.
+
+        Parameters
+        ----------
+        inputs : array_like of shape (n, d) or (d,)
+            Inputs in physical units, in the order of ``input_names``.
+
+        Returns
+        -------
+        ndarray of shape (n, m)
+            ``tau1, tau2`` (N) and ``h`` (s) for the default outputs; ``n = 1`` for a single
+            input of shape ``(d,)``.
+        """
+        x = np.asarray(inputs, dtype=np.float64)
+        if x.shape == self._shape1:
+            return self._predict_one(x)
+        if x.ndim != 2 or x.shape[1] != self._d:
+            raise DataError(
+                f"inputs have shape {x.shape}; this planner takes (n, {self._d}) or "
+                f"({self._d},): columns {', '.join(self.input_names)}"
+            )
+        if not np.isfinite(x).all():
+            raise DataError("inputs hold NaN or infinite values")
+        n, d = x.shape
+        f = np.empty((n, 2 * d))
+        np.subtract(x, self._mid, out=f[:, d:])
+        np.multiply(f[:, d:], f[:, d:], out=f[:, :d])
+        log_w = f @ self._W
+        log_w += self._c
+        # log w <= 0 everywhere; exp underflows (all rules) only ~27 widths out of the box
+        e = np.exp(log_w)
+        tot = e.sum(axis=1)
+        if tot.min() < _TINY:
+            far = tot < _TINY
+            lw = log_w[far]
+            e[far] = np.exp(lw - lw.max(axis=1, keepdims=True))
+            tot[far] = e[far].sum(axis=1)
+        if self._tsukamoto:
+            np.clip(log_w, self._log_lo, self._log_hi, out=log_w)
+            g = np.expm1(log_w)
+            np.negative(g, out=g)
+            np.log(g, out=g)
+            np.subtract(log_w, g, out=g)  # ln(w / (1 - w)), clipped
+            g *= e
+            out = e @ self._P
+            out += g @ self._S
+        else:
+            M = (e @ self._Cm).reshape(n, d + 1, -1)
+            out = M[:, 0, :].copy()
+            for i in range(d):
+                out += f[:, d + i, None] * M[:, i + 1, :]
+        out /= tot[:, None]
+        return np.asarray(out)
+
+    def _predict_one(self, x: np.ndarray) -> np.ndarray:
+        """The lean path for one input of shape ``(d,)``: 1-D arrays, few operations."""
+        xs = x - self._mid
+        log_w = np.concatenate((xs * xs, xs, _ONE)) @ self._Wc
+        e = np.exp(log_w)
+        tot = float(e.sum())
+        if not tot >= _TINY:  # NaN input, or far out of the box
+            if not np.isfinite(x).all():
+                raise DataError("inputs hold NaN or infinite values")
+            e = np.exp(log_w - log_w.max())
+            tot = float(e.sum())
+        if self._tsukamoto:
+            lc = np.minimum(np.maximum(log_w, self._log_lo), self._log_hi)
+            g = lc - np.log(-np.expm1(lc))
+            out = np.concatenate((e, e * g)) @ self._PS
+        else:
+            M = (e @ self._Cm).reshape(self._d + 1, -1)
+            out = np.concatenate((_ONE, xs)) @ M
+        out /= tot
+        if not np.isfinite(out).all():
+            raise DataError("inputs hold NaN or infinite values")
+        return out.reshape(1, -1)
+
+    # --- persistence -------------------------------------------------------------------------
+
+    def save(self, directory: Path | str) -> Path:
+        """Write ``params.npz`` and ``model.json`` into ``directory`` (created); returns it."""
+        out = Path(directory)
+        out.mkdir(parents=True, exist_ok=True)
+        arrays: dict[str, Any] = {
+            "input_bounds": self.input_bounds,
+            "output_bounds": self.output_bounds,
+            "a": self.a,
+            "b": self.b,
+        }
+        if self.p is not None and self.s is not None:
+            arrays.update(p=self.p, s=self.s)
+        if self.coef is not None:
+            arrays["coef"] = self.coef
+        meta = {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "consequent": self.consequent,
+            "inputs": list(self.input_names),
+            "outputs": list(self.output_names),
+            "units": {name: _UNITS.get(name, "") for name in
+                      (*self.input_names, *self.output_names)},
+            "n_rules": self.n_rules,
+            "n_inputs": self.n_inputs,
+            "n_outputs": self.n_outputs,
+            "eps": self.eps,
+            "input_bounds": self.input_bounds.tolist(),
+            "output_bounds": self.output_bounds.tolist(),
+            "arrays": sorted(arrays),
+            "metadata": self.metadata,
+        }
+        _atomic_write(out / "params.npz", lambda f: np.savez(f, **arrays))
+        text = json.dumps(meta, indent=2, sort_keys=True) + "\n"
+        _atomic_write(out / "model.json", lambda f: f.write(text.encode()))
+        return out
+
+    @classmethod
+    def load(cls, directory: Path | str) -> OnlinePlanner:
+        """Read a planner written by :meth:`save` (no pickle); :class:`ArtifactError` if bad."""
+        src = Path(directory)
+        meta_path, params_path = src / "model.json", src / "params.npz"
+        for path in (meta_path, params_path):
+            if not path.is_file():
+                raise ArtifactError(
+                    f"{path} is missing: {src} is not a saved planner (run `pkm train`)"
+                )
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ArtifactError(f"{meta_path} is not valid JSON: {e}") from e
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise ArtifactError(f"{meta_path} is not a {FORMAT} description")
+        if meta.get("version") != FORMAT_VERSION:
+            raise ArtifactError(
+                f"{meta_path} has format version {meta.get('version')!r}; this pkmpipe reads "
+                f"version {FORMAT_VERSION}"
+            )
+        try:
+            with np.load(params_path, allow_pickle=False) as data:
+                arrays = {name: np.array(data[name]) for name in data.files}
+        except (OSError, ValueError, EOFError) as e:
+            raise ArtifactError(f"{params_path} cannot be read as plain arrays: {e}") from e
+        try:
+            planner = cls(
+                input_bounds=arrays["input_bounds"],
+                output_bounds=arrays["output_bounds"],
+                a=arrays["a"],
+                b=arrays["b"],
+                consequent=meta["consequent"],
+                p=arrays.get("p"),
+                s=arrays.get("s"),
+                coef=arrays.get("coef"),
+                input_names=meta["inputs"],
+                output_names=meta["outputs"],
+                eps=float(meta["eps"]),
+                metadata=meta.get("metadata") or {},
+            )
+        except KeyError as e:
+            raise ArtifactError(f"{src}: saved planner lacks {e.args[0]!r}") from e
+        except (DataError, TypeError, ValueError) as e:
+            raise ArtifactError(f"{src}: saved planner is inconsistent: {e}") from e
+        if planner.n_rules != meta.get("n_rules"):
+            raise ArtifactError(
+                f"{meta_path} says n_rules = {meta.get('n_rules')!r}; {params_path} holds "
+                f"{planner.n_rules} rules"
+            )
+        return planner
+
+    # --- internals ---------------------------------------------------------------------------
+
+    def _prepare(self) -> None:
+        """Fold both normalizations into the model arrays (physical units in and out)."""
+        lo, hi = self.input_bounds
+        self._d = lo.size
+        self._mid = 0.5 * (lo + hi)
+        inv = 1.0 / (hi - lo)
+        # u_ji = (x_n,i - a_ji) / b_ji with x_n = x' inv + 1/2, x' = x - mid:
+        alpha = inv / self.b  # (k, d)
+        beta = (0.5 - self.a) / self.b
+        self._W = np.ascontiguousarray(np.concatenate([-(alpha**2).T, -(2.0 * alpha * beta).T]))
+        self._c = -np.sum(beta**2, axis=1)
+        self._log_lo, self._log_hi = math.log(self.eps), math.log1p(-self.eps)
+        ylo, yhi = self.output_bounds
+        yr = yhi - ylo
+        self._tsukamoto = self.consequent == "tsukamoto"
+        self._shape1 = (self._d,)
+        self._Wc = np.ascontiguousarray(np.concatenate([self._W, self._c[None, :]]))
+        empty = np.empty((0, yr.size))
+        self._P, self._S, self._PS, self._Cm = empty, empty, empty, empty
+        if self.p is not None and self.s is not None:
+            self._P = np.ascontiguousarray(self.p * yr + ylo)
+            self._S = np.ascontiguousarray(self.s * yr)
+            self._PS = np.ascontiguousarray(np.concatenate([self._P, self._S]))
+        if self.coef is not None:
+            # c_j0 + c_j . x_n with x_n = x' inv + 1/2, then scaled to physical outputs
+            c0 = self.coef[:, 0, :] + 0.5 * self.coef[:, 1:, :].sum(axis=1)
+            ci = self.coef[:, 1:, :] * inv[None, :, None]
+            Cs = np.concatenate([c0[:, None, :], ci], axis=1) * yr
+            Cs[:, 0, :] += ylo
+            self._Cm = np.ascontiguousarray(Cs.reshape(Cs.shape[0], -1))
+
+
+def _array(name: str, value: Any, ndim: int) -> np.ndarray:
+    try:
+        A = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise DataError(f"{name} must be a numeric array: {e}") from e
+    if A.ndim != ndim or A.size == 0:
+        raise DataError(f"{name} has shape {A.shape}; expected a non-empty {ndim}-D array")
+    if not np.all(np.isfinite(A)):
+        raise DataError(f"{name} holds NaN or infinite values")
+    return A
+
+
+def _bounds(name: str, value: Any, d: int) -> np.ndarray:
+    B = _array(name, value, 2)
+    if B.shape != (2, d):
+        raise DataError(f"{name} has shape {B.shape}; expected (2, {d})")
+    if not np.all(B[1] > B[0]):
+        raise DataError(f"{name}: every maximum (row 1) must exceed its minimum (row 0)")
+    return B
+
+
+def _default_inputs(d: int) -> tuple[str, ...]:
+    if d == len(STATE_INPUTS):
+        return STATE_INPUTS
+    if d == len(STATE_GOAL_INPUTS):
+        return STATE_GOAL_INPUTS
+    return tuple(f"x{i}" for i in range(d))
+
+
+def _default_outputs(m: int) -> tuple[str, ...]:
+    return DEFAULT_OUTPUTS if m == len(DEFAULT_OUTPUTS) else tuple(f"y{i}" for i in range(m))
+
+
+def _atomic_write(path: Path, write: Any) -> None:
+    """Write through a temporary file in the same folder, then rename (no torn files)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        Path(tmp).replace(path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
