@@ -1,0 +1,523 @@
+"""ALD: augmented Lagrangian on the decoupled dynamics (SPEC §5, paper eqs. 22–26).
+
+The outer (dual) loop is the bound-constrained Lagrangian method of Conn, Gould and Toint
+(LANCELOT; Nocedal & Wright, Algorithm 17.4) with explicit multipliers: ``sigma`` for the
+equalities (penalty ``sigmaᵀ s + mu/2 |s|²``) and ``rho >= 0`` for the inequalities
+(Rockafellar's penalty ``(|max(0, rho + mu g)|² - |rho|²) / (2 mu)``). The bounds on ``h`` and
+``v`` stay bounds. The final state is attained at every iterate: Newton steps live in the null
+space of its linearization (``P = I - Sᵀ(S Sᵀ)^{-1} S``, eqs. 25–26) and every trial point is
+re-adjusted by the exact minimum-norm correction of ``v``.
+
+The inner (primal) loop is a projected Newton method (Bertsekas 1982) on the augmented
+Lagrangian, with exact gradients and Hessians from automatic differentiation (torch), the
+Hessian made positive definite by an absolute-eigenvalue modification, and a projected
+Armijo search. Everything is vectorized over a batch of trajectories of equal structure; each
+trajectory keeps its own multipliers, penalty, tolerances and status, so a trajectory's result
+does not depend on the batch it is solved in.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.func import vjp, vmap
+
+from pkmpipe.exceptions import warn_convergence
+from pkmpipe.ocp.initial import initial_guess
+from pkmpipe.ocp.problem import PlanningProblem
+from pkmpipe.ocp.transcription import (
+    DTYPE,
+    BatchData,
+    Evaluation,
+    Transcription,
+    evaluate,
+    final_state,
+)
+from pkmpipe.result import OuterRecord, PlanResult, Status, Trajectory
+
+Tensor = torch.Tensor
+
+#: A constraint counts as active when its scaled value is within this of zero.
+ACTIVE_TOL = 1e-5
+#: Inner iterations stop when a trial step no longer changes the iterate by more than this.
+STEP_TOL = 1e-14
+#: Penalty increases without progress on feasibility after which a problem is infeasible.
+STALL_LIMIT = 4
+#: Scaled violation above which a stalled problem is declared infeasible.
+INFEASIBLE_TOL = 1e-4
+
+
+def solve(problem: PlanningProblem) -> PlanResult:
+    """Solve one planning problem with ALD (options from ``problem.config.solver``)."""
+    return solve_batch([problem])[0]
+
+
+def solve_batch(
+    problems: Sequence[PlanningProblem], progress: Callable[[int], None] | None = None
+) -> list[PlanResult]:
+    """Solve many problems, vectorized over batches of equal structure.
+
+    Results come back in the order of ``problems``; ``progress(n)`` is called as each batch of
+    ``n`` problems finishes. Batches hold at most ``solver.batch_size`` problems.
+    """
+    results: list[PlanResult | None] = [None] * len(problems)
+    groups: dict[object, list[int]] = {}
+    for i, p in enumerate(problems):
+        groups.setdefault(p.structure, []).append(i)
+    for idx in groups.values():
+        size = problems[idx[0]].config.solver.batch_size
+        for start in range(0, len(idx), size):
+            chunk = idx[start : start + size]
+            for i, res in zip(chunk, _BatchSolver([problems[i] for i in chunk]).run()):
+                results[i] = res
+            if progress is not None:
+                progress(len(chunk))
+    return [r for r in results if r is not None]
+
+
+@dataclass(frozen=True)
+class _ALParams:
+    """Data, multipliers and penalty of the rows an AL evaluation covers."""
+
+    data: BatchData
+    rho: Tensor  # (b, m_ineq)
+    sigma: Tensor  # (b, m_eq)
+    mu: Tensor  # (b,)
+
+    def index(self, rows: Tensor) -> _ALParams:
+        return _ALParams(self.data.index(rows), self.rho[rows], self.sigma[rows], self.mu[rows])
+
+
+@dataclass
+class _Rows:
+    """Per-trajectory state of the outer loop (numpy, shape ``(B,)`` unless noted)."""
+
+    mu: np.ndarray
+    omega: np.ndarray
+    eta: np.ndarray
+    done: np.ndarray  # bool
+    status: list[Status]
+    n_outer: np.ndarray
+    n_inner: np.ndarray
+    stall: np.ndarray
+    best_infeas: np.ndarray
+    history: list[list[OuterRecord]]
+    cpu: np.ndarray
+
+
+class _BatchSolver:
+    """ALD on a batch of problems of equal structure."""
+
+    def __init__(self, problems: list[PlanningProblem]) -> None:
+        self.problems = problems
+        self.tr = Transcription.of(problems[0])
+        self.opts = problems[0].config.solver
+        self.data = BatchData.of(problems)
+        self.N = self.tr.N
+        self.n = 3 * self.N
+        (hlo, hhi), (vlo, vhi) = self.tr.bounds()
+        self.lo = torch.cat(
+            [torch.full((self.N,), hlo, dtype=DTYPE), torch.full((2 * self.N,), vlo, dtype=DTYPE)]
+        )
+        self.hi = torch.cat(
+            [torch.full((self.N,), hhi, dtype=DTYPE), torch.full((2 * self.N,), vhi, dtype=DTYPE)]
+        )
+        self.layout = self.tr.layout()
+        cfg = self.tr.config
+        self.linear_final = cfg.problem.integrator == "exact" or not cfg.machine.has_contact
+
+    # --- variables ---------------------------------------------------------------------------
+
+    def split(self, z: Tensor) -> tuple[Tensor, Tensor]:
+        return z[:, : self.N], z[:, self.N :].reshape(-1, self.N, 2)
+
+    def evaluate(self, z: Tensor, data: BatchData) -> Evaluation:
+        h, v = self.split(z)
+        return evaluate(self.tr, h, v, data)
+
+    # --- augmented Lagrangian and its derivatives -------------------------------------------
+
+    def al_value(self, z: Tensor, prm: _ALParams) -> Tensor:
+        """Augmented Lagrangian per row, ``(b,)``."""
+        ev = self.evaluate(z, prm.data)
+        val = ev.cost
+        if ev.s.shape[1]:
+            val = val + (prm.sigma * ev.s).sum(-1) + 0.5 * prm.mu * (ev.s * ev.s).sum(-1)
+        t = torch.clamp(prm.rho + prm.mu[:, None] * ev.g, min=0.0)
+        return val + (t * t - prm.rho * prm.rho).sum(-1) / (2.0 * prm.mu)
+
+    def value_and_grad(self, z: Tensor, prm: _ALParams) -> tuple[Tensor, Tensor]:
+        """AL value ``(b,)`` and its exact gradient ``(b, n)`` (reverse-mode autodiff)."""
+        with torch.enable_grad():
+            zz = z.detach().requires_grad_(True)
+            f = self.al_value(zz, prm)
+            (g,) = torch.autograd.grad(f.sum(), zz)
+        return f.detach(), g
+
+    def final_jacobian(self, z: Tensor, data: BatchData) -> tuple[Tensor, Tensor]:
+        """Final-state residual ``(b, 4)`` and its Jacobian ``(b, 4, n)``.
+
+        Closed form for the exact integrator without contact (``Ẋ_N = Ẋ_0 + Σ h_j v_j``,
+        ``X_N = X_0 + T Ẋ_0 + Σ v_j (h_j (T - t_j) - h_j²/2)``), autodiff otherwise.
+        """
+        h, v = self.split(z)
+        if self.linear_final:
+            b, N = h.shape
+            t = torch.cat([h.new_zeros(b, 1), torch.cumsum(h, 1)], 1)  # (b, N+1)
+            T = t[:, -1:]
+            Xd = data.Xd0[:, None] + torch.cat([h.new_zeros(b, 1, 2), torch.cumsum(h[..., None] * v, 1)], 1)
+            c_j = h * (T - t[:, :-1]) - 0.5 * h * h  # (b, N)
+            XN = data.X0 + T * data.Xd0 + (c_j[..., None] * v).sum(1)
+            c = torch.cat([XN - data.goal, Xd[:, -1]], 1)
+            A = h.new_zeros(b, 4, 3 * N)
+            dXdh = Xd[:, :-1] + v * (T - t[:, :-1])[..., None]  # (b, N, 2)
+            A[:, 0, :N] = dXdh[..., 0]
+            A[:, 1, :N] = dXdh[..., 1]
+            A[:, 2, :N] = v[..., 0]
+            A[:, 3, :N] = v[..., 1]
+            A[:, 0, N::2] = c_j
+            A[:, 1, N + 1 :: 2] = c_j
+            A[:, 2, N::2] = h
+            A[:, 3, N + 1 :: 2] = h
+            return c, A
+
+        def fs(z: Tensor) -> Tensor:
+            h, v = self.split(z)
+            return final_state(self.tr, h, v, data)
+
+        c, pull = vjp(fs, z)
+        eye = torch.eye(4, dtype=DTYPE)[:, None, :].expand(4, z.shape[0], 4)
+        A = vmap(lambda w: pull(w)[0])(eye).permute(1, 0, 2)
+        return c, A
+
+    def restore(self, z: Tensor, data: BatchData, free: Tensor) -> Tensor:
+        """Re-adjust ``v`` (minimum norm, free components only) so the final state is met."""
+        for _ in range(4):
+            c, A = self.final_jacobian(z, data)
+            if float(c.abs().max()) < 1e-13:
+                break
+            Av = A[:, :, self.N :] * free[:, None, self.N :]
+            S = Av @ Av.transpose(1, 2) + 1e-15 * torch.eye(4, dtype=DTYPE)
+            dv = -(Av.transpose(1, 2) @ torch.linalg.solve(S, c[..., None]))[..., 0]
+            z = torch.cat([z[:, : self.N], z[:, self.N :] + dv], 1)
+            if self.linear_final:
+                break  # linear in v: one correction is exact
+        return z
+
+    # --- inner loop: projected Newton on the AL ------------------------------------------------
+
+    def inner(
+        self, z: Tensor, Hinv: Tensor, prm: _ALParams, omega: np.ndarray, max_iter: int
+    ) -> tuple[Tensor, Tensor, np.ndarray, np.ndarray]:
+        """Minimize the AL over the box with the final state held (projected quasi-Newton).
+
+        ``Hinv`` ``(b, n, n)`` is each row's inverse-Hessian approximation (BFGS), kept across
+        outer iterations. Returns ``(z, Hinv, iterations, chi)``, ``chi`` the optimality measure.
+        """
+        b = z.shape[0]
+        iters = np.zeros(b, dtype=int)
+        chi = np.full(b, np.inf)
+        active = np.ones(b, dtype=bool)
+        z, Hinv = z.clone(), Hinv.clone()
+        prev: tuple[Tensor, Tensor] | None = None  # (z, g) of the rows in `rows` before the step
+        prev_rows = np.zeros(0, dtype=int)
+        for _ in range(max_iter + 1):
+            rows = np.flatnonzero(active)
+            if rows.size == 0:
+                break
+            r_t = torch.as_tensor(rows)
+            zr, pr = z[r_t], prm.index(r_t)
+            f, g = self.value_and_grad(zr, pr)
+            _, A = self.final_jacobian(zr, pr.data)
+            lam = self.multipliers(zr, g, A)
+            if prev is not None:
+                # BFGS update with the change of the Lagrangian gradient (final state included)
+                keep = torch.as_tensor(np.isin(prev_rows, rows))
+                pz, pg, pA = prev[0][keep], prev[1][keep], prev[2][keep]
+                sv = zr - pz
+                yv = (g - pg) + ((A - pA).transpose(1, 2) @ lam[..., None])[..., 0]
+                Hinv[r_t] = bfgs_update(Hinv[r_t], sv, yv)
+            with torch.no_grad():
+                d, chi_r, free = self.direction(zr, g, A, Hinv[r_t])
+            chi[rows] = chi_r.numpy()
+            stop = (chi_r.numpy() <= omega[rows]) | (iters[rows] >= max_iter)
+            go = ~stop
+            active[rows[stop]] = False
+            if not go.any():
+                break
+            sel = torch.as_tensor(np.flatnonzero(go))
+            z_new, moved = self.line_search(zr[sel], d[sel], f[sel], g[sel], free[sel], pr.index(sel))
+            prev = (zr[sel], g[sel], A[sel])
+            prev_rows = rows[go]
+            z[r_t[sel]] = z_new
+            iters[rows[go]] += 1
+            stuck = ~moved.numpy()
+            active[rows[go][stuck]] = False
+        return z, Hinv, iters, chi
+
+    def free_mask(self, z: Tensor, g: Tensor, A: Tensor) -> tuple[Tensor, Tensor]:
+        """Free variables (1.0) and the reduced gradient ``r = g + Aᵀ lambda`` on them."""
+        lo, hi = self.lo, self.hi
+        eps = 1e-10
+        near_lo = z <= lo + eps
+        near_hi = z >= hi - eps
+        r = g + (A.transpose(1, 2) @ self.multipliers(z, g, A, (~(near_lo | near_hi)).to(DTYPE))[..., None])[..., 0]
+        binding = (near_lo & (r > 0)) | (near_hi & (r < 0)) | ((hi - lo) <= 0.0)
+        free = (~binding).to(DTYPE)
+        r = g + (A.transpose(1, 2) @ self.multipliers(z, g, A, free)[..., None])[..., 0]
+        return free, r
+
+    def multipliers(
+        self, z: Tensor, g: Tensor, A: Tensor, free: Tensor | None = None
+    ) -> Tensor:
+        """Least-squares multipliers of the final state on the free variables, ``(b, 4)``."""
+        if free is None:
+            free, _ = self.free_mask(z, g, A)
+        Af = A * free[:, None, :]
+        S = Af @ Af.transpose(1, 2) + 1e-14 * torch.eye(4, dtype=DTYPE)
+        return -torch.linalg.solve(S, (Af @ (g * free)[..., None]))[..., 0]
+
+    def direction(
+        self, z: Tensor, g: Tensor, A: Tensor, Hinv: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Quasi-Newton direction on the free variables in the null space of the final-state
+        Jacobian (eqs. 25–26 with the metric ``Hinv``), the optimality measure
+        ``||P_box(z - r) - z||_inf`` and the free mask."""
+        free, r = self.free_mask(z, g, A)
+        fixed_box = (self.hi - self.lo) <= 0.0
+        chi = ((torch.clamp(z - r, self.lo, self.hi) - z).abs() * (~fixed_box)).amax(-1)
+        Hf = Hinv * free[:, :, None] * free[:, None, :]
+        Af = A * free[:, None, :]
+        HA = Hf @ Af.transpose(1, 2)  # (b, n, 4)
+        S = Af @ HA + 1e-14 * torch.eye(4, dtype=DTYPE)
+        Hg = (Hf @ (g * free)[..., None])[..., 0]
+        lam = -torch.linalg.solve(S, (Af @ Hg[..., None]))[..., 0]
+        d = -(Hg + (HA @ lam[..., None])[..., 0])
+        return d * free, chi, free
+
+    def line_search(
+        self,
+        z: Tensor,
+        d: Tensor,
+        f: Tensor,
+        g: Tensor,
+        free: Tensor,
+        prm: _ALParams,
+    ) -> tuple[Tensor, Tensor]:
+        """Projected Armijo search with re-adjustment of the final state; ``(z_new, moved)``."""
+        b = z.shape[0]
+        alpha = torch.ones(b, dtype=DTYPE)
+        accepted = torch.zeros(b, dtype=torch.bool)
+        z_out = z.clone()
+        for _ in range(40):
+            todo = ~accepted
+            if not bool(todo.any()):
+                break
+            idx = torch.nonzero(todo)[:, 0]
+            zt = torch.clamp(z[idx] + alpha[idx, None] * d[idx], self.lo, self.hi)
+            pi = prm.index(idx)
+            zt = self.restore(zt, pi.data, free[idx])
+            with torch.no_grad():
+                ft = self.al_value(zt, pi)
+            dec = (g[idx] * (zt - z[idx])).sum(-1)
+            ok = (ft <= f[idx] + 1e-4 * torch.minimum(dec, torch.zeros_like(dec))) & torch.isfinite(ft)
+            tiny = (zt - z[idx]).abs().amax(-1) <= STEP_TOL
+            take = ok | tiny
+            z_out[idx[take]] = zt[take]
+            accepted[idx[take]] = True
+            alpha[idx[~take]] *= 0.5
+        moved = accepted & ((z_out - z).abs().amax(-1) > STEP_TOL)
+        return z_out, moved
+
+    # --- outer loop ----------------------------------------------------------------------------
+
+    def run(self) -> list[PlanResult]:
+        B = len(self.problems)
+        opts = self.opts
+        h0, v0 = zip(*(initial_guess(p) for p in self.problems))
+        z = torch.cat(
+            [torch.tensor(np.array(h0), dtype=DTYPE),
+             torch.tensor(np.array(v0), dtype=DTYPE).reshape(B, -1)], 1
+        )
+        z = torch.clamp(z, self.lo, self.hi)
+        z = self.restore(z, self.data, torch.ones_like(z))
+        z_init = z.clone()
+        m, me = self.layout.n_ineq, self.layout.n_eq
+        rho = torch.zeros((B, m), dtype=DTYPE)
+        sigma = torch.zeros((B, me), dtype=DTYPE)
+        mu0 = opts.mu0
+        rows = _Rows(
+            mu=np.full(B, mu0), omega=np.full(B, 1.0 / mu0), eta=np.full(B, mu0**-0.1),
+            done=np.zeros(B, dtype=bool), status=[Status.MAX_ITER] * B,
+            n_outer=np.zeros(B, dtype=int), n_inner=np.zeros(B, dtype=int),
+            stall=np.zeros(B, dtype=int), best_infeas=np.full(B, np.inf),
+            history=[[] for _ in range(B)], cpu=np.zeros(B),
+        )
+        best_z = z.clone()
+        Hinv = torch.eye(self.n, dtype=DTYPE).repeat(B, 1, 1)
+        best_viol = np.full(B, np.inf)
+        chi = np.full(B, np.inf)
+        for _outer in range(opts.max_outer):
+            live = np.flatnonzero(~rows.done)
+            if live.size == 0:
+                break
+            t0 = time.process_time()
+            lt = torch.as_tensor(live)
+            mu_t = torch.as_tensor(rows.mu[live], dtype=DTYPE)
+            prm = _ALParams(self.data.index(lt), rho[lt], sigma[lt], mu_t)
+            z_l, H_l, it, chi_l = self.inner(
+                z[lt], Hinv[lt], prm, np.maximum(rows.omega[live], opts.omega_star), opts.max_inner
+            )
+            z = z.clone()
+            z[lt] = z_l
+            Hinv[lt] = H_l
+            chi[live] = chi_l
+            with torch.no_grad():
+                ev = self.evaluate(z_l, self.data.index(lt))
+                g_l, s_l = ev.g, ev.s
+                rho_l = rho[lt]
+                comp = torch.maximum(g_l, -rho_l / mu_t[:, None])
+                infeas = torch.cat([comp.abs(), s_l.abs()], 1).amax(-1).numpy()
+                viol = torch.cat(
+                    [torch.clamp(g_l, min=0.0), s_l.abs(), ev.final.abs()], 1
+                ).amax(-1).numpy()
+            dt = (time.process_time() - t0) / live.size
+            rows.n_outer[live] += 1
+            rows.n_inner[live] += it
+            rows.cpu[live] += dt
+            for j, r in enumerate(live):
+                if viol[j] < best_viol[r] or viol[j] <= opts.eta_star:
+                    best_viol[r] = viol[j]
+                    best_z[r] = z_l[j]
+                rows.history[r].append(
+                    OuterRecord(
+                        outer=int(rows.n_outer[r]), inner_iterations=int(it[j]),
+                        cpu_seconds=float(rows.cpu[r]), travel_time=float(z_l[j, : self.N].sum()),
+                        energy=float(ev.cost_energy[j]), cost=float(ev.cost[j]),
+                        eq_precision=float(torch.cat([ev.final[j].abs(), s_l[j].abs()]).max()),
+                        ineq_precision=float(torch.clamp(g_l[j], min=0.0).max()),
+                        kkt=float(chi_l[j]), mu=float(rows.mu[r]),
+                    )
+                )
+            # multiplier / penalty / tolerance updates (LANCELOT)
+            ok = infeas <= rows.eta[live]
+            conv = ok & (infeas <= opts.eta_star) & (chi_l <= opts.omega_star)
+            upd = torch.as_tensor(ok)
+            new_rho = torch.clamp(rho_l + mu_t[:, None] * g_l, min=0.0)
+            rho[lt[upd]] = new_rho[upd]
+            if me:
+                sigma[lt[upd]] = (sigma[lt] + mu_t[:, None] * s_l)[upd]
+            for j, r in enumerate(live):
+                if conv[j]:
+                    rows.done[r] = True
+                    rows.status[r] = Status.CONVERGED
+                    best_z[r] = z_l[j]
+                    continue
+                if ok[j]:
+                    rows.eta[r] = max(rows.eta[r] / rows.mu[r] ** 0.9, opts.eta_star)
+                    rows.omega[r] = max(rows.omega[r] / rows.mu[r], opts.omega_star)
+                else:
+                    if infeas[j] < 0.5 * rows.best_infeas[r]:
+                        rows.stall[r] = 0
+                    else:
+                        rows.stall[r] += 1
+                    rows.mu[r] = min(rows.mu[r] * opts.mu_growth, opts.mu_max)
+                    rows.eta[r] = max(rows.mu[r] ** -0.1, opts.eta_star)
+                    rows.omega[r] = max(1.0 / rows.mu[r], opts.omega_star)
+                    at_cap = rows.mu[r] >= opts.mu_max
+                    if (rows.stall[r] >= STALL_LIMIT or at_cap) and viol[j] > INFEASIBLE_TOL:
+                        rows.done[r] = True
+                        rows.status[r] = Status.INFEASIBLE
+                rows.best_infeas[r] = min(rows.best_infeas[r], infeas[j])
+        return [
+            self.result(r, best_z[r : r + 1], z_init[r : r + 1], rows, rho[r : r + 1], float(chi[r]))
+            for r in range(B)
+        ]
+
+    # --- results ---------------------------------------------------------------------------------
+
+    def trajectory(self, z: Tensor, r: int) -> tuple[Trajectory, Evaluation]:
+        with torch.no_grad():
+            ev = self.evaluate(z, self.data.index(torch.tensor([r])))
+        h, v = self.split(z)
+        traj = Trajectory(
+            h=h[0].numpy().copy(), v=v[0].numpy().copy(), X=ev.X[0].numpy().copy(),
+            Xd=ev.Xd[0].numpy().copy(), tau_start=ev.tau_start[0].numpy().copy(),
+            tau_end=ev.tau_end[0].numpy().copy(), kappa=ev.kappa[0].numpy().copy(),
+        )
+        return traj, ev
+
+    def result(
+        self, r: int, z: Tensor, z_init: Tensor, rows: _Rows, rho: Tensor, chi: float
+    ) -> PlanResult:
+        traj, ev = self.trajectory(z, r)
+        init, _ = self.trajectory(z_init, r)
+        g = ev.g[0]
+        violations: dict[str, float] = {}
+        active: dict[str, int] = {}
+        for kind, sl in self.layout.ineq.items():
+            gk = g[sl]
+            violations[kind] = float(torch.clamp(gk, min=0.0).max()) if gk.numel() else 0.0
+            active[kind] = int(((gk > -ACTIVE_TOL) | (rho[0, sl] > 0)).sum()) if gk.numel() else 0
+        if self.layout.n_eq:
+            violations["passage"] = float(ev.s[0].abs().max())
+            active["passage"] = self.layout.n_eq
+        violations["final_state"] = float(ev.final[0].abs().max())
+        (hlo, hhi), (vlo, vhi) = self.tr.bounds()
+        h, v = traj.h, traj.v
+        if hhi > hlo:
+            active["period"] = int(np.sum((h <= hlo + 1e-9) | (h >= hhi - 1e-9)))
+        active["acceleration"] = int(np.sum(np.abs(v) >= vhi - 1e-9))
+        violations["period"] = float(max(0.0, hlo - h.min(), h.max() - hhi))
+        violations["acceleration"] = float(max(0.0, np.abs(v).max() - vhi) / vhi)
+        status = rows.status[r]
+        max_violation = max(violations.values())
+        if status is not Status.CONVERGED:
+            warn_convergence(
+                f"ALD {status.value} after {rows.n_outer[r]} outer iterations "
+                f"(worst scaled violation {max_violation:.2e})"
+            )
+        p = self.problems[r]
+        pass_err = (
+            np.hypot(*(traj.X[list(p.passage_indices)] - np.array(p.passages)).T)
+            if p.passages else np.zeros(0)
+        )
+        return PlanResult(
+            status=status, trajectory=traj, initial=init,
+            cost=float(ev.cost[0]), cost_energy=float(ev.cost_energy[0]),
+            cost_kinetic=float(ev.cost_kinetic[0]), cost_time=float(ev.cost_time[0]),
+            max_violation=float(max_violation), violations=violations, active=active,
+            kkt_residual=float(chi), n_outer=int(rows.n_outer[r]), n_inner=int(rows.n_inner[r]),
+            cpu_seconds=float(rows.cpu[r]), history=tuple(rows.history[r]),
+            passage_errors=pass_err,
+        )
+
+
+
+
+def bfgs_update(Hinv: Tensor, s: Tensor, y: Tensor) -> Tensor:
+    """Inverse BFGS update per row, skipped where the curvature ``sᵀy`` is not positive.
+
+    A fresh (identity) matrix is first scaled by ``sᵀy / yᵀy`` (Shanno–Phua).
+    """
+    sy = (s * y).sum(-1)
+    yy = (y * y).sum(-1)
+    ok = sy > 1e-12 * torch.sqrt((s * s).sum(-1) * yy).clamp(min=1e-300)
+    n = Hinv.shape[-1]
+    eye = torch.eye(n, dtype=Hinv.dtype)
+    fresh = (Hinv - eye).abs().amax((-1, -2)) == 0.0
+    scale = torch.where(fresh & ok, sy / yy.clamp(min=1e-300), torch.ones_like(sy))
+    H = Hinv * scale[:, None, None]
+    rho = torch.where(ok, 1.0 / sy.clamp(min=1e-300), torch.zeros_like(sy))
+    Hy = (H @ y[..., None])[..., 0]
+    yHy = (y * Hy).sum(-1)
+    upd = (
+        H
+        - rho[:, None, None] * (Hy[:, :, None] * s[:, None, :] + s[:, :, None] * Hy[:, None, :])
+        + (rho * rho * yHy + rho)[:, None, None] * (s[:, :, None] * s[:, None, :])
+    )
+    return torch.where(ok[:, None, None], upd, Hinv)
