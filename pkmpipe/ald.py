@@ -72,7 +72,9 @@ def solve_batch(
         size = problems[idx[0]].config.solver.batch_size
         for start in range(0, len(idx), size):
             chunk = idx[start : start + size]
-            for i, res in zip(chunk, _BatchSolver([problems[i] for i in chunk]).run()):
+            for i, res in zip(
+                chunk, _BatchSolver([problems[i] for i in chunk]).run(), strict=False
+            ):
                 results[i] = res
             if progress is not None:
                 progress(len(chunk))
@@ -169,7 +171,9 @@ class _BatchSolver:
             b, N = h.shape
             t = torch.cat([h.new_zeros(b, 1), torch.cumsum(h, 1)], 1)  # (b, N+1)
             T = t[:, -1:]
-            Xd = data.Xd0[:, None] + torch.cat([h.new_zeros(b, 1, 2), torch.cumsum(h[..., None] * v, 1)], 1)
+            Xd = data.Xd0[:, None] + torch.cat(
+                [h.new_zeros(b, 1, 2), torch.cumsum(h[..., None] * v, 1)], 1
+            )
             c_j = h * (T - t[:, :-1]) - 0.5 * h * h  # (b, N)
             XN = data.X0 + T * data.Xd0 + (c_j[..., None] * v).sum(1)
             c = torch.cat([XN - data.goal, Xd[:, -1]], 1)
@@ -189,7 +193,7 @@ class _BatchSolver:
             h, v = self.split(z)
             return final_state(self.tr, h, v, data)
 
-        c, pull = vjp(fs, z)
+        c, pull = vjp(fs, z)  # type: ignore[misc]
         eye = torch.eye(4, dtype=DTYPE)[:, None, :].expand(4, z.shape[0], 4)
         A = vmap(lambda w: pull(w)[0])(eye).permute(1, 0, 2)
         return c, A
@@ -223,7 +227,7 @@ class _BatchSolver:
         chi = np.full(b, np.inf)
         active = np.ones(b, dtype=bool)
         z, Hinv = z.clone(), Hinv.clone()
-        prev: tuple[Tensor, Tensor] | None = None  # (z, g) of the rows in `rows` before the step
+        prev: tuple[Tensor, Tensor, Tensor] | None = None  # (z, g, A) of the rows before the step
         prev_rows = np.zeros(0, dtype=int)
         for _ in range(max_iter + 1):
             rows = np.flatnonzero(active)
@@ -250,7 +254,9 @@ class _BatchSolver:
             if not go.any():
                 break
             sel = torch.as_tensor(np.flatnonzero(go))
-            z_new, moved = self.line_search(zr[sel], d[sel], f[sel], g[sel], free[sel], pr.index(sel))
+            z_new, moved = self.line_search(
+                zr[sel], d[sel], f[sel], g[sel], free[sel], pr.index(sel)
+            )
             prev = (zr[sel], g[sel], A[sel])
             prev_rows = rows[go]
             z[r_t[sel]] = z_new
@@ -265,15 +271,19 @@ class _BatchSolver:
         eps = 1e-10
         near_lo = z <= lo + eps
         near_hi = z >= hi - eps
-        r = g + (A.transpose(1, 2) @ self.multipliers(z, g, A, (~(near_lo | near_hi)).to(DTYPE))[..., None])[..., 0]
+        r = (
+            g
+            + (
+                A.transpose(1, 2)
+                @ self.multipliers(z, g, A, (~(near_lo | near_hi)).to(DTYPE))[..., None]
+            )[..., 0]
+        )
         binding = (near_lo & (r > 0)) | (near_hi & (r < 0)) | ((hi - lo) <= 0.0)
         free = (~binding).to(DTYPE)
         r = g + (A.transpose(1, 2) @ self.multipliers(z, g, A, free)[..., None])[..., 0]
         return free, r
 
-    def multipliers(
-        self, z: Tensor, g: Tensor, A: Tensor, free: Tensor | None = None
-    ) -> Tensor:
+    def multipliers(self, z: Tensor, g: Tensor, A: Tensor, free: Tensor | None = None) -> Tensor:
         """Least-squares multipliers of the final state on the free variables, ``(b, 4)``."""
         if free is None:
             free, _ = self.free_mask(z, g, A)
@@ -324,7 +334,9 @@ class _BatchSolver:
             with torch.no_grad():
                 ft = self.al_value(zt, pi)
             dec = (g[idx] * (zt - z[idx])).sum(-1)
-            ok = (ft <= f[idx] + 1e-4 * torch.minimum(dec, torch.zeros_like(dec))) & torch.isfinite(ft)
+            ok = (ft <= f[idx] + 1e-4 * torch.minimum(dec, torch.zeros_like(dec))) & torch.isfinite(
+                ft
+            )
             tiny = (zt - z[idx]).abs().amax(-1) <= STEP_TOL
             take = ok | tiny
             z_out[idx[take]] = zt[take]
@@ -338,10 +350,13 @@ class _BatchSolver:
     def run(self) -> list[PlanResult]:
         B = len(self.problems)
         opts = self.opts
-        h0, v0 = zip(*(initial_guess(p) for p in self.problems))
+        h0, v0 = zip(*(initial_guess(p) for p in self.problems), strict=False)
         z = torch.cat(
-            [torch.tensor(np.array(h0), dtype=DTYPE),
-             torch.tensor(np.array(v0), dtype=DTYPE).reshape(B, -1)], 1
+            [
+                torch.tensor(np.array(h0), dtype=DTYPE),
+                torch.tensor(np.array(v0), dtype=DTYPE).reshape(B, -1),
+            ],
+            1,
         )
         z = torch.clamp(z, self.lo, self.hi)
         z = self.restore(z, self.data, torch.ones_like(z))
@@ -351,11 +366,17 @@ class _BatchSolver:
         sigma = torch.zeros((B, me), dtype=DTYPE)
         mu0 = opts.mu0
         rows = _Rows(
-            mu=np.full(B, mu0), omega=np.full(B, 1.0 / mu0), eta=np.full(B, mu0**-0.1),
-            done=np.zeros(B, dtype=bool), status=[Status.MAX_ITER] * B,
-            n_outer=np.zeros(B, dtype=int), n_inner=np.zeros(B, dtype=int),
-            stall=np.zeros(B, dtype=int), best_infeas=np.full(B, np.inf),
-            history=[[] for _ in range(B)], cpu=np.zeros(B),
+            mu=np.full(B, mu0),
+            omega=np.full(B, 1.0 / mu0),
+            eta=np.full(B, mu0**-0.1),
+            done=np.zeros(B, dtype=bool),
+            status=[Status.MAX_ITER] * B,
+            n_outer=np.zeros(B, dtype=int),
+            n_inner=np.zeros(B, dtype=int),
+            stall=np.zeros(B, dtype=int),
+            best_infeas=np.full(B, np.inf),
+            history=[[] for _ in range(B)],
+            cpu=np.zeros(B),
         )
         best_z = z.clone()
         Hinv = torch.eye(self.n, dtype=DTYPE).repeat(B, 1, 1)
@@ -382,9 +403,11 @@ class _BatchSolver:
                 rho_l = rho[lt]
                 comp = torch.maximum(g_l, -rho_l / mu_t[:, None])
                 infeas = torch.cat([comp.abs(), s_l.abs()], 1).amax(-1).numpy()
-                viol = torch.cat(
-                    [torch.clamp(g_l, min=0.0), s_l.abs(), ev.final.abs()], 1
-                ).amax(-1).numpy()
+                viol = (
+                    torch.cat([torch.clamp(g_l, min=0.0), s_l.abs(), ev.final.abs()], 1)
+                    .amax(-1)
+                    .numpy()
+                )
             dt = (time.process_time() - t0) / live.size
             rows.n_outer[live] += 1
             rows.n_inner[live] += it
@@ -395,12 +418,16 @@ class _BatchSolver:
                     best_z[r] = z_l[j]
                 rows.history[r].append(
                     OuterRecord(
-                        outer=int(rows.n_outer[r]), inner_iterations=int(it[j]),
-                        cpu_seconds=float(rows.cpu[r]), travel_time=float(z_l[j, : self.N].sum()),
-                        energy=float(ev.cost_energy[j]), cost=float(ev.cost[j]),
+                        outer=int(rows.n_outer[r]),
+                        inner_iterations=int(it[j]),
+                        cpu_seconds=float(rows.cpu[r]),
+                        travel_time=float(z_l[j, : self.N].sum()),
+                        energy=float(ev.cost_energy[j]),
+                        cost=float(ev.cost[j]),
                         eq_precision=float(torch.cat([ev.final[j].abs(), s_l[j].abs()]).max()),
                         ineq_precision=float(torch.clamp(g_l[j], min=0.0).max()),
-                        kkt=float(chi_l[j]), mu=float(rows.mu[r]),
+                        kkt=float(chi_l[j]),
+                        mu=float(rows.mu[r]),
                     )
                 )
             # multiplier / penalty / tolerance updates (LANCELOT)
@@ -434,7 +461,9 @@ class _BatchSolver:
                         rows.status[r] = Status.INFEASIBLE
                 rows.best_infeas[r] = min(rows.best_infeas[r], infeas[j])
         return [
-            self.result(r, best_z[r : r + 1], z_init[r : r + 1], rows, rho[r : r + 1], float(chi[r]))
+            self.result(
+                r, best_z[r : r + 1], z_init[r : r + 1], rows, rho[r : r + 1], float(chi[r])
+            )
             for r in range(B)
         ]
 
@@ -445,9 +474,13 @@ class _BatchSolver:
             ev = self.evaluate(z, self.data.index(torch.tensor([r])))
         h, v = self.split(z)
         traj = Trajectory(
-            h=h[0].numpy().copy(), v=v[0].numpy().copy(), X=ev.X[0].numpy().copy(),
-            Xd=ev.Xd[0].numpy().copy(), tau_start=ev.tau_start[0].numpy().copy(),
-            tau_end=ev.tau_end[0].numpy().copy(), kappa=ev.kappa[0].numpy().copy(),
+            h=h[0].numpy().copy(),
+            v=v[0].numpy().copy(),
+            X=ev.X[0].numpy().copy(),
+            Xd=ev.Xd[0].numpy().copy(),
+            tau_start=ev.tau_start[0].numpy().copy(),
+            tau_end=ev.tau_end[0].numpy().copy(),
+            kappa=ev.kappa[0].numpy().copy(),
         )
         return traj, ev
 
@@ -467,7 +500,7 @@ class _BatchSolver:
             violations["passage"] = float(ev.s[0].abs().max())
             active["passage"] = self.layout.n_eq
         violations["final_state"] = float(ev.final[0].abs().max())
-        (hlo, hhi), (vlo, vhi) = self.tr.bounds()
+        (hlo, hhi), (_vlo, vhi) = self.tr.bounds()
         h, v = traj.h, traj.v
         if hhi > hlo:
             active["period"] = int(np.sum((h <= hlo + 1e-9) | (h >= hhi - 1e-9)))
@@ -484,19 +517,27 @@ class _BatchSolver:
         p = self.problems[r]
         pass_err = (
             np.hypot(*(traj.X[list(p.passage_indices)] - np.array(p.passages)).T)
-            if p.passages else np.zeros(0)
+            if p.passages
+            else np.zeros(0)
         )
         return PlanResult(
-            status=status, trajectory=traj, initial=init,
-            cost=float(ev.cost[0]), cost_energy=float(ev.cost_energy[0]),
-            cost_kinetic=float(ev.cost_kinetic[0]), cost_time=float(ev.cost_time[0]),
-            max_violation=float(max_violation), violations=violations, active=active,
-            kkt_residual=float(chi), n_outer=int(rows.n_outer[r]), n_inner=int(rows.n_inner[r]),
-            cpu_seconds=float(rows.cpu[r]), history=tuple(rows.history[r]),
+            status=status,
+            trajectory=traj,
+            initial=init,
+            cost=float(ev.cost[0]),
+            cost_energy=float(ev.cost_energy[0]),
+            cost_kinetic=float(ev.cost_kinetic[0]),
+            cost_time=float(ev.cost_time[0]),
+            max_violation=float(max_violation),
+            violations=violations,
+            active=active,
+            kkt_residual=float(chi),
+            n_outer=int(rows.n_outer[r]),
+            n_inner=int(rows.n_inner[r]),
+            cpu_seconds=float(rows.cpu[r]),
+            history=tuple(rows.history[r]),
             passage_errors=pass_err,
         )
-
-
 
 
 def bfgs_update(Hinv: Tensor, s: Tensor, y: Tensor) -> Tensor:

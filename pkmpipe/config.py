@@ -188,9 +188,7 @@ class DatasetConfig:
 
     def validate(self) -> None:
         if self.n_trajectories < 1:
-            raise ConfigError(
-                f"dataset.n_trajectories = {self.n_trajectories} must be at least 1"
-            )
+            raise ConfigError(f"dataset.n_trajectories = {self.n_trajectories} must be at least 1")
         if self.seed < 0:
             raise ConfigError(f"dataset.seed = {self.seed} must be a non-negative integer")
         _nonnegative(self, "dataset", ("min_distance",))
@@ -390,9 +388,7 @@ def _build_section(name: str, section_cls: type, values: Mapping[str, Any]) -> A
     kwargs: dict[str, Any] = {}
     for key, value in values.items():
         if key not in fields:
-            raise ConfigError(
-                f"unknown key {name}.{key}; allowed: {', '.join(sorted(fields))}"
-            )
+            raise ConfigError(f"unknown key {name}.{key}; allowed: {', '.join(sorted(fields))}")
         kwargs[key] = _coerce(f"{name}.{key}", value, hints[key])
     return section_cls(**kwargs)
 
@@ -428,7 +424,10 @@ def _coerce(where: str, value: Any, hint: Any) -> Any:
             raise ConfigError(
                 f"{where} = {list(value)!r} is not allowed: expected {len(args)} values"
             )
-        return tuple(_coerce(f"{where}[{i}]", v, a) for i, (v, a) in enumerate(zip(value, args)))
+        return tuple(
+            _coerce(f"{where}[{i}]", v, a)
+            for i, (v, a) in enumerate(zip(value, args, strict=False))
+        )
     if isinstance(hint, types.UnionType):  # pragma: no cover - no such field yet
         raise TypeError(hint)
     return value
@@ -462,7 +461,9 @@ def _values(obj: Any, names: Iterable[str]) -> Iterable[tuple[str, float]]:
 def _finite(obj: Any, section: str, names: Iterable[str]) -> None:
     for name, value in _values(obj, names):
         if not math.isfinite(value):
-            raise ConfigError(f"{section}.{name} = {value} is not allowed: expected a finite number")
+            raise ConfigError(
+                f"{section}.{name} = {value} is not allowed: expected a finite number"
+            )
 
 
 def _positive(obj: Any, section: str, names: Iterable[str]) -> None:
@@ -496,8 +497,12 @@ def _choice(obj: Any, section: str, name: str, allowed: tuple[str, ...]) -> None
 def _check_reachable(machine: MachineConfig, workspace: WorkspaceConfig) -> None:
     """Every point of the workspace box must be reachable on the sliders-above branch."""
     d = machine.R - machine.r
-    worst = max(abs(workspace.x_min - d), abs(workspace.x_max - d),
-                abs(workspace.x_min + d), abs(workspace.x_max + d))
+    worst = max(
+        abs(workspace.x_min - d),
+        abs(workspace.x_max - d),
+        abs(workspace.x_min + d),
+        abs(workspace.x_max + d),
+    )
     if worst >= machine.L:
         raise ConfigError(
             f"machine.L = {machine.L} cannot reach the workspace: |x -/+ (R - r)| reaches "

@@ -190,7 +190,7 @@ class MLPRegressor(_Base):
                     loss = loss_fn()
                     loss.backward()
                     opt.step()
-                    self.loss_history_.append(float(loss))
+                    self.loss_history_.append(float(loss.detach()))
             else:
                 lbfgs = torch.optim.LBFGS(params, max_iter=20, line_search_fn="strong_wolfe")
 
@@ -201,7 +201,7 @@ class MLPRegressor(_Base):
                     return loss
 
                 for _ in range(int(self.epochs)):
-                    self.loss_history_.append(float(lbfgs.step(closure)))
+                    self.loss_history_.append(float(lbfgs.step(closure).detach()))
         self._weights = [p.detach().numpy().copy() for p in params]
         return self
 

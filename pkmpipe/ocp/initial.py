@@ -62,9 +62,7 @@ def initial_guess(problem: PlanningProblem) -> tuple[np.ndarray, np.ndarray]:
     dirs = seg / np.maximum(seg_len, 1e-12)[:, None]
     # speed limit along the path: every axis within v_max
     v_path = SPEED_MARGIN * lim.v_max / float(np.max(np.abs(dirs)))
-    a_path = ACCEL_MARGIN * min(
-        force_limited_acceleration(problem, d, pts[:, 0]) for d in dirs
-    )
+    a_path = ACCEL_MARGIN * min(force_limited_acceleration(problem, d, pts[:, 0]) for d in dirs)
 
     def needed_h(r: int) -> float:
         area = N - r  # ∫ of the normalized profile, in periods

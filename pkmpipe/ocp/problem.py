@@ -6,6 +6,7 @@ transcription) and is validated on construction; :func:`make_problem` is the fri
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -66,7 +67,9 @@ class PlanningProblem:
         return (self.config, len(self.passages), self.passage_indices, self.energy_only)
 
 
-def arc_length_indices(start: Point, passages: Sequence[Point], goal: Point, N: int) -> tuple[int, ...]:
+def arc_length_indices(
+    start: Point, passages: Sequence[Point], goal: Point, N: int
+) -> tuple[int, ...]:
     """Passage samples ``k_l = round(N s_l / s_total)`` along the polyline, made strictly
     increasing inside ``1 … N-1`` (SPEC §4)."""
     if not passages:
@@ -92,7 +95,10 @@ def circle_passages(N: int) -> tuple[tuple[Point, ...], tuple[int, ...]]:
     sample ``k`` at angle ``2 pi k / N``, counter-clockwise from (0.2, -1.4)."""
     cx, cy = CIRCLE_CENTER
     pts = tuple(
-        (cx + CIRCLE_RADIUS * math.cos(2 * math.pi * k / N), cy + CIRCLE_RADIUS * math.sin(2 * math.pi * k / N))
+        (
+            cx + CIRCLE_RADIUS * math.cos(2 * math.pi * k / N),
+            cy + CIRCLE_RADIUS * math.sin(2 * math.pi * k / N),
+        )
         for k in range(1, N)
     )
     return pts, tuple(range(1, N))
@@ -134,7 +140,7 @@ def make_problem(
             raise ConfigError(
                 f"passage_indices has {len(idx)} entries for {len(pts)} passages; they must match"
             )
-        if any(not 1 <= k <= N - 1 for k in idx) or any(b <= a for a, b in zip(idx, idx[1:])):
+        if any(not 1 <= k <= N - 1 for k in idx) or any(b <= a for a, b in itertools.pairwise(idx)):
             raise ConfigError(
                 f"passage_indices = {list(idx)} must be strictly increasing in 1 … {N - 1}"
             )

@@ -197,7 +197,12 @@ def evaluate(tr: Transcription, h: Tensor, v: Tensor, data: BatchData) -> Evalua
 
     B = h.shape[0]
     g_force = torch.cat(
-        [(tau_m - tmax) / tmax, (tmin - tau_m) / -tmin, (tau_p - tmax) / tmax, (tmin - tau_p) / -tmin],
+        [
+            (tau_m - tmax) / tmax,
+            (tmin - tau_m) / -tmin,
+            (tau_p - tmax) / tmax,
+            (tmin - tau_p) / -tmin,
+        ],
         1,
     ).reshape(B, -1)
     Xdi = Xd[:, 1:N] / lim.v_max
