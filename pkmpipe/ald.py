@@ -18,8 +18,9 @@ does not depend on the batch it is solved in.
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,6 +65,24 @@ def solve_batch(
     Results come back in the order of ``problems``; ``progress(n)`` is called as each batch of
     ``n`` problems finishes. Batches hold at most ``solver.batch_size`` problems.
     """
+    with single_thread():
+        return _solve_groups(problems, progress)
+
+
+@contextlib.contextmanager
+def single_thread() -> Iterator[None]:
+    """Run torch on one thread: the tensors are small, so threads only add overhead."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _solve_groups(
+    problems: Sequence[PlanningProblem], progress: Callable[[int], None] | None
+) -> list[PlanResult]:
     results: list[PlanResult | None] = [None] * len(problems)
     groups: dict[object, list[int]] = {}
     for i, p in enumerate(problems):

@@ -24,6 +24,7 @@ PAPER_GOAL: Point = (0.7, -1.6)
 PAPER_PASSAGES: tuple[Point, ...] = ((0.0, -1.4), (0.4, -1.1), (0.5, -1.0))
 CIRCLE_CENTER: Point = (0.0, -1.4)
 CIRCLE_RADIUS = 0.2
+CIRCLE_START: Point = (CIRCLE_CENTER[0] + CIRCLE_RADIUS, CIRCLE_CENTER[1])
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,111 @@
+"""``pkm plan``: plan one optimal trajectory with ALD and show how it was found."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from cli.common import ConfigOption, SetOption, config_from, console, fail, user_errors
+from cli.render import history_table, summary_table
+from pkmpipe.config import Config
+from pkmpipe.exceptions import ConvergenceWarning
+from pkmpipe.ocp.problem import (
+    CIRCLE_START,
+    PAPER_GOAL,
+    PAPER_START,
+    circle_passages,
+    make_problem,
+)
+from pkmpipe.result import PlanResult, Status
+
+Point = tuple[float, float]
+
+
+@user_errors
+def plan_command(
+    start: Annotated[
+        tuple[float, float], typer.Option(help="Start X Y (m), at rest.")
+    ] = PAPER_START,
+    goal: Annotated[tuple[float, float], typer.Option(help="Goal X Y (m), at rest.")] = PAPER_GOAL,
+    passage: Annotated[
+        list[str] | None,
+        typer.Option(help='Imposed passage "X Y" (m), repeatable, in order.', show_default=False),
+    ] = None,
+    energy_only: Annotated[
+        bool, typer.Option(help="Fig. 8 case: w_t = 0, periods frozen at T_max / N.")
+    ] = False,
+    circle: Annotated[
+        bool, typer.Option(help="Fig. 13 case: the circle of radius 0.2 m about (0, -1.4).")
+    ] = False,
+    out: Annotated[Path | None, typer.Option(help="Write the samples as Parquet.")] = None,
+    plot: Annotated[Path | None, typer.Option(help="Write the Fig. 6-7 panels as PNG.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print a JSON summary only.")] = False,
+    config: ConfigOption = None,
+    set_: SetOption = None,
+) -> None:
+    """Plan one time-energy optimal trajectory (default: the paper case of Fig. 6-9)."""
+    cfg = config_from(config, set_)
+    points = [_point(p) for p in passage or []]
+    indices = None
+    if circle:
+        if points:
+            raise fail("--circle sets its own passages; drop --passage")
+        points_t, idx = circle_passages(cfg.problem.N)
+        points, indices = list(points_t), list(idx)
+        start = goal = CIRCLE_START
+    problem = make_problem(cfg, start, goal, points, indices, energy_only)
+    from pkmpipe.ald import solve
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        if as_json:
+            result = solve(problem)
+        else:
+            with console.status("planning with ALD…"):
+                result = solve(problem)
+    if out is not None:
+        _write_samples(out, result, cfg)
+    if plot is not None:
+        _write_plot(plot, result, cfg)
+    if as_json:
+        typer.echo(json.dumps(result.summary(), indent=2))
+    else:
+        console.print(history_table(result))
+        console.print(summary_table(result))
+        for path in (out, plot):
+            if path is not None:
+                console.print(f"wrote {path}")
+    if result.status is not Status.CONVERGED:
+        bad = [k for k, v in result.violations.items() if v > 1e-6]
+        what = f"; violated: {', '.join(bad)}" if bad else ""
+        raise fail(f"plan {result.status.value}: {result.message}{what}")
+
+
+def _point(text: str) -> Point:
+    parts = text.replace(",", " ").split()
+    try:
+        x, y = (float(p) for p in parts)
+    except ValueError:
+        raise fail(f'--passage {text!r}: expected two numbers "X Y" in m') from None
+    return (x, y)
+
+
+def _write_samples(path: Path, result: PlanResult, cfg: Config) -> None:
+    from pkmpipe.artifacts import atomic_write_table, table_metadata
+    from pkmpipe.dataset.schema import samples_table
+
+    table = samples_table(result, 0, "plan", cfg.machine)
+    meta = table_metadata("plan", cfg)
+    meta["pkmpipe.summary"] = json.dumps(result.summary(), sort_keys=True)
+    atomic_write_table(table, path, meta)
+
+
+def _write_plot(path: Path, result: PlanResult, cfg: Config) -> None:
+    from pkmpipe.artifacts import atomic_write_bytes
+    from pkmpipe.evaluation.figures import figure_png, plot_plan
+
+    atomic_write_bytes(path, figure_png(plot_plan(result, cfg, "ALD optimum vs initial guess")))
