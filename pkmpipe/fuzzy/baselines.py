@@ -127,6 +127,7 @@ class MLPRegressor(_Base):
     weight_decay : float
         L2 penalty on the weights, in the standardized units.
     optimizer : {"adam", "lbfgs"}
+        Full-batch Adam (default) or ``torch.optim.LBFGS`` with a strong-Wolfe line search.
     seed : int
     """
 
@@ -184,12 +185,20 @@ class MLPRegressor(_Base):
         self.loss_history_: list[float] = []
         with _torch_threads():
             if self.optimizer == "adam":
-                opt: torch.optim.Optimizer = torch.optim.Adam(params, lr=float(self.lr))
-                for _ in range(int(self.epochs)):
-                    opt.zero_grad()
+                # Plain full-batch Adam (Kingma & Ba, default betas), written out: the first
+                # use of torch.optim costs seconds of imports.
+                lr, b1, b2, tiny = float(self.lr), 0.9, 0.999, 1e-8
+                m1 = [torch.zeros_like(p) for p in params]
+                m2 = [torch.zeros_like(p) for p in params]
+                for step in range(1, int(self.epochs) + 1):
                     loss = loss_fn()
-                    loss.backward()
-                    opt.step()
+                    grads = torch.autograd.grad(loss, params)
+                    with torch.no_grad():
+                        for p, g, u, v in zip(params, grads, m1, m2, strict=True):
+                            u.mul_(b1).add_(g, alpha=1 - b1)
+                            v.mul_(b2).addcmul_(g, g, value=1 - b2)
+                            denom = (v / (1 - b2**step)).sqrt_().add_(tiny)
+                            p.addcdiv_(u, denom, value=-lr / (1 - b1**step))
                     self.loss_history_.append(float(loss.detach()))
             else:
                 lbfgs = torch.optim.LBFGS(params, max_iter=20, line_search_fn="strong_wolfe")

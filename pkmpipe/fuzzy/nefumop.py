@@ -219,8 +219,8 @@ def solve_consequents(
 ) -> np.ndarray:
     """Least-squares consequents for fixed premises (the "LSE" half of the hybrid rule).
 
-    Minimizes ``|Phi C - Y|^2 + ridge |C|^2`` (rank-revealing QR, minimum norm where rank
-    deficient). Shapes: ``X`` (n, d), ``Y`` (n, m), ``a``, ``b`` (k, d); returns ``C``
+    Minimizes ``|Phi C - Y|^2 + ridge |C|^2`` (Householder QR; the SVD's minimum-norm
+    solution where the features are rank deficient). Shapes: ``X`` (n, d), ``Y`` (n, m), ``a``, ``b`` (k, d); returns ``C``
     (n_features, m) in the layout of :func:`layer_outputs`.
     """
     X, a, b, _ = _check_model_arrays(X, a, b, None, kind)
@@ -587,7 +587,15 @@ class _Core:
             p = Phi.shape[1]
             Phi = torch.cat([Phi, math.sqrt(ridge) * torch.eye(p, dtype=Phi.dtype)], dim=0)
             rhs = torch.cat([Y, torch.zeros((p, Y.shape[1]), dtype=Y.dtype)], dim=0)
-        return torch.linalg.lstsq(Phi, rhs, driver="gelsy").solution
+        # Householder QR: deterministic (MKL's gelsy is not: its rounding depends on memory
+        # alignment, measured). A nearly singular R (ridge = 0 and collinear features) falls
+        # back to the SVD's minimum-norm solution.
+        Q, R = torch.linalg.qr(Phi)
+        diag = torch.diagonal(R).abs()
+        if float(diag.min()) > 1e-10 * float(diag.max()):
+            return torch.linalg.solve_triangular(R, Q.T @ rhs, upper=True)
+        sol = np.linalg.lstsq(Phi.numpy(), rhs.numpy(), rcond=None)[0]
+        return torch.from_numpy(np.ascontiguousarray(sol))
 
     def jacobian(
         self, a: torch.Tensor, b: torch.Tensor, C: torch.Tensor

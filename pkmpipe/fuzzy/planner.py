@@ -247,13 +247,13 @@ class OnlinePlanner:
 
     def _predict_one(self, x: np.ndarray) -> np.ndarray:
         """The lean path for one input of shape ``(d,)``: 1-D arrays, few operations."""
+        if not np.isfinite(x).all():
+            raise DataError("inputs hold NaN or infinite values")
         xs = x - self._mid
         log_w = np.concatenate((xs * xs, xs, _ONE)) @ self._Wc
         e = np.exp(log_w)
         tot = float(e.sum())
-        if not tot >= _TINY:  # NaN input, or far out of the box
-            if not np.isfinite(x).all():
-                raise DataError("inputs hold NaN or infinite values")
+        if not tot >= _TINY:  # far out of the box: every strength underflows
             e = np.exp(log_w - log_w.max())
             tot = float(e.sum())
         if self._tsukamoto:
@@ -264,8 +264,6 @@ class OnlinePlanner:
             M = (e @ self._Cm).reshape(self._d + 1, -1)
             out = np.concatenate((_ONE, xs)) @ M
         out /= tot
-        if not np.isfinite(out).all():
-            raise DataError("inputs hold NaN or infinite values")
         return out.reshape(1, -1)
 
     # --- persistence -------------------------------------------------------------------------

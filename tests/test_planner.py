@@ -1,0 +1,172 @@
+"""Online planner (SPEC §9): physical units in and out, pure numpy, save/load without pickle.
+
+Cross-checks: the planner's folded, expanded arithmetic against the trained NeFuMOP on the
+normalized data mapped back by the normalizers; save → load bit-identity; the shapes it
+takes and rejects; damaged artifacts.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pkmpipe.exceptions import ArtifactError, DataError, NotFittedError
+from pkmpipe.fuzzy.nefumop import NeFuMOP, Normalizer
+from pkmpipe.fuzzy.planner import OnlinePlanner
+from pkmpipe.fuzzy.subclust import SubtractiveClustering
+
+LO = np.array([-0.8, -1.72, -0.2, -0.2, -0.8, -1.72])
+HI = np.array([0.8, -0.72, 0.2, 0.2, 0.8, -0.72])
+Trained = tuple[OnlinePlanner, NeFuMOP, Normalizer, Normalizer]
+
+
+def physical_data(rng: np.random.Generator, n: int, d: int) -> tuple[np.ndarray, np.ndarray]:
+    """States in m, m/s (and goals in m); forces in N, periods in s, smooth in the inputs."""
+    X = rng.uniform(LO[:d], HI[:d], size=(n, d))
+    tau1 = 400 * np.sin(2 * X[:, 0]) + 900 * X[:, 2] + (40 * X[:, -1] if d == 6 else 0)
+    tau2 = 500 * np.cos(X[:, 1] + 1.2) - 1200 * X[:, 3]
+    h = 0.35 + 0.3 * np.tanh(X[:, 0] - X[:, 1] - 1.2)
+    return X, np.column_stack([tau1, tau2, h])
+
+
+def train(d: int, kind: str) -> Trained:
+    rng = np.random.default_rng(d)
+    X, Y = physical_data(rng, 300, d)
+    xn, yn = Normalizer().fit(X), Normalizer().fit(Y)
+    Xn, Yn = xn.transform(X), yn.transform(Y)
+    sc = SubtractiveClustering(radius=0.6).fit(np.hstack([Xn, Yn]))
+    model = NeFuMOP(consequent=kind, epochs=4).fit(Xn, Yn, sc.centers_, sc.sigmas_)
+    return OnlinePlanner.from_estimator(model, xn, yn), model, xn, yn
+
+
+@pytest.fixture(scope="module", params=["tsukamoto", "sugeno"])
+def trained(request: pytest.FixtureRequest) -> Trained:
+    return train(4, request.param)
+
+
+def test_planner_equals_the_model_in_physical_units(trained: Trained) -> None:
+    planner, model, xn, yn = trained
+    rng = np.random.default_rng(1)
+    X, _ = physical_data(rng, 200, 4)
+    X[0] = 2 * HI[:4]  # out of the training box: still the model's value
+    expected = yn.inverse_transform(model.predict(xn.transform(X)))
+    got = planner.predict(X)
+    assert got.shape == (200, 3)
+    np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+    # one state of shape (4,): the lean path, same numbers
+    np.testing.assert_allclose(planner.predict(X[3]), got[3:4], rtol=1e-12, atol=1e-10)
+    assert planner.n_rules == model.n_rules_
+    assert planner.input_names == ("x", "y", "xd", "yd")
+    assert planner.output_names == ("tau1", "tau2", "h")
+
+
+def test_far_inputs_fall_back_to_the_shifted_softmax(trained: Trained) -> None:
+    planner, model, xn, yn = trained
+    X = np.array([[40.0, 40.0, 9.0, -9.0]])  # every rule strength underflows to 0
+    expected = yn.inverse_transform(model.predict(xn.transform(X)))
+    for got in (planner.predict(X), planner.predict(X[0])):
+        assert np.all(np.isfinite(got))
+        np.testing.assert_allclose(got, expected, rtol=1e-6)
+
+
+def test_save_load_gives_identical_predictions(trained: Trained, tmp_path: Path) -> None:
+    planner, model, _, _ = trained
+    planner.save(tmp_path / "model")
+    loaded = OnlinePlanner.load(tmp_path / "model")
+    X, _ = physical_data(np.random.default_rng(2), 500, 4)
+    np.testing.assert_array_equal(loaded.predict(X), planner.predict(X))
+    np.testing.assert_array_equal(loaded.predict(X[7]), planner.predict(X[7]))
+    meta = json.loads((tmp_path / "model" / "model.json").read_text())
+    assert meta["consequent"] == model.consequent
+    assert meta["n_rules"] == model.n_rules_
+    assert meta["inputs"] == ["x", "y", "xd", "yd"]
+    assert meta["units"]["tau1"] == "N"
+    assert meta["metadata"]["best_epoch"] == model.best_epoch_
+    with np.load(tmp_path / "model" / "params.npz", allow_pickle=False) as data:
+        assert all(data[name].dtype == np.float64 for name in data.files)
+
+
+def test_shapes_accepted_and_rejected(trained: Trained) -> None:
+    planner = trained[0]
+    assert planner.predict(np.array([0.0, -1.2, 0.0, 0.0])).shape == (1, 3)
+    assert planner.predict(np.tile([0.0, -1.2, 0.0, 0.0], (5, 1))).shape == (5, 3)
+    assert planner.predict([[0.1, -1.1, 0.0, 0.05]]).shape == (1, 3)
+    for bad in (np.zeros(3), np.zeros((5, 6)), np.zeros((2, 2, 4)), np.float64(1.0)):
+        with pytest.raises(DataError, match=r"this planner takes \(n, 4\) or \(4,\)"):
+            planner.predict(bad)
+    with pytest.raises(DataError, match="NaN"):
+        planner.predict(np.array([[0.0, np.nan, 0.0, 0.0]]))
+    with pytest.raises(DataError, match="NaN"):
+        planner.predict(np.array([0.0, np.inf, 0.0, 0.0]))
+
+
+def test_state_goal_planner_takes_six_inputs(tmp_path: Path) -> None:
+    planner, model, xn, yn = train(6, "tsukamoto")
+    X, _ = physical_data(np.random.default_rng(3), 50, 6)
+    expected = yn.inverse_transform(model.predict(xn.transform(X)))
+    np.testing.assert_allclose(planner.predict(X), expected, rtol=1e-9,
+                               atol=1e-9 * np.abs(expected).max())
+    assert planner.input_names == ("x", "y", "xd", "yd", "xT", "yT")
+    assert planner.predict(X[0]).shape == (1, 3)
+    with pytest.raises(DataError, match=r"\(n, 6\)"):
+        planner.predict(X[:, :4])
+    loaded = OnlinePlanner.load(planner.save(tmp_path / "m6"))
+    np.testing.assert_array_equal(loaded.predict(X), planner.predict(X))
+
+
+def test_damaged_artifacts_raise_artifact_error(trained: Trained, tmp_path: Path) -> None:
+    planner = trained[0]
+    with pytest.raises(ArtifactError, match=r"model\.json is missing"):
+        OnlinePlanner.load(tmp_path / "nowhere")
+    good = planner.save(tmp_path / "good")
+
+    bad_json = planner.save(tmp_path / "bad_json")
+    (bad_json / "model.json").write_text("{not json")
+    with pytest.raises(ArtifactError, match="not valid JSON"):
+        OnlinePlanner.load(bad_json)
+
+    wrong_format = planner.save(tmp_path / "wrong_format")
+    meta = json.loads((good / "model.json").read_text())
+    (wrong_format / "model.json").write_text(json.dumps({**meta, "format": "other"}))
+    with pytest.raises(ArtifactError, match=r"is not a pkmpipe\.online_planner"):
+        OnlinePlanner.load(wrong_format)
+
+    with np.load(good / "params.npz", allow_pickle=False) as data:
+        arrays = {name: data[name] for name in data.files}
+    missing = planner.save(tmp_path / "missing")
+    np.savez(missing / "params.npz", **{k: v for k, v in arrays.items() if k != "b"})
+    with pytest.raises(ArtifactError, match="lacks 'b'"):
+        OnlinePlanner.load(missing)
+
+    pickled = planner.save(tmp_path / "pickled")
+    np.savez(pickled / "params.npz", **{**arrays, "a": np.array([object()], dtype=object)})
+    with pytest.raises(ArtifactError, match="plain arrays"):
+        OnlinePlanner.load(pickled)
+
+    inconsistent = planner.save(tmp_path / "inconsistent")
+    np.savez(inconsistent / "params.npz", **{**arrays, "a": arrays["a"][:, :3]})
+    with pytest.raises(ArtifactError, match="inconsistent"):
+        OnlinePlanner.load(inconsistent)
+
+
+def test_from_unfitted_estimator_raises() -> None:
+    norm = Normalizer.from_bounds(np.zeros(4), np.ones(4))
+    with pytest.raises(NotFittedError, match="not fitted"):
+        OnlinePlanner.from_estimator(NeFuMOP(), norm, norm)
+
+
+def test_inference_does_not_import_torch(trained: Trained, tmp_path: Path) -> None:
+    directory = trained[0].save(tmp_path / "model")
+    code = (
+        "import sys\n"
+        "from pkmpipe import OnlinePlanner\n"
+        f"p = OnlinePlanner.load({str(directory)!r})\n"
+        "p.predict([[0.0, -1.2, 0.0, 0.0]])\n"
+        "assert 'torch' not in sys.modules, 'torch was imported'\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
