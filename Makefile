@@ -6,6 +6,11 @@ RUN_DIR ?= data
 
 .PHONY: install test test-all lint bench reproduce smoke clean
 
+# The reduced pipeline CI runs: a few short trajectories, a few epochs.
+SMOKE_DIR ?= $(RUN_DIR)/smoke
+SMOKE_SET ?= --set problem.N=10 --set dataset.n_trajectories=10 --set train.epochs=5 \
+             --set 'evaluate.table2_N=[10]'
+
 $(BIN)/pkm: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
@@ -26,6 +31,21 @@ test-all: install lint
 
 bench: install
 	$(BIN)/python -m bench.run
+
+# Full reproduction of the paper's pipeline with the default (paper) configuration.
+reproduce: install
+	$(BIN)/pkm generate --run-dir $(RUN_DIR)
+	$(BIN)/pkm cluster --run-dir $(RUN_DIR)
+	$(BIN)/pkm train --run-dir $(RUN_DIR)
+	$(BIN)/pkm evaluate --run-dir $(RUN_DIR)
+	@echo "report: $(RUN_DIR)/report/report.md"
+
+smoke: install
+	$(BIN)/pkm generate --run-dir $(SMOKE_DIR) $(SMOKE_SET)
+	$(BIN)/pkm cluster --run-dir $(SMOKE_DIR) $(SMOKE_SET)
+	$(BIN)/pkm train --run-dir $(SMOKE_DIR) $(SMOKE_SET)
+	$(BIN)/pkm evaluate --run-dir $(SMOKE_DIR) $(SMOKE_SET)
+	@echo "smoke report: $(SMOKE_DIR)/report/report.md"
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

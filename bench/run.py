@@ -1,0 +1,36 @@
+"""``make bench``: every benchmark in turn; each prints rich tables and saves JSON in bench/results/."""
+
+from __future__ import annotations
+
+import importlib
+import platform
+import sys
+import time
+
+from rich.console import Console
+
+BENCHMARKS = ("bench.planner", "bench.generate", "bench.fuzzy")
+
+
+def main(argv: list[str] | None = None) -> int:
+    names = (argv if argv is not None else sys.argv[1:]) or list(BENCHMARKS)
+    console = Console()
+    console.print(
+        f"[bold]pkmpipe benchmarks[/] on {platform.node()} ({platform.machine()}, "
+        f"{platform.processor() or 'cpu'}), Python {platform.python_version()}"
+    )
+    failed = []
+    for name in names:
+        console.rule(name)
+        t0 = time.perf_counter()
+        try:
+            importlib.import_module(name).main()
+        except Exception as e:  # a benchmark that breaks must not hide the others
+            console.print(f"[red]{name} failed:[/] {type(e).__name__}: {e}")
+            failed.append(name)
+        console.print(f"{name}: {time.perf_counter() - t0:.1f} s")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
