@@ -1,0 +1,293 @@
+"""Artifacts of the pipeline's stages: content hashes, atomic writes, manifests, up-to-date checks.
+
+Each stage writes its outputs into its own folder of the run directory (``DIR/dataset``,
+``DIR/clusters``, …) and, last, a ``manifest.json`` beside them (DVC's ``deps``/``params``/``outs``):
+the stage, its configuration and hash, its seed, the package versions, the hashes of the inputs
+it was made from and the hash, size and row count of every output. A stage whose manifest
+matches its configuration and inputs is up to date; a downstream stage checks its upstream
+manifest with :func:`check_upstream` before reading anything.
+
+Every file is written atomically (a temporary file in the same folder, then ``os.replace``), so
+a reader never sees a half-written file, whatever interrupts the writer. Parquet tables are
+written with fixed writer settings and no wall-clock anywhere, so equal tables give equal bytes.
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import importlib.metadata
+import json
+import os
+import tempfile
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from pkmpipe.config import Config
+from pkmpipe.exceptions import ArtifactError
+
+if TYPE_CHECKING:
+    import pyarrow as pa
+
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = 1
+
+#: Writer settings of every Parquet file: fixed, so that equal tables give equal bytes.
+#: No column statistics (nothing a reader needs, and nothing that may differ); one row group.
+PARQUET_OPTIONS: dict[str, Any] = {
+    "compression": "zstd",
+    "compression_level": 3,
+    "use_dictionary": True,
+    "write_statistics": False,
+    "version": "2.6",
+    "data_page_version": "1.0",
+    "data_page_size": 1 << 20,
+    "row_group_size": 1 << 24,
+    "write_page_index": False,
+    "write_page_checksum": False,
+    "store_schema": True,
+}
+
+#: Distributions whose versions every manifest records (those that shape the numbers).
+VERSIONED = ("pkmpipe", "numpy", "scipy", "torch", "pyarrow", "joblib", "dask", "distributed")
+
+
+class ArtifactWarning(UserWarning):
+    """A stale or damaged intermediate file was found and is being replaced."""
+
+
+def sha256_bytes(data: bytes) -> str:
+    """Hex SHA-256 of ``data``."""
+    return hashlib.sha256(data).hexdigest()
+
+
+def sha256_file(path: Path | str) -> str:
+    """Hex SHA-256 of the file's content (read in 1 MiB blocks)."""
+    h = hashlib.sha256()
+    with Path(path).open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def canonical_json(obj: Any) -> str:
+    """Sorted-key, compact JSON: equal objects give equal text (and equal hashes)."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"))
+
+
+def atomic_write_bytes(path: Path | str, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: a temporary file beside it, fsync, ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        Path(tmp).replace(path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: Path | str, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    atomic_write_bytes(path, text.encode())
+
+
+def table_bytes(table: pa.Table, metadata: Mapping[str, str] | None = None) -> bytes:
+    """The Parquet encoding of ``table`` with :data:`PARQUET_OPTIONS`; ``metadata`` replaces the
+    schema's key-value metadata (keep wall-clock out of it: it is part of the bytes)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = table.combine_chunks()
+    table = table.replace_schema_metadata(dict(metadata) if metadata else None)
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, **PARQUET_OPTIONS)
+    return bytes(sink.getvalue().to_pybytes())
+
+
+def atomic_write_table(
+    table: pa.Table, path: Path | str, metadata: Mapping[str, str] | None = None
+) -> str:
+    """Write ``table`` as Parquet to ``path`` atomically and deterministically.
+
+    Returns the SHA-256 of the bytes written.
+    """
+    data = table_bytes(table, metadata)
+    atomic_write_bytes(path, data)
+    return sha256_bytes(data)
+
+
+def package_versions() -> dict[str, str]:
+    """Installed versions of the distributions in :data:`VERSIONED` (``"absent"`` if missing).
+
+    Read from the installed metadata: nothing is imported.
+    """
+    versions: dict[str, str] = {}
+    for name in VERSIONED:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "absent"
+    return versions
+
+
+def table_metadata(
+    stage: str, config: Config, seed: int | None = None, inputs: Mapping[str, str] | None = None
+) -> dict[str, str]:
+    """Parquet key-value metadata of a stage's table: the stage, the configuration (JSON) and
+    its hash, the seed, the versions and the input hashes. Deterministic (no wall-clock)."""
+    return {
+        "pkmpipe.stage": stage,
+        "pkmpipe.config": canonical_json(config.to_dict()),
+        "pkmpipe.config_hash": config.hash(),
+        "pkmpipe.seed": "" if seed is None else str(seed),
+        "pkmpipe.versions": canonical_json(package_versions()),
+        "pkmpipe.inputs": canonical_json(dict(inputs or {})),
+    }
+
+
+def write_manifest(
+    directory: Path | str,
+    stage: str,
+    config: Config,
+    inputs: Mapping[str, str],
+    outputs: Iterable[str],
+    extra: Mapping[str, Any] | None = None,
+    *,
+    seed: int | None = None,
+) -> dict[str, Any]:
+    """Write ``directory/manifest.json`` (atomically) and return its content.
+
+    Parameters
+    ----------
+    directory : path
+        The stage's folder; ``outputs`` are file names inside it, hashed here.
+    stage : str
+        The command that made the folder (``"generate"``, ``"cluster"``, …).
+    config : Config
+        Its configuration (recorded in full, with its hash).
+    inputs : mapping
+        Name → hash of everything else the outputs were made from (upstream manifests, files).
+    outputs : iterable of str
+        The files the stage wrote; each gets its SHA-256, size and (Parquet) row count.
+    extra : mapping, optional
+        Stage-specific, JSON-ready summary (counts, timings); wall-clock belongs here.
+    seed : int, optional
+        The seed the stage drew its randomness from.
+    """
+    directory = Path(directory)
+    files: dict[str, dict[str, Any]] = {}
+    for name in outputs:
+        path = directory / name
+        entry: dict[str, Any] = {"sha256": sha256_file(path), "bytes": path.stat().st_size}
+        if path.suffix == ".parquet":
+            import pyarrow.parquet as pq
+
+            entry["rows"] = pq.ParquetFile(path).metadata.num_rows
+        files[name] = entry
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        "stage": stage,
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "config_hash": config.hash(),
+        "seed": seed,
+        "config": config.to_dict(),
+        "versions": package_versions(),
+        "inputs": dict(inputs),
+        "outputs": files,
+        **({"extra": dict(extra)} if extra else {}),
+    }
+    atomic_write_text(directory / MANIFEST, json.dumps(manifest, indent=2, sort_keys=False) + "\n")
+    return manifest
+
+
+def read_manifest(directory: Path | str) -> dict[str, Any]:
+    """The manifest of a stage folder; :class:`ArtifactError` if missing or unreadable."""
+    path = Path(directory) / MANIFEST
+    try:
+        manifest = json.loads(path.read_text())
+    except FileNotFoundError as e:
+        raise ArtifactError(f"{path} not found") from e
+    except (OSError, ValueError) as e:
+        raise ArtifactError(f"{path} is not a readable manifest ({e})") from e
+    if not isinstance(manifest, dict) or "outputs" not in manifest:
+        raise ArtifactError(f"{path} is not a pkmpipe manifest (no 'outputs')")
+    return manifest
+
+
+def damaged_outputs(directory: Path | str, manifest: Mapping[str, Any]) -> list[str]:
+    """Outputs listed in ``manifest`` that are missing or whose content hash differs."""
+    directory = Path(directory)
+    bad: list[str] = []
+    for name, entry in manifest.get("outputs", {}).items():
+        path = directory / name
+        if not path.is_file() or sha256_file(path) != entry.get("sha256"):
+            bad.append(name)
+    return bad
+
+
+def config_differences(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
+    """``section.key: old -> new`` for every key that differs between two configuration dicts."""
+    diffs: list[str] = []
+    for section in sorted(set(old) | set(new)):
+        a, b = old.get(section, {}), new.get(section, {})
+        for key in sorted(set(a) | set(b)):
+            if a.get(key, "<absent>") != b.get(key, "<absent>"):
+                diffs.append(f"{section}.{key}: {a.get(key, '<absent>')} -> {b.get(key, '<absent>')}")
+    return diffs
+
+
+def manifest_differences(
+    manifest: Mapping[str, Any], config: Config, inputs: Mapping[str, str]
+) -> list[str]:
+    """What differs between a manifest and a configuration + inputs (empty if they match)."""
+    diffs: list[str] = []
+    if manifest.get("config_hash") != config.hash():
+        diffs += config_differences(manifest.get("config", {}), config.to_dict()) or [
+            f"config hash: {manifest.get('config_hash')} -> {config.hash()}"
+        ]
+    old_inputs = manifest.get("inputs", {})
+    for name in sorted(set(old_inputs) | set(inputs)):
+        if old_inputs.get(name) != inputs.get(name):
+            diffs.append(f"input {name}: {old_inputs.get(name)} -> {inputs.get(name)}")
+    return diffs
+
+
+def is_up_to_date(
+    directory: Path | str, config_hash: str, input_hashes: Mapping[str, str]
+) -> bool:
+    """True if ``directory`` holds a manifest made with this configuration hash and these inputs,
+    and every output it lists is present with its recorded content hash."""
+    try:
+        manifest = read_manifest(directory)
+    except ArtifactError:
+        return False
+    return (
+        manifest.get("config_hash") == config_hash
+        and manifest.get("inputs") == dict(input_hashes)
+        and not damaged_outputs(directory, manifest)
+    )
+
+
+def check_upstream(run_dir: Path | str, stage_name: str, command_hint: str) -> dict[str, Any]:
+    """The manifest of the upstream folder ``run_dir/stage_name``, checked before use.
+
+    Raises :class:`ArtifactError` with the command to run if the folder or its manifest is
+    missing, or if an output was changed or removed since the manifest was written.
+    """
+    directory = Path(run_dir) / stage_name
+    if not (directory / MANIFEST).is_file():
+        raise ArtifactError(f"{directory} not found: run `{command_hint}` first")
+    manifest = read_manifest(directory)
+    bad = damaged_outputs(directory, manifest)
+    if bad:
+        raise ArtifactError(
+            f"{directory}: {', '.join(bad)} missing or changed since `{command_hint}` wrote "
+            f"{MANIFEST} (content hash mismatch): run `{command_hint} --force`"
+        )
+    return manifest

@@ -1,0 +1,191 @@
+"""Start/goal pairs of the data set (SPEC §6) and the split by trajectory.
+
+Pairs are an ``(n, 4)`` float64 array, columns ``x0, y0, xT, yT`` (m). Random pairs follow the
+SPEC rule exactly, so any implementation of it draws the same pairs from the same seed; a user
+can instead plan the pairs of a CSV or Parquet file (:func:`read_pairs`).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from pkmpipe.artifacts import sha256_bytes
+from pkmpipe.config import DatasetConfig, WorkspaceConfig
+from pkmpipe.exceptions import DataError
+
+if TYPE_CHECKING:
+    import pyarrow as pa
+
+PAIR_COLUMNS = ("x0", "y0", "xT", "yT")
+SPLITS = ("train", "test", "check")
+
+#: Spawn key of the split's child seed (``SeedSequence(seed, spawn_key=(SPLIT_KEY,))``); the
+#: pairs themselves use ``default_rng(seed)``, the root of the same seed tree.
+SPLIT_KEY = 0
+
+
+def draw_pairs(
+    n: int, seed: int, workspace: WorkspaceConfig, min_distance: float = 0.2
+) -> np.ndarray:
+    """``n`` random start/goal pairs, ``(n, 4)`` (m), columns ``x0, y0, xT, yT``.
+
+    SPEC §6: ``numpy.random.default_rng(seed)``; per pair four uniform draws in the order
+    ``x0, y0, xT, yT`` inside the workspace box; a pair whose start and goal are closer than
+    ``min_distance`` (m) is redrawn whole. The first ``m`` pairs do not depend on ``n``.
+    """
+    if n < 0:
+        raise DataError(f"n = {n} pairs is not allowed: it must be >= 0")
+    width = math.hypot(workspace.x_max - workspace.x_min, workspace.y_max - workspace.y_min)
+    if min_distance >= width:
+        raise DataError(
+            f"dataset.min_distance = {min_distance} m cannot be met: the workspace diagonal is "
+            f"{width:.4f} m"
+        )
+    rng = np.random.default_rng(seed)
+    low = np.array([workspace.x_min, workspace.y_min] * 2)
+    high = np.array([workspace.x_max, workspace.y_max] * 2)
+    pairs = np.empty((n, 4))
+    for i in range(n):
+        while True:
+            p = rng.uniform(low, high)  # four draws, in the order of the columns
+            if math.hypot(p[2] - p[0], p[3] - p[1]) >= min_distance:
+                break
+        pairs[i] = p
+    return pairs
+
+
+def split_counts(n: int, train_fraction: float, test_fraction: float) -> tuple[int, int, int]:
+    """Numbers of training, testing and checking trajectories (rounded; checking gets the rest)."""
+    n_train = min(n, round(train_fraction * n))
+    n_test = min(n - n_train, round(test_fraction * n))
+    return n_train, n_test, n - n_train - n_test
+
+
+def split_labels(n: int, seed: int, train_fraction: float = 0.8, test_fraction: float = 0.1) -> np.ndarray:
+    """Split label (``train``/``test``/``check``) of each of ``n`` trajectories, shape ``(n,)``.
+
+    By trajectory, never by row; a random permutation from the child seed
+    ``SeedSequence(seed, spawn_key=(SPLIT_KEY,))``, so it is reproducible and independent of the
+    pair draws. Counts: :func:`split_counts`.
+    """
+    n_train, n_test, _ = split_counts(n, train_fraction, test_fraction)
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SPLIT_KEY,)))
+    order = rng.permutation(n)
+    labels = np.full(n, SPLITS[2], dtype=object)
+    labels[order[:n_train]] = SPLITS[0]
+    labels[order[n_train : n_train + n_test]] = SPLITS[1]
+    return labels
+
+
+def dataset_splits(n: int, dataset: DatasetConfig) -> np.ndarray:
+    """:func:`split_labels` with the fractions and seed of the configuration."""
+    return split_labels(n, dataset.seed, dataset.train_fraction, dataset.test_fraction)
+
+
+def pairs_hash(pairs: np.ndarray) -> str:
+    """SHA-256 (16 hex digits) of the pairs' float64 bytes: identifies the planned moves."""
+    a = np.ascontiguousarray(pairs, dtype="<f8")
+    return sha256_bytes(a.shape[0].to_bytes(8, "little") + a.tobytes())[:16]
+
+
+def read_pairs(path: Path | str, workspace: WorkspaceConfig) -> np.ndarray:
+    """Pairs of a CSV or Parquet file with columns ``x0, y0, xT, yT`` (m; others are ignored).
+
+    Returns ``(n, 4)`` float64. Raises :class:`DataError` naming the file, the row (1-based,
+    header excluded), the column, the value and the allowed range, for a missing column, a
+    non-numeric, missing or NaN value, or a point outside the workspace.
+    """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    path = Path(path)
+    table = _read_table(path)
+    missing = [c for c in PAIR_COLUMNS if c not in table.column_names]
+    if missing:
+        raise DataError(
+            f"--pairs {path}: missing column(s) {', '.join(missing)}; the file needs columns "
+            f"{', '.join(PAIR_COLUMNS)} (found: {', '.join(table.column_names) or 'none'})"
+        )
+    if table.num_rows == 0:
+        raise DataError(f"--pairs {path}: no rows; at least one pair is needed")
+    ranges = {
+        "x": (workspace.x_min, workspace.x_max),
+        "y": (workspace.y_min, workspace.y_max),
+    }
+    out = np.empty((table.num_rows, 4))
+    for j, name in enumerate(PAIR_COLUMNS):
+        column = table.column(name)
+        values: list[object] = column.to_pylist()
+        try:
+            numeric = pc.cast(column, pa.float64()).to_numpy(zero_copy_only=False)
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+            numeric = None
+        if column.type == pa.bool_():
+            numeric = None
+        lo, hi = ranges[name[0]]
+        for i, raw in enumerate(values):
+            where = f"--pairs {path}: row {i + 1}, column {name}"
+            value = _as_float(raw) if numeric is None else float(numeric[i])
+            if value is None:
+                raise DataError(
+                    f"{where}: value {raw!r} is not a number; expected {name} in [{lo}, {hi}] m"
+                )
+            if raw is None or math.isnan(value):
+                raise DataError(
+                    f"{where}: value is missing (NaN); expected a number in [{lo}, {hi}] m"
+                )
+            if not lo <= value <= hi:
+                raise DataError(
+                    f"{where}: value {value} is outside the workspace; allowed: "
+                    f"{name} in [{lo}, {hi}] m"
+                )
+            out[i, j] = value
+    return out
+
+
+def _read_table(path: Path) -> pa.Table:
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    suffix = path.suffix.lower()
+    if suffix not in (".csv", ".parquet", ".pq"):
+        raise DataError(f"--pairs {path}: unknown format {suffix!r}; allowed: .csv, .parquet")
+    if not path.is_file():
+        raise DataError(f"--pairs {path}: file not found")
+    try:
+        if suffix == ".csv":
+            # every column as text: values are parsed (and reported) one by one
+            return pacsv.read_csv(
+                path,
+                convert_options=pacsv.ConvertOptions(
+                    column_types={c: pa.string() for c in PAIR_COLUMNS},
+                    strings_can_be_null=True,
+                ),
+            )
+        return pq.read_table(path)
+    except (pa.ArrowInvalid, OSError) as e:
+        raise DataError(f"--pairs {path}: cannot read the file ({e})") from e
+
+
+def _as_float(raw: object) -> float | None:
+    """``raw`` as a float if it is a number or numeric text; ``None`` if it is not a number."""
+    if raw is None:
+        return math.nan
+    if isinstance(raw, bool):
+        return None
+    if isinstance(raw, int | float):
+        return float(raw)
+    if isinstance(raw, str):
+        text = raw.strip()
+        if text.lower() in ("", "nan", "na", "null", "none"):
+            return math.nan
+        try:
+            return float(text)
+        except ValueError:
+            return None
+    return None
