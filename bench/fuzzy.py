@@ -1,0 +1,413 @@
+"""NeFuMOP benchmark (issue #4, item 5): clustering, training, accuracy against baselines,
+online inference.
+
+Data: the data set at ``data/`` (``--run-dir``) if it holds one, else 200 trajectories planned
+into a temporary folder with ``pkm generate`` (``--n-trajectories``). Measured:
+
+- subtractive clustering (paper parameters) of the normalized joint training data, of every
+  converged row of the data set, and of ``--big-rows`` synthetic rows (training rows resampled
+  with 2% jitter): time, and peak memory (tracemalloc, in a separate run for the small cases);
+- training time of NeFuMOP for ``--epochs`` epochs;
+- RMS per output and split, normalized (training split's bounds) and physical, for NeFuMOP
+  (Tsukamoto, the paper's), its first-order Sugeno variant, an MLP with about as many
+  parameters, k-NN and ridge, for ``state`` and ``state+goal`` inputs;
+- the online planner: one query of shape ``(d,)`` and a batch of 10^5.
+
+Run as ``python -m bench.fuzzy [--run-dir DIR] [--big-rows N] [--epochs E]``; prints rich tables
+and writes ``bench/results/fuzzy.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+import timeit
+import tracemalloc
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from pkmpipe.artifacts import package_versions, read_manifest
+from pkmpipe.config import Config
+from pkmpipe.fuzzy.planner import OnlinePlanner
+from pkmpipe.fuzzy.stages import OUTPUTS, SPLITS, UNITS, TrainingData, load_training_data
+from pkmpipe.fuzzy.subclust import SubtractiveClustering
+
+RESULTS = Path(__file__).parent / "results"
+TARGET_TRAIN_S = 5.0
+TARGET_TEST_RMS = {"state": 0.105, "state+goal": 0.05}
+TARGET_ONE_QUERY_US = 20.0
+TARGET_BATCH_QPS = 1e6
+INPUT_SETS = ("state", "state+goal")
+BATCH = 100_000
+
+Predict = Callable[[np.ndarray], np.ndarray]
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m bench.fuzzy", description=__doc__)
+    parser.add_argument("--run-dir", type=Path, default=Path("data"))
+    parser.add_argument("--n-trajectories", type=int, default=200)
+    parser.add_argument("--big-rows", type=int, default=200_000)
+    parser.add_argument("--epochs", type=int, default=50)
+    parser.add_argument("--out", type=Path, default=RESULTS / "fuzzy.json")
+    args = parser.parse_args(argv if argv is not None else sys.argv[1:])
+    console = Console()
+
+    tmp: tempfile.TemporaryDirectory[str] | None = None
+    run_dir: Path = args.run_dir
+    if (run_dir / "dataset" / "manifest.json").is_file():
+        source = f"{run_dir}/dataset (existing)"
+    else:
+        tmp = tempfile.TemporaryDirectory(prefix="pkm-bench-fuzzy-")
+        run_dir = Path(tmp.name)
+        console.print(f"no data set at {args.run_dir}: planning {args.n_trajectories} "
+                      f"trajectories with `pkm generate` into {run_dir} …")
+        t0 = time.perf_counter()
+        subprocess.run(
+            [sys.executable, "-m", "cli.main", "generate", "--n-trajectories",
+             str(args.n_trajectories), "--run-dir", str(run_dir)],
+            check=True, stdout=subprocess.DEVNULL, env={**os.environ, "COLUMNS": "120"},
+        )
+        source = (f"{args.n_trajectories} trajectories generated for this run "
+                  f"({time.perf_counter() - t0:.0f} s)")
+    try:
+        results = run(run_dir, source, args.epochs, args.big_rows, console)
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(_json_ready(results), indent=2) + "\n")
+    console.print(f"wrote {args.out}")
+
+
+def run(run_dir: Path, source: str, epochs: int, big_rows: int, console: Console) -> dict[str, Any]:
+    """Every measurement on the data set of ``run_dir``; prints the tables, returns the JSON."""
+    base = Config()
+    base = base.replace(train=dataclasses.replace(base.train, epochs=epochs))
+    manifest = read_manifest(run_dir / "dataset")
+    datasets = {
+        inputs: load_training_data(
+            run_dir, base.replace(train=dataclasses.replace(base.train, inputs=inputs))
+        )
+        for inputs in INPUT_SETS
+    }
+    state = datasets["state"]
+    info = {
+        "source": source,
+        "run_dir": str(run_dir),
+        "dataset_config_hash": manifest.get("config_hash"),
+        "N": manifest.get("config", {}).get("problem", {}).get("N"),
+        "trajectories": dict(state.n_trajectories),
+        "rows": {s: state.splits[s].n for s in SPLITS},
+        "samples_sha256": state.dataset_hashes["dataset/samples.parquet"],
+    }
+    console.print(
+        f"data: {source}; converged trajectories {dict(state.n_trajectories)}; "
+        f"rows {info['rows']}"
+    )
+
+    results: dict[str, Any] = {
+        "machine": {
+            "node": platform.node(),
+            "cpu_count": os.cpu_count(),
+            "python": platform.python_version(),
+            "versions": package_versions(),
+        },
+        "data": info,
+        "clustering": [],
+        "models": {},
+        "inference": {},
+    }
+
+    # --- clustering -----------------------------------------------------------------------
+    Z_train = np.hstack([state.train.X, state.train.Y])
+    lo, hi = Z_train.min(axis=0), Z_train.max(axis=0)
+    Zn_train = (Z_train - lo) / (hi - lo)
+    Z_all = np.vstack([np.hstack([state.splits[s].X, state.splits[s].Y]) for s in SPLITS])
+    cases: list[tuple[str, np.ndarray, bool]] = [
+        ("training split (the stage)", Zn_train, True),
+        ("all converged rows", (Z_all - Z_all.min(0)) / (Z_all.max(0) - Z_all.min(0)), True),
+    ]
+    if big_rows:
+        rng = np.random.default_rng(0)
+        idx = rng.integers(0, Zn_train.shape[0], big_rows)
+        big = np.clip(Zn_train[idx] + rng.normal(0.0, 0.02, (big_rows, Zn_train.shape[1])), 0, 1)
+        cases.append((f"{big_rows} synthetic rows (resampled, 2% jitter)", big, False))
+    for label, Zn, repeat in cases:
+        console.print(f"clustering {label}: {Zn.shape[0]} x {Zn.shape[1]} …")
+        results["clustering"].append(_time_clustering(label, Zn, base, repeat))
+    console.print(_clustering_table(results["clustering"], base))
+
+    # --- models ---------------------------------------------------------------------------
+    for inputs in INPUT_SETS:
+        config = base.replace(train=dataclasses.replace(base.train, inputs=inputs))
+        console.print(f"training the models on {inputs} inputs …")
+        entry, planner = _models(datasets[inputs], config)
+        results["models"][inputs] = entry
+        console.print(_rms_table(inputs, entry))
+        results["inference"][inputs] = _inference(planner, datasets[inputs])
+    console.print(_inference_table(results["inference"]))
+
+    results["targets"] = _targets(results)
+    console.print(_targets_table(results["targets"]))
+    return results
+
+
+# --- measurements -----------------------------------------------------------------------------
+
+
+def _time_clustering(label: str, Zn: np.ndarray, config: Config, repeat: bool) -> dict[str, Any]:
+    unit = np.stack([np.zeros(Zn.shape[1]), np.ones(Zn.shape[1])])
+
+    def fit() -> SubtractiveClustering:
+        return SubtractiveClustering.from_config(config.cluster, bounds=unit).fit(Zn)
+
+    seconds = []
+    sc = None
+    if repeat:  # small: time without tracemalloc (best of 3), then measure memory apart
+        for _ in range(3):
+            t0 = time.perf_counter()
+            sc = fit()
+            seconds.append(time.perf_counter() - t0)
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    sc = fit()
+    traced_seconds = time.perf_counter() - t0
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return {
+        "case": label,
+        "rows": int(Zn.shape[0]),
+        "dims": int(Zn.shape[1]),
+        "rules": int(sc.n_clusters_),
+        "seconds": min(seconds) if seconds else traced_seconds,
+        "timed_under_tracemalloc": not seconds,
+        "peak_traced_mib": peak / 2**20,
+        "process_max_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "block_size": config.cluster.block_size,
+    }
+
+
+def _models(data: TrainingData, config: Config) -> tuple[dict[str, Any], OnlinePlanner]:
+    from pkmpipe.fuzzy.baselines import KNNRegressor, MLPRegressor, RidgeRegressor
+    from pkmpipe.fuzzy.nefumop import Normalizer, fit_nefumop
+
+    d = len(data.input_names)
+    m = len(OUTPUTS)
+    Z = np.hstack([data.train.X, data.train.Y])
+    lo, hi = Z.min(axis=0), Z.max(axis=0)
+    xn = Normalizer.from_bounds(lo[:d], hi[:d])
+    yn = Normalizer.from_bounds(lo[d:], hi[d:])
+    unit = np.stack([np.zeros(d + m), np.ones(d + m)])
+    sc = SubtractiveClustering.from_config(config.cluster, bounds=unit).fit((Z - lo) / (hi - lo))
+    k = int(sc.n_clusters_)
+    Xt, Yt = xn.transform(data.train.X), yn.transform(data.train.Y)
+    Xc, Yc = xn.transform(data.check.X), yn.transform(data.check.Y)
+
+    out: dict[str, Any] = {"rules": k, "rows": {s: data.splits[s].n for s in SPLITS}}
+    planner: OnlinePlanner | None = None
+    tsuk_params = 0
+    for kind in ("tsukamoto", "sugeno"):
+        cfg = dataclasses.replace(config.train, consequent=kind)
+        t0 = time.perf_counter()
+        model = fit_nefumop(Xt, Yt, Xc, Yc, sc.centers_, sc.sigmas_, cfg)
+        seconds = time.perf_counter() - t0
+        p = OnlinePlanner.from_estimator(model, xn, yn, data.input_names, data.output_names)
+        n_params = 2 * k * d + (2 * k * m if kind == "tsukamoto" else k * (d + 1) * m)
+        out[f"NeFuMOP ({kind})"] = {
+            "train_seconds": seconds, "epochs": int(model.n_epochs_),
+            "best_epoch": int(model.best_epoch_), "n_params": n_params,
+            "rms": _rms(p.predict, data, yn),
+        }
+        if kind == "tsukamoto":
+            planner = p
+            tsuk_params = n_params
+
+    def via_norm(model: Any) -> Predict:
+        return lambda X: yn.inverse_transform(model.predict(xn.transform(X)))
+
+    hidden = max(2, round((tsuk_params - m) / (d + 1 + m)))
+    baselines: list[tuple[str, Any, int]] = [
+        (f"MLP (tanh, {hidden} hidden)", MLPRegressor(hidden=(hidden,), epochs=3000, lr=1e-2),
+         (d + 1) * hidden + (hidden + 1) * m),
+        ("k-NN (k = 5)", KNNRegressor(n_neighbors=5), Xt.size + Yt.size),
+        ("ridge (linear)", RidgeRegressor(alpha=1e-8), (d + 1) * m),
+    ]
+    for name, model, n_params in baselines:
+        t0 = time.perf_counter()
+        model.fit(Xt, Yt)
+        seconds = time.perf_counter() - t0
+        out[name] = {"train_seconds": seconds, "n_params": n_params,
+                     "rms": _rms(via_norm(model), data, yn)}
+    if planner is None:  # pragma: no cover - the loop above sets it
+        raise RuntimeError("no planner")
+    return out, planner
+
+
+def _rms(predict: Predict, data: TrainingData, yn: Any) -> dict[str, Any]:
+    span = yn.max_ - yn.min_
+    out: dict[str, Any] = {}
+    for split in SPLITS:
+        part = data.splits[split]
+        if not part.n:
+            out[split] = None
+            continue
+        err = predict(part.X) - part.Y
+        out[split] = {
+            "normalized": {**dict(zip(OUTPUTS, np.sqrt(np.mean((err / span) ** 2, 0)).tolist(),
+                                      strict=True)),
+                           "all": float(np.sqrt(np.mean((err / span) ** 2)))},
+            "physical": dict(zip(OUTPUTS, np.sqrt(np.mean(err**2, 0)).tolist(), strict=True)),
+        }
+    return out
+
+
+def _inference(planner: OnlinePlanner, data: TrainingData) -> dict[str, Any]:
+    rng = np.random.default_rng(1)
+    X_all = np.vstack([data.splits[s].X for s in SPLITS])
+    one = np.ascontiguousarray(data.test.X[0] if data.test.n else X_all[0])
+    batch = np.ascontiguousarray(X_all[rng.integers(0, len(X_all), BATCH)])
+    planner.predict(one)
+    number = 20_000
+    per_call = min(timeit.repeat(lambda: planner.predict(one), number=number, repeat=5)) / number
+    planner.predict(batch)
+    batch_s = min(timeit.repeat(lambda: planner.predict(batch), number=1, repeat=5))
+    return {
+        "inputs": list(planner.input_names),
+        "rules": planner.n_rules,
+        "one_query_us": per_call * 1e6,
+        "batch_rows": BATCH,
+        "batch_seconds": batch_s,
+        "batch_queries_per_s": BATCH / batch_s,
+    }
+
+
+def _targets(results: dict[str, Any]) -> list[dict[str, Any]]:
+    rows: list[dict[str, Any]] = []
+    st = results["models"]["state"]["NeFuMOP (tsukamoto)"]
+    rows.append({"what": f"training, {st['epochs']} epochs (state, Tsukamoto)",
+                 "target": f"<= {TARGET_TRAIN_S} s",
+                 "measured": f"{st['train_seconds']:.2f} s",
+                 "met": st["train_seconds"] <= TARGET_TRAIN_S})
+    for inputs in INPUT_SETS:
+        models = results["models"][inputs]
+        mlp = next(v for k, v in models.items() if k.startswith("MLP"))
+        limit = TARGET_TEST_RMS[inputs]
+        for name in ("NeFuMOP (tsukamoto)", "NeFuMOP (sugeno)"):
+            rms = _test_all(models[name])
+            ref = _test_all(mlp)
+            rows.append({"what": f"test RMS, normalized ({inputs}), {name}",
+                         "target": f"<= {limit} and <= MLP {ref:.4f}",
+                         "measured": f"{rms:.4f}",
+                         "met": rms <= limit and rms <= ref})
+    for inputs in INPUT_SETS:
+        inf = results["inference"][inputs]
+        rows.append({"what": f"one query ({inputs})", "target": f"<= {TARGET_ONE_QUERY_US} us",
+                     "measured": f"{inf['one_query_us']:.1f} us",
+                     "met": inf["one_query_us"] <= TARGET_ONE_QUERY_US})
+        rows.append({"what": f"batch of 1e5 ({inputs})", "target": ">= 1e6 queries/s",
+                     "measured": f"{inf['batch_queries_per_s']:.3g} /s",
+                     "met": inf["batch_queries_per_s"] >= TARGET_BATCH_QPS})
+    return rows
+
+
+def _test_all(entry: dict[str, Any]) -> float:
+    test = entry["rms"]["test"]
+    return math.nan if test is None else float(test["normalized"]["all"])
+
+
+# --- tables -----------------------------------------------------------------------------------
+
+
+def _clustering_table(rows: list[dict[str, Any]], config: Config) -> Table:
+    c = config.cluster
+    table = Table(title=f"Subtractive clustering (radius {c.radius}, squash {c.squash_factor}, "
+                        f"accept {c.accept_ratio}, reject {c.reject_ratio}, block {c.block_size})")
+    for col in ("case", "rows", "dims", "rules", "time (s)", "peak traced (MiB)"):
+        table.add_column(col, justify="right" if col != "case" else "left")
+    for r in rows:
+        star = " *" if r["timed_under_tracemalloc"] else ""
+        table.add_row(r["case"], str(r["rows"]), str(r["dims"]), str(r["rules"]),
+                      f"{r['seconds']:.3f}{star}", f"{r['peak_traced_mib']:.1f}")
+    return table
+
+
+def _rms_table(inputs: str, entry: dict[str, Any]) -> Table:
+    table = Table(title=f"RMS per split, {inputs} inputs ({entry['rules']} rules); "
+                        "normalized by the training split's range, and physical")
+    table.add_column("model")
+    table.add_column("params", justify="right")
+    table.add_column("fit (s)", justify="right")
+    table.add_column("split")
+    table.add_column("all (norm.)", justify="right")
+    for o in OUTPUTS:
+        table.add_column(f"{o} (norm.)", justify="right")
+    for o in OUTPUTS:
+        table.add_column(f"{o} ({UNITS[o]})", justify="right")
+    for name, model in entry.items():
+        if not isinstance(model, dict) or "rms" not in model:
+            continue
+        for i, split in enumerate(SPLITS):
+            r = model["rms"][split]
+            head = [name, str(model["n_params"]), f"{model['train_seconds']:.2f}"] if i == 0 \
+                else ["", "", ""]
+            if r is None:
+                table.add_row(*head, split, *(["–"] * 7))
+                continue
+            table.add_row(*head, split, f"{r['normalized']['all']:.4f}",
+                          *(f"{r['normalized'][o]:.4f}" for o in OUTPUTS),
+                          *(f"{r['physical'][o]:.4g}" for o in OUTPUTS),
+                          end_section=i == len(SPLITS) - 1)
+    return table
+
+
+def _inference_table(inference: dict[str, Any]) -> Table:
+    table = Table(title="Online planner (numpy) inference")
+    for col in ("inputs", "rules", "one query (us)", "batch 1e5 (ms)", "queries/s"):
+        table.add_column(col, justify="right")
+    for inputs, r in inference.items():
+        table.add_row(inputs, str(r["rules"]), f"{r['one_query_us']:.1f}",
+                      f"{r['batch_seconds'] * 1e3:.1f}", f"{r['batch_queries_per_s']:.3g}")
+    return table
+
+
+def _targets_table(rows: list[dict[str, Any]]) -> Table:
+    table = Table(title="Targets")
+    for col in ("what", "target", "measured", "met"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(r["what"], r["target"], r["measured"],
+                      "[green]yes[/]" if r["met"] else "[red]no[/]")
+    return table
+
+
+def _json_ready(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_ready(v) for v in obj]
+    if isinstance(obj, float | np.floating):
+        return None if not math.isfinite(float(obj)) else float(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+if __name__ == "__main__":
+    main()

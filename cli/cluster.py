@@ -1,0 +1,62 @@
+"""``pkm cluster``: subtractive clustering of the data set's training split into rules."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from cli.common import (
+    DEFAULT_RUN_DIR,
+    ConfigOption,
+    RunDirOption,
+    SetOption,
+    config_from,
+    console,
+    user_errors,
+)
+from pkmpipe.fuzzy.stages import UNITS, ClusterResult, run_cluster
+
+
+@user_errors
+def cluster_command(
+    run_dir: RunDirOption = DEFAULT_RUN_DIR,
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Rebuild even if DIR/clusters is up to date.")
+    ] = False,
+) -> None:
+    """Cluster DIR/dataset (training split) into fuzzy rules; write DIR/clusters."""
+    cfg = config_from(config, set_)
+    with console.status("clustering…"):
+        result = run_cluster(run_dir, cfg, force=force)
+    if result.skipped:
+        console.print(f"{result.directory}: up to date (use --force to rebuild)")
+    else:
+        console.print(f"{result.directory}: built ({'; '.join(result.reasons)})")
+    console.print(centers_table(result))
+    console.print(
+        f"{result.n_rules} rules from {result.n_rows} training rows "
+        f"(inputs: {cfg.train.inputs})"
+        + ("" if result.skipped else f" in {result.seconds:.3f} s")
+    )
+
+
+def centers_table(result: ClusterResult) -> Table:
+    """Rule centres in physical units, with the widths (sigma) as the last row."""
+    table = Table(title=f"{result.n_rules} rules: cluster centres (physical units)")
+    table.add_column("rule", justify="right")
+    for i, name in enumerate(result.columns):
+        kind = "in" if i < result.n_inputs else "out"
+        table.add_column(f"{name} ({UNITS.get(name, '')}) {kind}", justify="right")
+    table.add_column("potential", justify="right")
+    for j, row in enumerate(result.centers_physical):
+        table.add_row(
+            str(j + 1), *(f"{v:.4g}" for v in row), f"{result.potentials[j]:.4g}"
+        )
+    table.add_row(
+        "sigma", *(f"{v:.4g}" for v in result.sigmas_physical), "", style="dim"
+    )
+    return table

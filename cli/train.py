@@ -1,0 +1,102 @@
+"""``pkm train``: train NeFuMOP on the data set with the rules of ``pkm cluster``."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from cli.common import (
+    DEFAULT_RUN_DIR,
+    ConfigOption,
+    RunDirOption,
+    SetOption,
+    config_from,
+    console,
+    user_errors,
+)
+from pkmpipe.fuzzy.stages import SPLITS, UNITS, TrainResult, run_train
+
+
+@user_errors
+def train_command(
+    run_dir: RunDirOption = DEFAULT_RUN_DIR,
+    config: ConfigOption = None,
+    set_: SetOption = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Rebuild even if DIR/model is up to date.")
+    ] = False,
+) -> None:
+    """Train NeFuMOP (hybrid LSE / Levenberg-Marquardt) on DIR/dataset; write DIR/model."""
+    cfg = config_from(config, set_)
+    progress = Progress(
+        TextColumn("epoch"),
+        MofNCompleteColumn(),
+        BarColumn(),
+        TextColumn("train RMS {task.fields[train]}"),
+        TextColumn("check RMS {task.fields[check]}"),
+        TextColumn("damping {task.fields[damping]}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=False,
+    )
+    task = progress.add_task("train", total=cfg.train.epochs, train="–", check="–", damping="–")
+
+    def on_epoch(epoch: int, train_rms: float, check_rms: float, damping: float) -> None:
+        if not progress.live.is_started:
+            progress.start()
+        progress.update(
+            task,
+            completed=epoch,
+            train=f"{train_rms:.5f}",
+            check="–" if math.isnan(check_rms) else f"{check_rms:.5f}",
+            damping=f"{damping:.1e}",
+        )
+
+    try:
+        result = run_train(run_dir, cfg, force=force, callback=on_epoch)
+    finally:
+        if progress.live.is_started:
+            progress.stop()
+    if result.skipped:
+        console.print(f"{result.directory}: up to date (use --force to rebuild)")
+    else:
+        console.print(f"{result.directory}: built ({'; '.join(result.reasons)})")
+    console.print(rms_table(result))
+    p = result.planner
+    console.print(
+        f"{p.n_rules} rules, {p.consequent} consequents, inputs {', '.join(p.input_names)}; "
+        f"kept epoch {result.best_epoch} of {result.n_epochs} (lowest checking RMS); "
+        f"training {result.seconds:.2f} s"
+    )
+
+
+def rms_table(result: TrainResult) -> Table:
+    """RMS error per split: normalized (each output, and all three) and physical units."""
+    outputs = result.planner.output_names
+    table = Table(title="NeFuMOP RMS error per split")
+    table.add_column("split")
+    table.add_column("rows", justify="right")
+    table.add_column("all (norm.)", justify="right")
+    for o in outputs:
+        table.add_column(f"{o} (norm.)", justify="right")
+    for o in outputs:
+        table.add_column(f"{o} ({UNITS.get(o, '')})", justify="right")
+    for split in SPLITS:
+        entry = result.metrics[split]
+        norm, phys = entry["normalized"], entry["physical"]
+        table.add_row(
+            split,
+            str(entry["n"]),
+            _fmt(norm["all"]),
+            *(_fmt(norm[o]) for o in outputs),
+            *(_fmt(phys[o]) for o in outputs),
+        )
+    return table
+
+
+def _fmt(v: float) -> str:
+    return "–" if math.isnan(v) else f"{v:.4g}"

@@ -1,0 +1,761 @@
+"""The ``cluster`` and ``train`` stages of the pipeline (SPEC §7, §9) as library functions.
+
+``run_cluster(run_dir, config)`` reads ``DIR/dataset/`` (training split, converged trajectories
+only), normalizes the joint input–output training data with the training split's bounds,
+clusters it (subtractive clustering, the configuration's parameters) and writes
+``DIR/clusters/``:
+
+- ``clusters.npz``: ``centers`` (k, D) and ``sigmas`` (D,) in normalized units, ``bounds``
+  (2, D) the training split's minima and maxima (physical units), ``centers_physical``,
+  ``sigmas_physical``, ``potentials`` (k,) and ``center_indices`` (k,); plain arrays, no pickle,
+  written with fixed zip timestamps so that equal arrays give equal bytes;
+- ``clusters.json``: column names and units, ``train.inputs``, the clustering parameters and the
+  rule count;
+- ``manifest.json``: the stage's parameters, the hashes of the dataset files it read and of its
+  outputs.
+
+``run_train(run_dir, config)`` reads ``DIR/dataset/`` and ``DIR/clusters/``, trains NeFuMOP
+(``train.consequent``), and writes ``DIR/model/``: the :class:`~pkmpipe.fuzzy.planner.OnlinePlanner`
+(``params.npz``, ``model.json``), ``history.json`` (per epoch: training and checking RMS, LM
+damping), ``metrics.json`` (RMS per split and output, normalized and physical units) and
+``manifest.json``.
+
+Stage discipline (DVC's ``deps``/``params``/``outs``): each manifest's ``inputs`` holds the
+hashes of the upstream files read and a hash of the stage's own parameters (only the keys that
+shape its outputs, so that changing ``train.epochs`` does not re-cluster). A stage whose
+recorded inputs equal the current ones, and whose outputs are intact, is skipped unless
+``force``; otherwise it is rebuilt and the result says why. ``train`` refuses clusters that were
+made from another data set, other clustering parameters or other inputs: they are stale, and
+``pkm cluster`` must be run first.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import time
+import zipfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pkmpipe.artifacts import (
+    MANIFEST,
+    atomic_write_bytes,
+    atomic_write_text,
+    canonical_json,
+    check_upstream,
+    config_differences,
+    damaged_outputs,
+    read_manifest,
+    sha256_bytes,
+    write_manifest,
+)
+from pkmpipe.config import Config
+from pkmpipe.exceptions import ArtifactError, DataError
+from pkmpipe.fuzzy.planner import DEFAULT_OUTPUTS, STATE_GOAL_INPUTS, STATE_INPUTS, OnlinePlanner
+
+__all__ = [
+    "CLUSTERS",
+    "DATASET",
+    "MODEL",
+    "OUTPUTS",
+    "SPLITS",
+    "UNITS",
+    "ClusterResult",
+    "SplitData",
+    "TrainResult",
+    "TrainingData",
+    "input_names",
+    "load_clusters",
+    "load_training_data",
+    "rms_table",
+    "run_cluster",
+    "run_train",
+]
+
+DATASET, CLUSTERS, MODEL = "dataset", "clusters", "model"
+SAMPLES, TRAJECTORIES = "samples.parquet", "trajectories.parquet"
+CLUSTERS_NPZ, CLUSTERS_JSON = "clusters.npz", "clusters.json"
+HISTORY_JSON, METRICS_JSON = "history.json", "metrics.json"
+PLANNER_FILES = ("params.npz", "model.json")
+
+GENERATE_CMD, CLUSTER_CMD, TRAIN_CMD = "pkm generate", "pkm cluster", "pkm train"
+
+SPLITS = ("train", "test", "check")
+OUTPUTS = DEFAULT_OUTPUTS
+INPUTS = {"state": STATE_INPUTS, "state+goal": STATE_GOAL_INPUTS}
+UNITS = {"x": "m", "y": "m", "xd": "m/s", "yd": "m/s", "xT": "m", "yT": "m",
+         "tau1": "N", "tau2": "N", "h": "s"}
+CONVERGED = "converged"
+PARAMS = "params"
+
+#: ``callback(epoch, train_rms, check_rms, damping)`` after each training epoch.
+EpochCallback = Callable[[int, float, float, float], object]
+
+
+def input_names(config: Config) -> tuple[str, ...]:
+    """The model's input columns for ``train.inputs``: ``x, y, xd, yd`` [``, xT, yT``]."""
+    return INPUTS[config.train.inputs]
+
+
+# --- the data ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SplitData:
+    """One split's rows, physical units: ``X`` (n, d) inputs, ``Y`` (n, 3) outputs
+    ``tau1, tau2`` (N), ``h`` (s); ``traj_id`` (n,) and ``k`` (n,) identify each row."""
+
+    X: np.ndarray
+    Y: np.ndarray
+    traj_id: np.ndarray
+    k: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.X.shape[0])
+
+
+@dataclass(frozen=True)
+class TrainingData:
+    """The learning data of a run directory, per split (converged trajectories only).
+
+    Attributes
+    ----------
+    input_names, output_names : tuple of str
+        Columns of ``X`` and ``Y``.
+    splits : mapping
+        ``train``, ``test``, ``check`` → :class:`SplitData` (a split may have no rows).
+    n_trajectories : mapping
+        Converged trajectories per split, and ``excluded``: those not converged.
+    dataset_hashes : mapping
+        ``dataset/<file>`` → SHA-256 of the files read (checked against their manifest).
+    """
+
+    input_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+    splits: Mapping[str, SplitData]
+    n_trajectories: Mapping[str, int]
+    dataset_hashes: Mapping[str, str]
+
+    @property
+    def train(self) -> SplitData:
+        return self.splits["train"]
+
+    @property
+    def test(self) -> SplitData:
+        return self.splits["test"]
+
+    @property
+    def check(self) -> SplitData:
+        return self.splits["check"]
+
+    def bounds(self) -> np.ndarray:
+        """Training-split minima (row 0) and maxima (row 1) of ``[X, Y]``, shape (2, d + 3)."""
+        Z = np.hstack([self.train.X, self.train.Y])
+        return np.stack([Z.min(axis=0), Z.max(axis=0)])
+
+
+def load_training_data(run_dir: Path | str, config: Config) -> TrainingData:
+    """Read ``DIR/dataset/`` into per-split input and output arrays.
+
+    Inputs per ``train.inputs``: ``state`` = ``x, y, xd, yd``; ``state+goal`` adds the
+    trajectory's goal ``xT, yT`` (joined from ``trajectories.parquet``). Outputs ``tau1, tau2,
+    h``. Rows of trajectories whose status is not ``converged`` are left out; the split is the
+    ``split`` column (by trajectory).
+
+    Raises
+    ------
+    ArtifactError
+        ``DIR/dataset`` or its manifest is missing, or a file changed since it was written.
+    DataError
+        A table lacks a column, a converged row holds NaN, or the training split is empty.
+    """
+    import pyarrow.parquet as pq
+
+    manifest = check_upstream(run_dir, DATASET, GENERATE_CMD)
+    directory = Path(run_dir) / DATASET
+    hashes: dict[str, str] = {}
+    for name in (SAMPLES, TRAJECTORIES):
+        entry = manifest["outputs"].get(name)
+        if entry is None:
+            raise ArtifactError(
+                f"{directory / MANIFEST} does not list {name}: run `{GENERATE_CMD} --force`"
+            )
+        hashes[f"{DATASET}/{name}"] = str(entry["sha256"])
+
+    names = input_names(config)
+    sample_cols = ["traj_id", "k", "split", *(c for c in names if c in STATE_INPUTS), *OUTPUTS]
+    traj_cols = ["traj_id", "split", "status", "xT", "yT"]
+    samples = _read_columns(pq, directory / SAMPLES, sample_cols)
+    trajs = _read_columns(pq, directory / TRAJECTORIES, traj_cols)
+
+    t_id = np.asarray(trajs["traj_id"], dtype=np.int64)
+    if t_id.size == 0:
+        raise DataError(f"{directory / TRAJECTORIES} has no rows: run `{GENERATE_CMD}`")
+    order = np.argsort(t_id, kind="stable")
+    t_id = t_id[order]
+    if t_id.size and np.any(np.diff(t_id) == 0):
+        raise DataError(f"{directory / TRAJECTORIES}: traj_id values are not unique")
+    t_status = np.asarray(trajs["status"], dtype=object)[order]
+    t_split = np.asarray(trajs["split"], dtype=object)[order]
+    goal = np.column_stack([np.asarray(trajs["xT"], float), np.asarray(trajs["yT"], float)])[order]
+
+    s_id = np.asarray(samples["traj_id"], dtype=np.int64)
+    pos = np.searchsorted(t_id, s_id)
+    known = (pos < t_id.size) & (t_id[np.minimum(pos, t_id.size - 1)] == s_id)
+    if not np.all(known):
+        missing = int(s_id[~known][0])
+        raise DataError(
+            f"{directory / SAMPLES}: traj_id {missing} has no row in {TRAJECTORIES}"
+        )
+    s_split = np.asarray(samples["split"], dtype=object)
+    if np.any(s_split != t_split[pos]):
+        bad = int(s_id[s_split != t_split[pos]][0])
+        raise DataError(
+            f"{directory}: trajectory {bad} has a different split in {SAMPLES} and {TRAJECTORIES}"
+        )
+    keep = t_status[pos] == CONVERGED
+
+    columns = {c: np.asarray(samples[c], dtype=np.float64) for c in sample_cols[3:]}
+    columns["xT"], columns["yT"] = goal[pos, 0], goal[pos, 1]
+    X_all = np.column_stack([columns[c] for c in names])
+    Y_all = np.column_stack([columns[c] for c in OUTPUTS])
+    finite = np.isfinite(X_all).all(axis=1) & np.isfinite(Y_all).all(axis=1)
+    if np.any(keep & ~finite):
+        bad = int(s_id[keep & ~finite][0])
+        raise DataError(
+            f"{directory / SAMPLES}: converged trajectory {bad} holds NaN or infinite values"
+        )
+    k_all = np.asarray(samples["k"], dtype=np.int64)
+
+    splits: dict[str, SplitData] = {}
+    counts: dict[str, int] = {}
+    for split in SPLITS:
+        rows = keep & (s_split == split)
+        splits[split] = SplitData(X_all[rows], Y_all[rows], s_id[rows], k_all[rows])
+        counts[split] = int(np.sum((t_status == CONVERGED) & (t_split == split)))
+    counts["excluded"] = int(np.sum(t_status != CONVERGED))
+    unknown = sorted(set(t_split.tolist()) - set(SPLITS))
+    if unknown:
+        raise DataError(
+            f"{directory / TRAJECTORIES}: split values {unknown} are not allowed; "
+            f"allowed: {', '.join(SPLITS)}"
+        )
+    if splits["train"].n == 0:
+        raise DataError(
+            f"{directory}: the training split has no converged trajectory "
+            f"({counts['excluded']} of {t_id.size} did not converge)"
+        )
+    return TrainingData(names, OUTPUTS, splits, counts, hashes)
+
+
+def _read_columns(pq: Any, path: Path, columns: list[str]) -> dict[str, Any]:
+    try:
+        schema = pq.read_schema(path)
+    except (OSError, ValueError) as e:
+        raise DataError(f"{path} is not a readable Parquet file: {e}") from e
+    missing = [c for c in columns if c not in schema.names]
+    if missing:
+        raise DataError(f"{path} lacks the columns {', '.join(missing)}")
+    table = pq.read_table(path, columns=columns)
+    return {c: table.column(c).to_numpy(zero_copy_only=False) for c in columns}
+
+
+# --- stage bookkeeping ------------------------------------------------------------------------
+
+
+def _cluster_params(config: Config) -> dict[str, Any]:
+    """The configuration keys that shape ``DIR/clusters`` (besides the data set)."""
+    return {"cluster": dataclasses.asdict(config.cluster), "train": {"inputs": config.train.inputs}}
+
+
+def _train_params(config: Config) -> dict[str, Any]:
+    """The configuration keys that shape ``DIR/model`` (besides the data set and clusters)."""
+    return {"train": dataclasses.asdict(config.train)}
+
+
+def _params_hash(params: Mapping[str, Any]) -> str:
+    return sha256_bytes(canonical_json(params).encode())[:16]
+
+
+def _stage_inputs(upstream: Mapping[str, str], params: Mapping[str, Any]) -> dict[str, str]:
+    return {**upstream, PARAMS: _params_hash(params)}
+
+
+def _staleness(
+    directory: Path, inputs: Mapping[str, str], params: Mapping[str, Any]
+) -> list[str] | None:
+    """Why ``directory`` must be rebuilt (readable reasons), or ``None`` if it is up to date."""
+    if not (directory / MANIFEST).is_file():
+        return ["first build"] if not directory.exists() else [f"no {MANIFEST} (interrupted?)"]
+    try:
+        manifest = read_manifest(directory)
+    except ArtifactError as e:
+        return [str(e)]
+    reasons: list[str] = []
+    old = manifest.get("inputs", {})
+    for name in sorted(set(old) | set(inputs)):
+        if old.get(name) == inputs.get(name):
+            continue
+        if name == PARAMS:
+            previous = manifest.get("extra", {}).get(PARAMS, {})
+            reasons += config_differences(previous, params) or ["parameters changed"]
+        elif name not in inputs:
+            reasons.append(f"{name} is no longer an input")
+        elif name not in old:
+            reasons.append(f"{name} is a new input")
+        else:
+            reasons.append(f"{name} changed (hash {str(old[name])[:12]} -> {inputs[name][:12]})")
+    reasons += [f"{name} missing or changed" for name in damaged_outputs(directory, manifest)]
+    return reasons or None
+
+
+def _upstream_hashes(manifest: Mapping[str, Any], stage: str, names: tuple[str, ...]) -> dict[str, str]:
+    return {f"{stage}/{n}": str(manifest["outputs"][n]["sha256"]) for n in names}
+
+
+def _begin_rebuild(directory: Path) -> None:
+    """Drop the old manifest first: an interrupted rebuild never looks up to date."""
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / MANIFEST).unlink(missing_ok=True)
+
+
+# --- clustering -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ClusterResult:
+    """What ``DIR/clusters`` holds, and whether this call built it.
+
+    Attributes
+    ----------
+    directory : Path
+    skipped : bool
+        True if it was up to date and left alone.
+    reasons : tuple of str
+        Why it was (re)built (empty if skipped).
+    columns : tuple of str
+        The clustered dimensions: the inputs, then ``tau1, tau2, h``.
+    n_inputs : int
+    centers : ndarray of shape (k, D)
+        Rule centres, normalized units (the training split's bounds map into [0, 1]).
+    sigmas : ndarray of shape (D,)
+        ``subclust`` widths, normalized units.
+    bounds : ndarray of shape (2, D)
+        Training-split minima and maxima, physical units.
+    seconds : float
+        Clustering wall-clock (0 when skipped).
+    """
+
+    directory: Path
+    skipped: bool
+    reasons: tuple[str, ...]
+    columns: tuple[str, ...]
+    n_inputs: int
+    centers: np.ndarray
+    sigmas: np.ndarray
+    bounds: np.ndarray
+    potentials: np.ndarray
+    n_rows: int
+    seconds: float
+    manifest: Mapping[str, Any] = field(repr=False)
+
+    @property
+    def n_rules(self) -> int:
+        return int(self.centers.shape[0])
+
+    @property
+    def centers_physical(self) -> np.ndarray:
+        """Rule centres in physical units, shape (k, D)."""
+        return self.bounds[0] + self.centers * (self.bounds[1] - self.bounds[0])
+
+    @property
+    def sigmas_physical(self) -> np.ndarray:
+        """Widths in physical units, shape (D,)."""
+        return self.sigmas * (self.bounds[1] - self.bounds[0])
+
+
+def run_cluster(run_dir: Path | str, config: Config, force: bool = False) -> ClusterResult:
+    """The ``pkm cluster`` stage: subtractive clustering of the joint training data.
+
+    Reads ``run_dir/dataset``, writes ``run_dir/clusters`` (see the module docstring); skipped
+    if up to date (same dataset files, same ``cluster`` section and ``train.inputs``, outputs
+    intact) unless ``force``.
+    """
+    from pkmpipe.fuzzy.subclust import SubtractiveClustering
+
+    run_dir = Path(run_dir)
+    directory = run_dir / CLUSTERS
+    data_manifest = check_upstream(run_dir, DATASET, GENERATE_CMD)
+    params = _cluster_params(config)
+    upstream = _upstream_hashes(data_manifest, DATASET, (SAMPLES, TRAJECTORIES))
+    inputs = _stage_inputs(upstream, params)
+    reasons = _staleness(directory, inputs, params)
+    if reasons is None and not force:
+        return load_clusters(run_dir, skipped=True)
+
+    data = load_training_data(run_dir, config)
+    Z = np.hstack([data.train.X, data.train.Y])
+    columns = (*data.input_names, *data.output_names)
+    bounds = _bounds(Z, columns, "training split")
+    span = bounds[1] - bounds[0]
+    Zn = (Z - bounds[0]) / span
+
+    start = time.perf_counter()
+    unit_box = np.stack([np.zeros(Z.shape[1]), np.ones(Z.shape[1])])
+    sc = SubtractiveClustering.from_config(config.cluster, bounds=unit_box).fit(Zn)
+    seconds = time.perf_counter() - start
+
+    arrays = {
+        "centers": sc.centers_,
+        "sigmas": sc.sigmas_,
+        "bounds": bounds,
+        "centers_physical": bounds[0] + sc.centers_ * span,
+        "sigmas_physical": sc.sigmas_ * span,
+        "potentials": sc.potentials_,
+        "center_indices": sc.center_indices_.astype(np.int64),
+    }
+    description = {
+        "format": "pkmpipe.clusters",
+        "version": 1,
+        "columns": list(columns),
+        "inputs": list(data.input_names),
+        "outputs": list(data.output_names),
+        "units": {c: UNITS[c] for c in columns},
+        "train_inputs": config.train.inputs,
+        "parameters": dataclasses.asdict(config.cluster),
+        "n_rules": int(sc.n_clusters_),
+        "n_rows": int(Z.shape[0]),
+        "normalization": "min-max of the training split (converged trajectories)",
+        "centers": "normalized units; centers_physical in the units above",
+    }
+    _begin_rebuild(directory)
+    atomic_write_bytes(directory / CLUSTERS_NPZ, _npz_bytes(arrays))
+    atomic_write_text(directory / CLUSTERS_JSON, json.dumps(description, indent=2) + "\n")
+    manifest = write_manifest(
+        directory,
+        "cluster",
+        config,
+        inputs,
+        [CLUSTERS_NPZ, CLUSTERS_JSON],
+        extra={
+            PARAMS: params,
+            "n_rules": int(sc.n_clusters_),
+            "n_rows": int(Z.shape[0]),
+            "n_trajectories": dict(data.n_trajectories),
+            "seconds": round(seconds, 6),
+        },
+    )
+    return ClusterResult(
+        directory=directory,
+        skipped=False,
+        reasons=tuple(reasons or ["--force"]),
+        columns=columns,
+        n_inputs=len(data.input_names),
+        centers=sc.centers_,
+        sigmas=sc.sigmas_,
+        bounds=bounds,
+        potentials=sc.potentials_,
+        n_rows=int(Z.shape[0]),
+        seconds=seconds,
+        manifest=manifest,
+    )
+
+
+def load_clusters(run_dir: Path | str, skipped: bool = True) -> ClusterResult:
+    """Read ``run_dir/clusters`` (checked against its manifest) as a :class:`ClusterResult`."""
+    directory = Path(run_dir) / CLUSTERS
+    manifest = check_upstream(run_dir, CLUSTERS, CLUSTER_CMD)
+    try:
+        description = json.loads((directory / CLUSTERS_JSON).read_text())
+        with np.load(directory / CLUSTERS_NPZ, allow_pickle=False) as f:
+            arrays = {name: np.array(f[name]) for name in f.files}
+        columns = tuple(description["columns"])
+        n_inputs = len(description["inputs"])
+        centers, sigmas, bounds = arrays["centers"], arrays["sigmas"], arrays["bounds"]
+    except (OSError, ValueError, KeyError) as e:
+        raise ArtifactError(
+            f"{directory} cannot be read ({e}): run `{CLUSTER_CMD} --force`"
+        ) from e
+    D = len(columns)
+    if centers.ndim != 2 or centers.shape[1] != D or sigmas.shape != (D,) or bounds.shape != (2, D):
+        raise ArtifactError(
+            f"{directory / CLUSTERS_NPZ}: arrays of shapes {centers.shape}, {sigmas.shape}, "
+            f"{bounds.shape} do not match the {D} columns of {CLUSTERS_JSON}: "
+            f"run `{CLUSTER_CMD} --force`"
+        )
+    extra = manifest.get("extra", {})
+    return ClusterResult(
+        directory=directory,
+        skipped=skipped,
+        reasons=(),
+        columns=columns,
+        n_inputs=n_inputs,
+        centers=centers,
+        sigmas=sigmas,
+        bounds=bounds,
+        potentials=arrays.get("potentials", np.full(centers.shape[0], np.nan)),
+        n_rows=int(description.get("n_rows", extra.get("n_rows", 0))),
+        seconds=0.0,
+        manifest=manifest,
+    )
+
+
+# --- training ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What ``DIR/model`` holds, and whether this call built it.
+
+    Attributes
+    ----------
+    directory : Path
+    skipped : bool
+        True if it was up to date and left alone.
+    reasons : tuple of str
+        Why it was (re)built (empty if skipped).
+    planner : OnlinePlanner
+        The saved model (physical units).
+    metrics : mapping
+        ``metrics[split]`` = ``{"n": rows, "normalized": {output: rms, "all": rms},
+        "physical": {output: rms}}``; RMS NaN for a split without rows.
+    history : ndarray of shape (n_epochs, 3)
+        Per epoch: training RMS, checking RMS (NaN without checking data), LM damping
+        (normalized units, RMS over the three outputs).
+    best_epoch, n_epochs : int
+    seconds : float
+        Training wall-clock (the recorded one when skipped).
+    """
+
+    directory: Path
+    skipped: bool
+    reasons: tuple[str, ...]
+    planner: OnlinePlanner
+    metrics: Mapping[str, Any]
+    history: np.ndarray
+    best_epoch: int
+    n_epochs: int
+    seconds: float
+    manifest: Mapping[str, Any] = field(repr=False)
+
+
+def run_train(
+    run_dir: Path | str,
+    config: Config,
+    force: bool = False,
+    callback: EpochCallback | None = None,
+) -> TrainResult:
+    """The ``pkm train`` stage: NeFuMOP on the data set's training split, from the clusters.
+
+    Reads ``run_dir/dataset`` and ``run_dir/clusters`` and writes ``run_dir/model`` (see the
+    module docstring); ``callback(epoch, train_rms, check_rms, damping)`` after each epoch.
+    Skipped if up to date (same dataset and cluster files, same ``train`` section, outputs
+    intact) unless ``force``.
+
+    Raises
+    ------
+    ArtifactError
+        An upstream folder is missing or damaged, or the clusters are stale (made from another
+        data set, other clustering parameters or other inputs): the message names the command.
+    """
+    run_dir = Path(run_dir)
+    directory = run_dir / MODEL
+    data_manifest = check_upstream(run_dir, DATASET, GENERATE_CMD)
+    clusters_manifest = check_upstream(run_dir, CLUSTERS, CLUSTER_CMD)
+    data_hashes = _upstream_hashes(data_manifest, DATASET, (SAMPLES, TRAJECTORIES))
+
+    # Clusters from another data set or other parameters would silently mix: refuse them.
+    expected = _stage_inputs(data_hashes, _cluster_params(config))
+    stale = _staleness(run_dir / CLUSTERS, expected, _cluster_params(config))
+    if stale is not None:
+        raise ArtifactError(
+            f"{run_dir / CLUSTERS} is stale ({'; '.join(stale)}): run `{CLUSTER_CMD}` first"
+        )
+
+    params = _train_params(config)
+    upstream = {
+        **data_hashes,
+        **_upstream_hashes(clusters_manifest, CLUSTERS, (CLUSTERS_NPZ, CLUSTERS_JSON)),
+    }
+    inputs = _stage_inputs(upstream, params)
+    reasons = _staleness(directory, inputs, params)
+    if reasons is None and not force:
+        return _load_train_result(directory)
+
+    from pkmpipe.fuzzy.nefumop import Normalizer, fit_nefumop
+
+    data = load_training_data(run_dir, config)
+    clusters = load_clusters(run_dir)
+    d = len(data.input_names)
+    x_norm = Normalizer.from_bounds(clusters.bounds[0, :d], clusters.bounds[1, :d])
+    y_norm = Normalizer.from_bounds(clusters.bounds[0, d:], clusters.bounds[1, d:])
+    Xt, Yt = x_norm.transform(data.train.X), y_norm.transform(data.train.Y)
+    Xc = Yc = None
+    if data.check.n:
+        Xc, Yc = x_norm.transform(data.check.X), y_norm.transform(data.check.Y)
+
+    start = time.perf_counter()
+    model = fit_nefumop(
+        Xt, Yt, Xc, Yc, clusters.centers, clusters.sigmas, config.train, callback=callback
+    )
+    seconds = time.perf_counter() - start
+
+    planner = OnlinePlanner.from_estimator(
+        model, x_norm, y_norm, data.input_names, data.output_names,
+        metadata={"train": dataclasses.asdict(config.train), "seconds": round(seconds, 6)},
+    )
+    metrics = rms_table(planner, data)
+    history = np.asarray(model.history_, dtype=np.float64)
+    history_doc = {
+        "columns": ["epoch", "train_rms", "check_rms", "damping"],
+        "units": "normalized outputs (training split's bounds), RMS over tau1, tau2, h",
+        "best_epoch": int(model.best_epoch_),
+        "n_epochs": int(model.n_epochs_),
+        "rows": [[i + 1, *(_json_float(v) for v in row)] for i, row in enumerate(history)],
+    }
+    _begin_rebuild(directory)
+    planner.save(directory)
+    atomic_write_text(directory / HISTORY_JSON, json.dumps(history_doc, indent=2) + "\n")
+    atomic_write_text(directory / METRICS_JSON, json.dumps(_json_ready(metrics), indent=2) + "\n")
+    manifest = write_manifest(
+        directory,
+        "train",
+        config,
+        inputs,
+        [*PLANNER_FILES, HISTORY_JSON, METRICS_JSON],
+        extra={
+            PARAMS: params,
+            "n_rules": planner.n_rules,
+            "best_epoch": int(model.best_epoch_),
+            "n_epochs": int(model.n_epochs_),
+            "seconds": round(seconds, 6),
+        },
+        seed=config.train.seed,
+    )
+    return TrainResult(
+        directory=directory,
+        skipped=False,
+        reasons=tuple(reasons or ["--force"]),
+        planner=planner,
+        metrics=metrics,
+        history=history,
+        best_epoch=int(model.best_epoch_),
+        n_epochs=int(model.n_epochs_),
+        seconds=seconds,
+        manifest=manifest,
+    )
+
+
+def rms_table(planner: OnlinePlanner, data: TrainingData) -> dict[str, Any]:
+    """RMS error of ``planner`` per split and output, normalized and physical units.
+
+    Normalized errors divide by the output ranges of ``planner.output_bounds`` (the training
+    split's), as the paper's RMS; ``"all"`` is the RMS over the three normalized outputs.
+    """
+    span = planner.output_bounds[1] - planner.output_bounds[0]
+    out: dict[str, Any] = {}
+    for split in SPLITS:
+        part = data.splits[split]
+        entry: dict[str, Any] = {"n": part.n}
+        if part.n:
+            err = planner.predict(part.X) - part.Y
+            phys = np.sqrt(np.mean(err**2, axis=0))
+            norm = np.sqrt(np.mean((err / span) ** 2, axis=0))
+            entry["normalized"] = {
+                **{o: float(v) for o, v in zip(data.output_names, norm, strict=True)},
+                "all": float(np.sqrt(np.mean((err / span) ** 2))),
+            }
+            entry["physical"] = {o: float(v) for o, v in zip(data.output_names, phys, strict=True)}
+        else:
+            entry["normalized"] = {o: math.nan for o in (*data.output_names, "all")}
+            entry["physical"] = {o: math.nan for o in data.output_names}
+        out[split] = entry
+    return out
+
+
+def _load_train_result(directory: Path) -> TrainResult:
+    manifest = read_manifest(directory)
+    planner = OnlinePlanner.load(directory)
+    try:
+        metrics = _from_json(json.loads((directory / METRICS_JSON).read_text()))
+        hist = json.loads((directory / HISTORY_JSON).read_text())
+        rows = np.asarray(
+            [[math.nan if v is None else float(v) for v in row[1:]] for row in hist["rows"]],
+            dtype=np.float64,
+        ).reshape(-1, 3)
+        best, n_epochs = int(hist["best_epoch"]), int(hist["n_epochs"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ArtifactError(f"{directory} cannot be read ({e}): run `{TRAIN_CMD} --force`") from e
+    return TrainResult(
+        directory=directory,
+        skipped=True,
+        reasons=(),
+        planner=planner,
+        metrics=metrics,
+        history=rows,
+        best_epoch=best,
+        n_epochs=n_epochs,
+        seconds=float(manifest.get("extra", {}).get("seconds", math.nan)),
+        manifest=manifest,
+    )
+
+
+# --- helpers ----------------------------------------------------------------------------------
+
+
+def _bounds(Z: np.ndarray, columns: tuple[str, ...], what: str) -> np.ndarray:
+    """Column minima (row 0) and maxima (row 1) of ``Z``; :class:`DataError` if one is flat.
+
+    (Min–max as :class:`~pkmpipe.fuzzy.nefumop.Normalizer`, without importing torch.)
+    """
+    lo, hi = Z.min(axis=0), Z.max(axis=0)
+    flat = np.flatnonzero(hi <= lo)
+    if flat.size:
+        c = columns[int(flat[0])]
+        raise DataError(
+            f"column {c} is constant ({lo[flat[0]]!r}) over the {what}: it cannot be normalized "
+            "or clustered (is the data set too small?)"
+        )
+    return np.stack([lo, hi])
+
+
+def _npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
+    """An ``.npz`` (readable by ``numpy.load(allow_pickle=False)``) with fixed zip timestamps,
+    so equal arrays give equal bytes (``numpy.savez`` stamps the wall-clock)."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
+        for name in sorted(arrays):
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.external_attr = 0o644 << 16
+            member = io.BytesIO()
+            np.lib.format.write_array(
+                member, np.ascontiguousarray(arrays[name]), allow_pickle=False
+            )
+            zf.writestr(info, member.getvalue())
+    return buf.getvalue()
+
+
+def _json_float(v: float) -> float | None:
+    return None if not math.isfinite(v) else float(v)
+
+
+def _json_ready(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, float):
+        return _json_float(obj)
+    return obj
+
+
+def _from_json(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: (math.nan if v is None else _from_json(v)) for k, v in obj.items()}
+    return obj
