@@ -93,7 +93,8 @@ def generate_command(
         )
     if report.up_to_date:
         console.print(f"{report.directory}: up to date "
-                      f"({report.summary.get('n_trajectories', '?')} trajectories)")
+                      f"({report.summary.get('n_trajectories', '?')} trajectories)",
+                      soft_wrap=True, highlight=False)
         return
     console.print(_summary_table(report))
 
@@ -144,7 +145,8 @@ class _ProgressBar:
             self.progress.start()
             self.task = self.progress.add_task("planning", total=total, completed=done)
             if done:
-                console.print(f"resuming: {done} of {total} trajectories already planned")
+                console.print(f"resuming: {done} of {total} trajectories already planned",
+                              highlight=False)
             return
         self.progress.update(self.task, completed=done)
 

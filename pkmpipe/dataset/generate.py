@@ -26,6 +26,7 @@ import importlib
 import json
 import math
 import os
+import threading
 import time
 import uuid
 import warnings
@@ -132,9 +133,11 @@ def plan_chunk(config: Config, chunk: Chunk, solver: str = DEFAULT_SOLVER) -> Ch
     """Plan the trajectories of one chunk (runs on a worker; pure apart from wall-clock).
 
     One ``solve_batch`` call for the whole chunk; should it raise, each trajectory is solved
-    alone (a batch of one, which gives the same result) and a trajectory whose solve still
-    raises gets status ``error`` and NaN samples. Warnings (``ConvergenceWarning`` of every
-    nonconverged solve) are counted, not shown: a failure is data, recorded in its status.
+    alone (a batch of one) and a trajectory whose solve still raises gets status ``error`` and
+    NaN samples. The chunks are cut from the configuration alone, never from the number of
+    workers: ``solve_batch`` agrees with itself across batch compositions only to round-off.
+    Warnings (``ConvergenceWarning`` of every nonconverged solve) are counted, not shown: a
+    failure is data, recorded in its status.
     """
     from pkmpipe.ocp.problem import PlanningProblem, make_problem
 
@@ -143,7 +146,7 @@ def plan_chunk(config: Config, chunk: Chunk, solver: str = DEFAULT_SOLVER) -> Ch
     results: list[Any] = [None] * m
     errors: list[str | None] = [None] * m
     seconds = np.zeros(m)
-    with _single_thread(), warnings.catch_warnings(record=True) as caught:
+    with _SOLVE_LOCK, _single_thread(), warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         problems: dict[int, PlanningProblem] = {}
         for i, p in enumerate(chunk.pairs):
@@ -203,6 +206,11 @@ def _import_solver(path: str) -> Callable[..., Any]:
 
 def _describe(e: BaseException) -> str:
     return f"{type(e).__name__}: {e}".splitlines()[0][:500]
+
+
+#: Chunks solved on threads of one process (a threaded dask worker) take turns: the warning
+#: filters and torch's thread count they set are process-wide. Processes run in parallel.
+_SOLVE_LOCK = threading.Lock()
 
 
 @contextlib.contextmanager
