@@ -51,6 +51,9 @@ _UNITS = {"x": "m", "y": "m", "xd": "m/s", "yd": "m/s", "xT": "m", "yT": "m",
           "tau1": "N", "tau2": "N", "h": "s"}
 _KINDS = ("tsukamoto", "sugeno")
 _TINY = 1e-280
+# Rows per block of a batch: cache-sized, and small enough that OpenBLAS stays on one thread
+# (measured: its threads on these skinny products are up to 10x slower on a loaded machine).
+_BLOCK = 1024
 _ONE = np.ones(1)
 
 
@@ -214,6 +217,16 @@ class OnlinePlanner:
             )
         if not np.isfinite(x).all():
             raise DataError("inputs hold NaN or infinite values")
+        n = x.shape[0]
+        if n <= _BLOCK:
+            return self._predict_block(x)
+        out = np.empty((n, self.n_outputs))
+        for start in range(0, n, _BLOCK):
+            out[start:start + _BLOCK] = self._predict_block(x[start:start + _BLOCK])
+        return out
+
+    def _predict_block(self, x: np.ndarray) -> np.ndarray:
+        """Rows of a block small enough for the cache (and for single-threaded BLAS calls)."""
         n, d = x.shape
         f = np.empty((n, 2 * d))
         np.subtract(x, self._mid, out=f[:, d:])
@@ -246,25 +259,30 @@ class OnlinePlanner:
         return np.asarray(out)
 
     def _predict_one(self, x: np.ndarray) -> np.ndarray:
-        """The lean path for one input of shape ``(d,)``: 1-D arrays, few operations."""
-        if not np.isfinite(x).all():
+        """The lean path for one input of shape ``(d,)``: 1-D arrays, few numpy calls.
+
+        ``u = x alpha + beta`` directly in physical units (no expansion); the sum of the
+        strengths comes out of the last matmul as an extra column.
+        """
+        if not math.isfinite(x @ x):
             raise DataError("inputs hold NaN or infinite values")
-        xs = x - self._mid
-        log_w = np.concatenate((xs * xs, xs, _ONE)) @ self._Wc
+        u = x * self._alpha1
+        u += self._beta1
+        u *= u
+        log_w = u @ self._neg_ones
         e = np.exp(log_w)
-        tot = float(e.sum())
-        if not tot >= _TINY:  # far out of the box: every strength underflows
-            e = np.exp(log_w - log_w.max())
-            tot = float(e.sum())
         if self._tsukamoto:
-            lc = np.minimum(np.maximum(log_w, self._log_lo), self._log_hi)
-            g = lc - np.log(-np.expm1(lc))
-            out = np.concatenate((e, e * g)) @ self._PS
+            w = np.minimum(np.maximum(e, self.eps), 1.0 - self.eps)
+            g = np.log(w / (1.0 - w))
+            out = np.concatenate((e, e * g)) @ self._PS1
         else:
-            M = (e @ self._Cm).reshape(self._d + 1, -1)
-            out = np.concatenate((_ONE, xs)) @ M
-        out /= tot
-        return out.reshape(1, -1)
+            M = e @ self._Cm1
+            out = np.concatenate((_ONE, x)) @ M[:-1].reshape(self._d + 1, -1)
+            out = np.append(out, M[-1])
+        tot = out[-1]
+        if not tot >= _TINY:  # far out of the box: every strength underflows
+            return self.predict(x.reshape(1, -1))
+        return (out[:-1] / tot).reshape(1, -1)
 
     # --- persistence -------------------------------------------------------------------------
 
@@ -374,13 +392,18 @@ class OnlinePlanner:
         yr = yhi - ylo
         self._tsukamoto = self.consequent == "tsukamoto"
         self._shape1 = (self._d,)
-        self._Wc = np.ascontiguousarray(np.concatenate([self._W, self._c[None, :]]))
+        # the lean single-input path: u = x alpha1 + beta1 in physical units
+        self._alpha1 = np.ascontiguousarray(alpha * np.ones_like(self.a))
+        self._beta1 = np.ascontiguousarray(beta - self._mid * alpha)
+        self._neg_ones = -np.ones(self._d)
         empty = np.empty((0, yr.size))
-        self._P, self._S, self._PS, self._Cm = empty, empty, empty, empty
+        self._P, self._S, self._PS1, self._Cm, self._Cm1 = empty, empty, empty, empty, empty
         if self.p is not None and self.s is not None:
             self._P = np.ascontiguousarray(self.p * yr + ylo)
             self._S = np.ascontiguousarray(self.s * yr)
-            self._PS = np.ascontiguousarray(np.concatenate([self._P, self._S]))
+            PS = np.concatenate([self._P, self._S])
+            ones = np.concatenate([np.ones(self.n_rules), np.zeros(self.n_rules)])
+            self._PS1 = np.ascontiguousarray(np.column_stack([PS, ones]))  # + sum of w
         if self.coef is not None:
             # c_j0 + c_j . x_n with x_n = x' inv + 1/2, then scaled to physical outputs
             c0 = self.coef[:, 0, :] + 0.5 * self.coef[:, 1:, :].sum(axis=1)
@@ -388,6 +411,12 @@ class OnlinePlanner:
             Cs = np.concatenate([c0[:, None, :], ci], axis=1) * yr
             Cs[:, 0, :] += ylo
             self._Cm = np.ascontiguousarray(Cs.reshape(Cs.shape[0], -1))
+            # raw x (not x - mid) on the lean path: fold mid into the constant term
+            C1 = Cs.copy()
+            C1[:, 0, :] -= np.einsum("i,kim->km", self._mid, Cs[:, 1:, :])
+            self._Cm1 = np.ascontiguousarray(
+                np.column_stack([C1.reshape(C1.shape[0], -1), np.ones(self.n_rules)])
+            )
 
 
 def _array(name: str, value: Any, ndim: int) -> np.ndarray:
