@@ -13,8 +13,11 @@ Layers, for normalized inputs ``x`` of shape ``(d,)`` and ``k`` rules:
 
 The output is linear in the consequents, so each training epoch (a) solves them by least
 squares for the current premises (``a``, ``b``), then (b) takes one Levenberg–Marquardt step on
-the premises with the consequents held (analytic Jacobian, adaptive damping). The model of
-the epoch with the lowest checking RMS is kept (MATLAB ``anfis`` semantics).
+the premises with the consequents held (analytic Jacobian, adaptive damping). An epoch's
+errors are those of the model at its end (the premises after its LM step with the
+consequents of its LSE), so the training RMS never rises from one epoch to the next. The model
+of the epoch with the lowest checking RMS is kept (MATLAB ``anfis`` semantics; without
+checking data, the lowest training RMS).
 
 Everything here works in normalized units: the caller maps inputs and outputs with a
 :class:`Normalizer` fitted on the training split. Torch (CPU, float64) stays behind
