@@ -65,7 +65,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--epochs", type=int, default=50)
     parser.add_argument("--out", type=Path, default=RESULTS / "fuzzy.json")
     args = parser.parse_args(argv if argv is not None else sys.argv[1:])
-    console = Console()
+    # wide tables in logs (a terminal keeps its own width)
+    console = Console() if sys.stdout.isatty() else Console(width=160)
 
     tmp: tempfile.TemporaryDirectory[str] | None = None
     run_dir: Path = args.run_dir
@@ -117,7 +118,7 @@ def run(run_dir: Path, source: str, epochs: int, big_rows: int, console: Console
     }
     console.print(
         f"data: {source}; converged trajectories {dict(state.n_trajectories)}; "
-        f"rows {info['rows']}"
+        f"rows {info['rows']}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     )
 
     results: dict[str, Any] = {
@@ -126,6 +127,8 @@ def run(run_dir: Path, source: str, epochs: int, big_rows: int, console: Console
             "cpu_count": os.cpu_count(),
             "python": platform.python_version(),
             "versions": package_versions(),
+            # timings are wall-clock: a loaded machine inflates them
+            "load_average_at_start": list(os.getloadavg()),
         },
         "data": info,
         "clustering": [],
@@ -142,15 +145,9 @@ def run(run_dir: Path, source: str, epochs: int, big_rows: int, console: Console
         ("training split (the stage)", Zn_train, True),
         ("all converged rows", (Z_all - Z_all.min(0)) / (Z_all.max(0) - Z_all.min(0)), True),
     ]
-    if big_rows:
-        rng = np.random.default_rng(0)
-        idx = rng.integers(0, Zn_train.shape[0], big_rows)
-        big = np.clip(Zn_train[idx] + rng.normal(0.0, 0.02, (big_rows, Zn_train.shape[1])), 0, 1)
-        cases.append((f"{big_rows} synthetic rows (resampled, 2% jitter)", big, False))
     for label, Zn, repeat in cases:
         console.print(f"clustering {label}: {Zn.shape[0]} x {Zn.shape[1]} …")
         results["clustering"].append(_time_clustering(label, Zn, base, repeat))
-    console.print(_clustering_table(results["clustering"], base))
 
     # --- models ---------------------------------------------------------------------------
     for inputs in INPUT_SETS:
@@ -162,6 +159,17 @@ def run(run_dir: Path, source: str, epochs: int, big_rows: int, console: Console
         results["inference"][inputs] = _inference(planner, datasets[inputs])
     console.print(_inference_table(results["inference"]))
 
+    # --- clustering at scale, last (minutes: the potentials are O(n^2)) ----------------------
+    if big_rows:
+        rng = np.random.default_rng(0)
+        idx = rng.integers(0, Zn_train.shape[0], big_rows)
+        big = np.clip(Zn_train[idx] + rng.normal(0.0, 0.02, (big_rows, Zn_train.shape[1])), 0, 1)
+        label = f"{big_rows} synthetic rows (resampled, 2% jitter)"
+        console.print(f"clustering {label}: {big.shape[0]} x {big.shape[1]} …")
+        results["clustering"].append(_time_clustering(label, big, base, False))
+    console.print(_clustering_table(results["clustering"], base))
+
+    results["machine"]["load_average_at_end"] = list(os.getloadavg())
     results["targets"] = _targets(results)
     console.print(_targets_table(results["targets"]))
     return results
@@ -176,17 +184,19 @@ def _time_clustering(label: str, Zn: np.ndarray, config: Config, repeat: bool) -
     def fit() -> SubtractiveClustering:
         return SubtractiveClustering.from_config(config.cluster, bounds=unit).fit(Zn)
 
-    seconds = []
+    seconds, cpu = [], []
     sc = None
     if repeat:  # small: time without tracemalloc (best of 3), then measure memory apart
         for _ in range(3):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             sc = fit()
             seconds.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
     tracemalloc.start()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sc = fit()
     traced_seconds = time.perf_counter() - t0
+    traced_cpu = time.process_time() - c0
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     return {
@@ -195,6 +205,7 @@ def _time_clustering(label: str, Zn: np.ndarray, config: Config, repeat: bool) -
         "dims": int(Zn.shape[1]),
         "rules": int(sc.n_clusters_),
         "seconds": min(seconds) if seconds else traced_seconds,
+        "cpu_seconds": min(cpu) if cpu else traced_cpu,
         "timed_under_tracemalloc": not seconds,
         "peak_traced_mib": peak / 2**20,
         "process_max_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
@@ -223,13 +234,13 @@ def _models(data: TrainingData, config: Config) -> tuple[dict[str, Any], OnlineP
     tsuk_params = 0
     for kind in ("tsukamoto", "sugeno"):
         cfg = dataclasses.replace(config.train, consequent=kind)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         model = fit_nefumop(Xt, Yt, Xc, Yc, sc.centers_, sc.sigmas_, cfg)
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
         p = OnlinePlanner.from_estimator(model, xn, yn, data.input_names, data.output_names)
         n_params = 2 * k * d + (2 * k * m if kind == "tsukamoto" else k * (d + 1) * m)
         out[f"NeFuMOP ({kind})"] = {
-            "train_seconds": seconds, "epochs": int(model.n_epochs_),
+            "train_seconds": seconds, "train_cpu_seconds": cpu, "epochs": int(model.n_epochs_),
             "best_epoch": int(model.best_epoch_), "n_params": n_params,
             "rms": _rms(p.predict, data, yn),
         }
@@ -242,16 +253,16 @@ def _models(data: TrainingData, config: Config) -> tuple[dict[str, Any], OnlineP
 
     hidden = max(2, round((tsuk_params - m) / (d + 1 + m)))
     baselines: list[tuple[str, Any, int]] = [
-        (f"MLP (tanh, {hidden} hidden)", MLPRegressor(hidden=(hidden,), epochs=3000, lr=1e-2),
+        (f"MLP (tanh, {hidden})", MLPRegressor(hidden=(hidden,), epochs=3000, lr=1e-2),
          (d + 1) * hidden + (hidden + 1) * m),
-        ("k-NN (k = 5)", KNNRegressor(n_neighbors=5), Xt.size + Yt.size),
-        ("ridge (linear)", RidgeRegressor(alpha=1e-8), (d + 1) * m),
+        ("k-NN (k=5)", KNNRegressor(n_neighbors=5), Xt.size + Yt.size),
+        ("ridge", RidgeRegressor(alpha=1e-8), (d + 1) * m),
     ]
     for name, model, n_params in baselines:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         model.fit(Xt, Yt)
-        seconds = time.perf_counter() - t0
-        out[name] = {"train_seconds": seconds, "n_params": n_params,
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
+        out[name] = {"train_seconds": seconds, "train_cpu_seconds": cpu, "n_params": n_params,
                      "rms": _rms(via_norm(model), data, yn)}
     if planner is None:  # pragma: no cover - the loop above sets it
         raise RuntimeError("no planner")
@@ -284,15 +295,21 @@ def _inference(planner: OnlinePlanner, data: TrainingData) -> dict[str, Any]:
     planner.predict(one)
     number = 20_000
     per_call = min(timeit.repeat(lambda: planner.predict(one), number=number, repeat=5)) / number
+    per_call_cpu = min(timeit.repeat(lambda: planner.predict(one), number=number, repeat=5,
+                                     timer=time.process_time)) / number
     planner.predict(batch)
     batch_s = min(timeit.repeat(lambda: planner.predict(batch), number=1, repeat=5))
+    batch_cpu = min(timeit.repeat(lambda: planner.predict(batch), number=1, repeat=5,
+                                  timer=time.process_time))
     return {
         "inputs": list(planner.input_names),
         "rules": planner.n_rules,
         "one_query_us": per_call * 1e6,
+        "one_query_cpu_us": per_call_cpu * 1e6,
         "batch_rows": BATCH,
         "batch_seconds": batch_s,
         "batch_queries_per_s": BATCH / batch_s,
+        "batch_cpu_seconds": batch_cpu,
     }
 
 
@@ -301,7 +318,8 @@ def _targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     st = results["models"]["state"]["NeFuMOP (tsukamoto)"]
     rows.append({"what": f"training, {st['epochs']} epochs (state, Tsukamoto)",
                  "target": f"<= {TARGET_TRAIN_S} s",
-                 "measured": f"{st['train_seconds']:.2f} s",
+                 "measured": f"{st['train_seconds']:.2f} s wall, "
+                             f"{st['train_cpu_seconds']:.2f} s CPU",
                  "met": st["train_seconds"] <= TARGET_TRAIN_S})
     for inputs in INPUT_SETS:
         models = results["models"][inputs]
@@ -317,7 +335,8 @@ def _targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     for inputs in INPUT_SETS:
         inf = results["inference"][inputs]
         rows.append({"what": f"one query ({inputs})", "target": f"<= {TARGET_ONE_QUERY_US} us",
-                     "measured": f"{inf['one_query_us']:.1f} us",
+                     "measured": f"{inf['one_query_us']:.1f} us wall, "
+                                 f"{inf['one_query_cpu_us']:.1f} us CPU",
                      "met": inf["one_query_us"] <= TARGET_ONE_QUERY_US})
         rows.append({"what": f"batch of 1e5 ({inputs})", "target": ">= 1e6 queries/s",
                      "measured": f"{inf['batch_queries_per_s']:.3g} /s",
@@ -337,12 +356,13 @@ def _clustering_table(rows: list[dict[str, Any]], config: Config) -> Table:
     c = config.cluster
     table = Table(title=f"Subtractive clustering (radius {c.radius}, squash {c.squash_factor}, "
                         f"accept {c.accept_ratio}, reject {c.reject_ratio}, block {c.block_size})")
-    for col in ("case", "rows", "dims", "rules", "time (s)", "peak traced (MiB)"):
+    for col in ("case", "rows", "dims", "rules", "time (s)", "CPU (s)", "peak traced (MiB)"):
         table.add_column(col, justify="right" if col != "case" else "left")
     for r in rows:
         star = " *" if r["timed_under_tracemalloc"] else ""
         table.add_row(r["case"], str(r["rows"]), str(r["dims"]), str(r["rules"]),
-                      f"{r['seconds']:.3f}{star}", f"{r['peak_traced_mib']:.1f}")
+                      f"{r['seconds']:.3f}{star}", f"{r['cpu_seconds']:.3f}",
+                      f"{r['peak_traced_mib']:.1f}")
     return table
 
 
@@ -351,7 +371,7 @@ def _rms_table(inputs: str, entry: dict[str, Any]) -> Table:
                         "normalized by the training split's range, and physical")
     table.add_column("model")
     table.add_column("params", justify="right")
-    table.add_column("fit (s)", justify="right")
+    table.add_column("fit s (CPU)", justify="right")
     table.add_column("split")
     table.add_column("all (norm.)", justify="right")
     for o in OUTPUTS:
@@ -363,8 +383,8 @@ def _rms_table(inputs: str, entry: dict[str, Any]) -> Table:
             continue
         for i, split in enumerate(SPLITS):
             r = model["rms"][split]
-            head = [name, str(model["n_params"]), f"{model['train_seconds']:.2f}"] if i == 0 \
-                else ["", "", ""]
+            fit = f"{model['train_seconds']:.2f} ({model['train_cpu_seconds']:.2f})"
+            head = [name, str(model["n_params"]), fit] if i == 0 else ["", "", ""]
             if r is None:
                 table.add_row(*head, split, *(["–"] * 7))
                 continue
@@ -377,11 +397,13 @@ def _rms_table(inputs: str, entry: dict[str, Any]) -> Table:
 
 def _inference_table(inference: dict[str, Any]) -> Table:
     table = Table(title="Online planner (numpy) inference")
-    for col in ("inputs", "rules", "one query (us)", "batch 1e5 (ms)", "queries/s"):
+    for col in ("inputs", "rules", "one query (us)", "CPU (us)", "batch 1e5 (ms)", "CPU (ms)",
+                "queries/s"):
         table.add_column(col, justify="right")
     for inputs, r in inference.items():
         table.add_row(inputs, str(r["rules"]), f"{r['one_query_us']:.1f}",
-                      f"{r['batch_seconds'] * 1e3:.1f}", f"{r['batch_queries_per_s']:.3g}")
+                      f"{r['one_query_cpu_us']:.1f}", f"{r['batch_seconds'] * 1e3:.1f}",
+                      f"{r['batch_cpu_seconds'] * 1e3:.1f}", f"{r['batch_queries_per_s']:.3g}")
     return table
 
 

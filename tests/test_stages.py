@@ -7,6 +7,9 @@ smooth functions of the state and the goal, a few trajectories that did not conv
 values, or NaN) that the stages must leave out. Solving real trajectories would cost seconds
 each; the stages only read the tables.
 
+One test runs the real ``pkm generate`` (8 trajectories, ``N = 10``, a few seconds) and the
+two stages on its output, for both input sets.
+
 Independent checks: the reported RMS is recomputed here from the saved model and the Parquet
 files (pyarrow, a join written here); the number of rules against
 :class:`SubtractiveClustering` run here on the normalized joint data.
@@ -16,6 +19,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 import zipfile
 from pathlib import Path
 
@@ -387,3 +392,47 @@ def test_interrupted_rebuild_is_not_up_to_date(run_dir: Path) -> None:
     res = run_cluster(run_dir, cfg())
     assert not res.skipped
     assert res.reasons == ("no manifest.json (interrupted?)",)
+
+
+# --- on a real data set -----------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real data set: `pkm generate` with 8 trajectories of N = 10 (a few seconds)."""
+    run_dir = tmp_path_factory.mktemp("generated")
+    subprocess.run(
+        [sys.executable, "-m", "cli.main", "generate", "--n-trajectories", "8", "--run-dir",
+         str(run_dir), "--set", "problem.N=10"],
+        check=True, capture_output=True, text=True,
+    )
+    return run_dir
+
+
+def test_real_generate_then_cluster_and_train_both_inputs(generated: Path) -> None:
+    statuses = pq.read_table(generated / "dataset" / "trajectories.parquet").column("status")
+    assert "converged" in statuses.to_pylist()
+    for inputs in ("state", "state+goal"):
+        code, out = invoke("cluster", generated, "--set", f"train.inputs={inputs}")
+        assert code == 0, out
+        code, out = invoke("train", generated, "--set", f"train.inputs={inputs}")
+        assert code == 0, out
+        planner = OnlinePlanner.load(generated / "model")
+        d = 6 if inputs == "state+goal" else 4
+        assert planner.input_names == ("x", "y", "xd", "yd", "xT", "yT")[:d]
+        ref = independent_data(generated, goal=d == 6)
+        metrics = json.loads((generated / "model" / "metrics.json").read_text())
+        span = ref["train"][1].max(0) - ref["train"][1].min(0)
+        for split, (X, Y) in ref.items():
+            assert metrics[split]["n"] == len(X)
+            if not len(X):
+                continue
+            P = planner.predict(X)
+            assert P.shape == (len(X), 3)
+            np.testing.assert_allclose(
+                metrics[split]["normalized"]["all"], np.sqrt(np.mean(((P - Y) / span) ** 2)),
+                rtol=1e-9)
+    # the clusters are now those of state+goal: a state model cannot be trained from them
+    code, out = invoke("train", generated)
+    assert code == 1
+    assert "train.inputs: state+goal -> state" in out
