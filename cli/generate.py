@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import enum
+import signal
+import threading
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -83,7 +87,7 @@ def generate_command(
     cfg = config_from(config, overrides)
     pair_array = None if pairs is None else read_pairs(pairs, cfg.workspace)
 
-    with warnings.catch_warnings(), _ProgressBar() as bar:
+    with _terminate_as_interrupt(), warnings.catch_warnings(), _ProgressBar() as bar:
         warnings.simplefilter("always", ArtifactWarning)
         warnings.showwarning = _show_warning
         report = generate_dataset(
@@ -99,12 +103,33 @@ def generate_command(
     console.print(_summary_table(report))
 
 
+@contextlib.contextmanager
+def _terminate_as_interrupt() -> Iterator[None]:
+    """SIGTERM (``kill PID``) stops like Ctrl-C: workers are shut down, finished parts kept."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _show_warning(message: Any, category: Any, *args: Any, **kwargs: Any) -> None:
-    err_console.print(f"[yellow]warning:[/] {message}", highlight=False, soft_wrap=True)
+    from rich.markup import escape
+
+    err_console.print(f"[yellow]warning:[/] {escape(str(message))}", highlight=False,
+                      soft_wrap=True)
 
 
 class _ProgressBar:
-    """A rich progress bar in trajectories (rate, ETA), shown once planning starts."""
+    """A rich progress bar in trajectories, with the rate and ETA of this run's planning
+    (trajectories reused from an earlier run count as done, not towards the rate)."""
 
     def __init__(self) -> None:
         from rich.progress import (
@@ -115,19 +140,30 @@ class _ProgressBar:
             Task,
             TextColumn,
             TimeElapsedColumn,
-            TimeRemainingColumn,
         )
         from rich.text import Text
 
+        def rate(task: Task) -> float | None:
+            planned = task.completed - task.fields["reused"]
+            elapsed = task.elapsed
+            return planned / elapsed if planned > 0 and elapsed else None
+
         class Rate(ProgressColumn):
             def render(self, task: Task) -> Text:
-                speed = task.finished_speed or task.speed
-                return Text("? traj/s" if speed is None else f"{speed:.2f} traj/s")
+                r = rate(task)
+                return Text("? traj/s" if r is None else f"{r:.2f} traj/s")
+
+        class Eta(ProgressColumn):
+            def render(self, task: Task) -> Text:
+                r = rate(task)
+                if task.total is None or r is None:
+                    return Text("ETA -:--:--")
+                left = round((task.total - task.completed) / r)
+                return Text(f"ETA {left // 3600}:{left // 60 % 60:02d}:{left % 60:02d}")
 
         self.progress = Progress(
             TextColumn("planning"), BarColumn(), MofNCompleteColumn(), Rate(),
-            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-            console=console, transient=False,
+            TimeElapsedColumn(), Eta(), console=console, transient=False,
         )
         self.task: Any = None
 
@@ -143,7 +179,8 @@ class _ProgressBar:
             if done >= total:
                 return  # nothing to plan: no bar
             self.progress.start()
-            self.task = self.progress.add_task("planning", total=total, completed=done)
+            self.task = self.progress.add_task("planning", total=total, completed=done,
+                                               reused=done)
             if done:
                 console.print(f"resuming: {done} of {total} trajectories already planned",
                               highlight=False)

@@ -218,6 +218,22 @@ def test_batch_composition_is_bit_identical() -> None:
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
+@pytest.mark.slow
+@pytest.mark.xfail(reason="with the default tolerances a trajectory's status can depend on its "
+                   "batch (reported to the ALD author)", strict=True)
+@pytest.mark.filterwarnings("ignore::pkmpipe.exceptions.ConvergenceWarning")
+def test_batch_composition_keeps_the_status_at_default_tolerances() -> None:
+    """Measured: pair 0 of seed 2024 at N = 6 converges (35 inner iterations) in a batch of
+    three and stops at max_iter (130) alone."""
+    from pkmpipe.ald import solve_batch
+
+    cfg = Config().with_overrides(["problem.N=6"])
+    problems = [make_problem(cfg, p[:2], p[2:]) for p in draw_pairs(3, 2024, cfg.workspace)]
+    batch = solve_batch(problems)
+    alone = solve_batch(problems[:1])[0]
+    assert (alone.status, alone.n_inner) == (batch[0].status, batch[0].n_inner)
+
+
 # --- resume ------------------------------------------------------------------------------------
 
 KILLED_RUN = textwrap.dedent(
