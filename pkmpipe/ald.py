@@ -29,6 +29,7 @@ from torch.func import vjp, vmap
 
 from pkmpipe.exceptions import warn_convergence
 from pkmpipe.ocp.initial import initial_guess
+from pkmpipe.ocp.integrators import step_exact
 from pkmpipe.ocp.problem import PlanningProblem
 from pkmpipe.ocp.transcription import (
     DTYPE,
@@ -36,7 +37,9 @@ from pkmpipe.ocp.transcription import (
     Evaluation,
     Transcription,
     evaluate,
+    evaluate_periods,
     final_state,
+    rollout,
 )
 from pkmpipe.result import OuterRecord, PlanResult, Status, Trajectory
 
@@ -150,6 +153,10 @@ class _BatchSolver:
         self.layout = self.tr.layout()
         cfg = self.tr.config
         self.linear_final = cfg.problem.integrator == "exact" or not cfg.machine.has_contact
+        # exact Hessians by periods need the exact step (v held, no contact in the dynamics)
+        self.structured = self.linear_final and not (
+            cfg.machine.has_contact and any(c != 0.0 for c in cfg.machine.C_dec)
+        )
 
     # --- variables ---------------------------------------------------------------------------
 
@@ -164,12 +171,111 @@ class _BatchSolver:
 
     def al_value(self, z: Tensor, prm: _ALParams) -> Tensor:
         """Augmented Lagrangian per row, ``(b,)``."""
-        ev = self.evaluate(z, prm.data)
+        return self.al_of(self.evaluate(z, prm.data), prm)
+
+    def al_of(self, ev: Evaluation, prm: _ALParams, weights: Tensor | None = None) -> Tensor:
+        """``cost + Psi(sigma, s) + Phi(rho, g)`` per row; ``weights`` ``(m,)`` masks terms of ``g``."""
         val = ev.cost
         if ev.s.shape[1]:
             val = val + (prm.sigma * ev.s).sum(-1) + 0.5 * prm.mu * (ev.s * ev.s).sum(-1)
         t = torch.clamp(prm.rho + prm.mu[:, None] * ev.g, min=0.0)
-        return val + (t * t - prm.rho * prm.rho).sum(-1) / (2.0 * prm.mu)
+        phi = t * t - prm.rho * prm.rho
+        if weights is not None:
+            phi = phi * weights
+        return val + phi.sum(-1) / (2.0 * prm.mu)
+
+    def exact_derivatives(self, z: Tensor, prm: _ALParams) -> tuple[Tensor, Tensor, Tensor]:
+        """AL value ``(b,)``, exact gradient ``(b, n)`` and exact Hessian ``(b, n, n)``.
+
+        Every AL term but the travel time depends on one period's local variables
+        ``u_k = (X_k, Ẋ_k, v_k, h_k)``, so the Hessian in ``u`` is block-diagonal: seven
+        Hessian-vector products (autodiff) give all the 7×7 blocks at once. The chain rule
+        through the exact rollout (``Ẋ_k = Ẋ_0 + Σ_{j<k} h_j v_j``,
+        ``X_k = X_0 + t_k Ẋ_0 + Σ_{j<k} v_j (h_j (t_k - t_j) - h_j²/2)``) adds its first- and
+        second-order terms in closed form; the travel-time penalty is added analytically.
+        """
+        tr, N, n = self.tr, self.N, self.n
+        data = prm.data
+        h, v = self.split(z)
+        b = z.shape[0]
+        X, Xd = rollout(tr, h, v, data)
+        # u_k as seven (b, N) tensors: x, y, ẋ, ẏ, v_x, v_y, h (slicing one tensor would make
+        # every backward pass allocate and fill full-size gradients)
+        U = (*X[:, :-1].unbind(-1), *Xd[:, :-1].unbind(-1), *v.unbind(-1), h)
+        time_col = self.layout.ineq["travel_time"].start
+        weights = torch.ones(self.layout.n_ineq, dtype=DTYPE)
+        weights[time_col] = 0.0
+
+        def local(*u: Tensor) -> Tensor:
+            Xk = torch.stack(u[0:2], -1)
+            Xdk = torch.stack(u[2:4], -1)
+            vk = torch.stack(u[4:6], -1)
+            hk = u[6]
+            X1, Xd1 = step_exact(Xk, Xdk, vk, hk)
+            ev = evaluate_periods(tr, Xk, Xdk, X1, Xd1, hk, vk, data)
+            return self.al_of(ev, prm, weights).sum()
+
+        # reverse-over-reverse: seven backward passes through the gradient's graph
+        with torch.enable_grad():
+            Ur = tuple(u.detach().requires_grad_(True) for u in U)
+            grads = torch.autograd.grad(local(*Ur), Ur, create_graph=True)
+            eye = torch.eye(7, dtype=DTYPE)[:, :, None, None].expand(7, 7, b, N)
+            Hc = torch.autograd.grad(
+                grads, Ur, grad_outputs=tuple(eye[:, c] for c in range(7)), is_grads_batched=True
+            )
+        # Hc[c_in][c_out] = ∂²L/∂u_out ∂u_in  ->  Hu (b, N, 7, 7)
+        Hu = torch.stack(Hc, 0).permute(2, 3, 1, 0)
+        Hu = 0.5 * (Hu + Hu.transpose(-1, -2))
+        Gu = torch.stack([gr.detach() for gr in grads], -1)
+        with torch.no_grad():
+            # travel-time penalty: Phi(rho_T, (Σh - T_max) / T_max)
+            T_max = tr.config.limits.T_max
+            gT = (h.sum(-1) - T_max) / T_max
+            rhoT = prm.rho[:, time_col]
+            tT = torch.clamp(rhoT + prm.mu * gT, min=0.0)
+            f = self.al_value(z, prm)
+
+            # Jacobian of u_k with respect to z = (h, v)
+            t = torch.cat([h.new_zeros(b, 1), torch.cumsum(h, 1)], 1)[:, :N]  # t_k, (b, N)
+            lower = torch.tril(torch.ones(N, N, dtype=DTYPE), -1)  # [k, j] = 1 if j < k
+            dt = (t[:, :, None] - t[:, None, :]) * lower  # t_k - t_j for j < k
+            Xdk = Xd[:, :-1]
+            J = h.new_zeros(b, N, 7, n)
+            # ∂X_k/∂h_j = Ẋ_j + v_j (t_k - t_j);  ∂Ẋ_k/∂h_j = v_j   (j < k)
+            J[:, :, 0:2, :N] = (
+                (Xdk[:, None] + v[:, None] * dt[..., None]) * lower[..., None]
+            ).permute(0, 1, 3, 2)
+            J[:, :, 2:4, :N] = (v[:, None] * lower[None, :, :, None]).permute(0, 1, 3, 2)
+            # ∂X_k/∂v_j = h_j (t_k - t_j) - h_j²/2;  ∂Ẋ_k/∂v_j = h_j   (j < k), per axis
+            cj = (h[:, None] * dt - 0.5 * (h * h)[:, None]) * lower
+            hj = h[:, None] * lower
+            for a in range(2):
+                J[:, :, a, N + a :: 2] = cj
+                J[:, :, 2 + a, N + a :: 2] = hj
+            idx = torch.arange(N)
+            J[:, idx, 4, N + 2 * idx] = 1.0
+            J[:, idx, 5, N + 2 * idx + 1] = 1.0
+            J[:, idx, 6, idx] = 1.0
+            Jf = J.reshape(b, N * 7, n)
+            g = (Jf * Gu.reshape(b, N * 7, 1)).sum(1)
+            g[:, :N] += (tT / T_max)[:, None]
+            H = Jf.transpose(1, 2) @ (Hu @ J).reshape(b, N * 7, n)
+            # second-order terms of the rollout, weighted by ∂L/∂X_k and ∂L/∂Ẋ_k
+            lX, lXd = Gu[..., 0:2], Gu[..., 2:4]
+            Lam = _after(lX)  # Σ_{k>j} λX_k
+            Gam = _after(lXd)
+            Psi = _after(lX * t[..., None]) - t[..., None] * Lam  # Σ_{k>j} λX_k (t_k - t_j)
+            P = torch.einsum("bia,bla->bil", v, Lam)  # v_i · Λ_l
+            Hhh = torch.triu(P) + torch.triu(P, 1).transpose(1, 2)
+            Hhh = Hhh + (prm.mu * (tT > 0)).reshape(b, 1, 1) / T_max**2
+            H[:, :N, :N] += Hhh
+            # ∂²/∂h_i∂v_{j,a}: i == j: Ψ_j + Γ_j;  j < i: h_j Λ_i;  i < j: 0
+            Q = (h[:, None, :, None] * Lam[:, :, None, :]) * lower[None, :, :, None]  # [b,i,j,a]
+            Q = Q + torch.diag_embed((Psi + Gam).transpose(1, 2)).permute(0, 2, 3, 1)
+            Hhv = Q.reshape(b, N, 2 * N)
+            H[:, :N, N:] += Hhv
+            H[:, N:, :N] += Hhv.transpose(1, 2)
+        return f, g, H
 
     def value_and_grad(self, z: Tensor, prm: _ALParams) -> tuple[Tensor, Tensor]:
         """AL value ``(b,)`` and its exact gradient ``(b, n)`` (reverse-mode autodiff)."""
@@ -283,6 +389,92 @@ class _BatchSolver:
             stuck = ~moved.numpy()
             active[rows[go][stuck]] = False
         return z, Hinv, iters, chi
+
+    def inner_newton(
+        self, z: Tensor, radius: Tensor, prm: _ALParams, omega: np.ndarray, max_iter: int
+    ) -> tuple[Tensor, Tensor, np.ndarray, np.ndarray]:
+        """Minimize the AL over the box with the final state held: projected trust-region
+        Newton with exact Hessians (the TR subproblem solved exactly in the eigenbasis of the
+        reduced Hessian). ``radius`` ``(b,)`` is each row's trust radius, kept across outer
+        iterations. Returns ``(z, radius, iterations, chi)``."""
+        b = z.shape[0]
+        iters = np.zeros(b, dtype=int)
+        chi = np.full(b, np.inf)
+        active = np.ones(b, dtype=bool)
+        z, radius = z.clone(), radius.clone()
+        for _ in range(max_iter + 1):
+            rows = np.flatnonzero(active)
+            if rows.size == 0:
+                break
+            r_t = torch.as_tensor(rows)
+            zr, pr = z[r_t], prm.index(r_t)
+            f, g, H = self.exact_derivatives(zr, pr)
+            _, A = self.final_jacobian(zr, pr.data)
+            with torch.no_grad():
+                free, r = self.free_mask(zr, g, A)
+                chi_r = self.optimality(zr, r)
+                # Hessian of the Lagrangian: the AL's plus the final state's curvature
+                H = H + self.final_curvature(zr, self.multipliers(zr, g, A, free))
+            chi[rows] = chi_r.numpy()
+            stop = (chi_r.numpy() <= omega[rows]) | (iters[rows] >= max_iter)
+            stop |= radius[r_t].numpy() < 1e-13
+            active[rows[stop]] = False
+            go = ~stop
+            if not go.any():
+                break
+            sel = torch.as_tensor(np.flatnonzero(go))
+            zs, gs, Hs, As, fs = zr[sel], g[sel], H[sel], A[sel], f[sel]
+            Rs = radius[r_t[sel]]
+            d = trust_region_step(gs, Hs, As, free[sel], Rs)
+            zc = torch.clamp(zs + d, self.lo, self.hi)
+            ps = pr.index(sel)
+            zt = self.restore(zc, ps.data, free[sel])
+            with torch.no_grad():
+                ft = self.al_value(zt, ps)
+            step = zt - zs
+            # model of the step on the manifold: the tangent step with the Lagrangian's Hessian
+            dm = zc - zs
+            pred = (gs * dm).sum(-1) + 0.5 * (dm * (Hs @ dm[..., None])[..., 0]).sum(-1)
+            actual = ft - fs
+            ratio = torch.where(pred < 0, actual / pred, torch.zeros_like(pred))
+            ok = (ratio > 1e-4) & torch.isfinite(ft) & (actual <= 0)
+            dnorm = d.norm(dim=-1)
+            Rs = torch.where(ratio < 0.25, 0.25 * torch.minimum(Rs, dnorm.clamp(min=1e-16)), Rs)
+            Rs = torch.where((ratio > 0.75) & (dnorm >= 0.99 * Rs), 2.0 * Rs, Rs)
+            radius[r_t[sel]] = Rs.clamp(max=MAX_RADIUS)
+            upd = r_t[sel][ok]
+            z[upd] = zt[ok]
+            iters[rows[go]] += 1
+            tiny = (step.abs().amax(-1) <= STEP_TOL).numpy() & ok.numpy()
+            active[rows[go][tiny]] = False
+        return z, radius, iters, chi
+
+    def final_curvature(self, z: Tensor, lam: Tensor) -> Tensor:
+        """``Σ_i lam_i ∇²c_i`` of the final state ``c = (X_N - X_T, Ẋ_N)`` (exact rollout),
+        ``(b, n, n)``: the curvature of the manifold the iterates move on."""
+        N = self.N
+        h, v = self.split(z)
+        b = z.shape[0]
+        lX, lXd = lam[:, None, 0:2], lam[:, None, 2:4]  # (b, 1, 2)
+        t = torch.cat([h.new_zeros(b, 1), torch.cumsum(h, 1)], 1)
+        T = t[:, -1:]
+        out = z.new_zeros(b, self.n, self.n)
+        vl = (v * lX).sum(-1)  # (b, N): v_i · λX
+        i = torch.arange(N)
+        out[:, :N, :N] = vl[:, torch.minimum(i[:, None], i[None, :])]
+        lower = torch.tril(torch.ones(N, N, dtype=DTYPE), -1)  # [i, j] = 1 if j < i
+        Q = (h[:, None, :, None] * lX[:, :, None, :]) * lower[None, :, :, None]
+        diag = lX * (T - t[:, :-1])[..., None] + lXd  # (b, N, 2)
+        Q = Q + torch.diag_embed(diag.transpose(1, 2)).permute(0, 2, 3, 1)
+        Hhv = Q.reshape(b, N, 2 * N)
+        out[:, :N, N:] = Hhv
+        out[:, N:, :N] = Hhv.transpose(1, 2)
+        return out
+
+    def optimality(self, z: Tensor, r: Tensor) -> Tensor:
+        """``||P_box(z - r) - z||_inf`` over the variables that are not frozen, ``(b,)``."""
+        fixed_box = (self.hi - self.lo) <= 0.0
+        return ((torch.clamp(z - r, self.lo, self.hi) - z).abs() * (~fixed_box)).amax(-1)
 
     def free_mask(self, z: Tensor, g: Tensor, A: Tensor) -> tuple[Tensor, Tensor]:
         """Free variables (1.0) and the reduced gradient ``r = g + Aᵀ lambda`` on them."""
@@ -399,6 +591,7 @@ class _BatchSolver:
         )
         best_z = z.clone()
         Hinv = torch.eye(self.n, dtype=DTYPE).repeat(B, 1, 1)
+        radius = torch.full((B,), 0.1, dtype=DTYPE)
         best_viol = np.full(B, np.inf)
         chi = np.full(B, np.inf)
         for _outer in range(opts.max_outer):
@@ -409,12 +602,17 @@ class _BatchSolver:
             lt = torch.as_tensor(live)
             mu_t = torch.as_tensor(rows.mu[live], dtype=DTYPE)
             prm = _ALParams(self.data.index(lt), rho[lt], sigma[lt], mu_t)
-            z_l, H_l, it, chi_l = self.inner(
-                z[lt], Hinv[lt], prm, np.maximum(rows.omega[live], opts.omega_star), opts.max_inner
-            )
+            omega = np.maximum(rows.omega[live], opts.omega_star)
+            if self.structured:
+                z_l, R_l, it, chi_l = self.inner_newton(
+                    z[lt], radius[lt], prm, omega, opts.max_inner
+                )
+                radius[lt] = R_l
+            else:
+                z_l, H_l, it, chi_l = self.inner(z[lt], Hinv[lt], prm, omega, opts.max_inner)
+                Hinv[lt] = H_l
             z = z.clone()
             z[lt] = z_l
-            Hinv[lt] = H_l
             chi[live] = chi_l
             with torch.no_grad():
                 ev = self.evaluate(z_l, self.data.index(lt))
@@ -581,3 +779,59 @@ def bfgs_update(Hinv: Tensor, s: Tensor, y: Tensor) -> Tensor:
         + (rho * rho * yHy + rho)[:, None, None] * (s[:, :, None] * s[:, None, :])
     )
     return torch.where(ok[:, None, None], upd, Hinv)
+
+
+def _after(x: Tensor) -> Tensor:
+    """``y_j = Σ_{k>j} x_k`` along axis 1 (a reverse cumulative sum that excludes ``x_j``)."""
+    return torch.flip(torch.cumsum(torch.flip(x, [1]), 1), [1]) - x
+
+
+#: Largest trust radius (2-norm of a step in s and m/s²).
+MAX_RADIUS = 1.0
+
+
+def trust_region_step(g: Tensor, H: Tensor, A: Tensor, free: Tensor, radius: Tensor) -> Tensor:
+    """Exact trust-region step ``argmin gᵀd + ½ dᵀHd`` s.t. ``A d = 0``, ``d_fixed = 0``,
+    ``|d|_2 <= radius`` per row (Moré–Sorensen in the eigenbasis of the reduced Hessian).
+
+    The constraints are handled by the orthogonal projector ``P`` onto their null space
+    (eqs. 25–26): the step lives in ``range(P)``, where ``P H P`` is diagonalized; the
+    complement gets a large eigenvalue and no gradient, so it never moves.
+    """
+    n = g.shape[1]
+    Af = A * free[:, None, :]
+    S = Af @ Af.transpose(1, 2) + 1e-14 * torch.eye(A.shape[1], dtype=g.dtype)
+    P = torch.diag_embed(free) - Af.transpose(1, 2) @ torch.linalg.solve(S, Af)
+    Hr = P @ H @ P
+    big = 10.0 * (Hr.abs().amax((-1, -2)) + 1.0)
+    Hr = Hr + big[:, None, None] * (torch.eye(n, dtype=g.dtype) - P)
+    Hr = 0.5 * (Hr + Hr.transpose(1, 2))
+    lam, Q = torch.linalg.eigh(Hr)
+    gam = (Q.transpose(1, 2) @ (P @ g[..., None]))[..., 0]  # (b, n)
+    lam_min = lam[:, 0]
+    scale = lam.abs().amax(-1).clamp(min=1.0)
+    lo = torch.clamp(-lam_min, min=0.0) + 1e-12 * scale
+
+    def norm2(shift: Tensor) -> Tensor:
+        return ((gam / (lam + shift[:, None])) ** 2).sum(-1)
+
+    # Newton step where H is positive definite on range(P) and the step fits
+    newton_ok = (lam_min > 1e-12 * scale) & (norm2(torch.zeros_like(lam_min)) <= radius**2)
+    shift = lo.clone()
+    # secular equation 1/|d(s)| = 1/radius by Newton's method from the left (Moré–Sorensen)
+    for _ in range(30):
+        q2 = norm2(shift)
+        dq2 = -2.0 * ((gam**2) / (lam + shift[:, None]) ** 3).sum(-1)
+        nrm = q2.sqrt().clamp(min=1e-300)
+        phi = 1.0 / nrm - 1.0 / radius
+        dphi = -0.5 * dq2 / (q2 * nrm).clamp(min=1e-300)
+        new = shift - phi / dphi.clamp(min=1e-300)
+        shift = torch.where(phi < 0, torch.maximum(new, lo), shift)  # |d| > radius: raise
+    shift = torch.where(newton_ok, torch.zeros_like(shift), shift)
+    d = -(Q @ (gam / (lam + shift[:, None]))[..., None])[..., 0]
+    # hard case (gradient orthogonal to the lowest eigenvector): fill the radius along it
+    nrm = d.norm(dim=-1)
+    short = (~newton_ok) & (nrm < 0.999 * radius) & (lam_min < 0)
+    extra = torch.sqrt(torch.clamp(radius**2 - nrm**2, min=0.0))
+    d = d + torch.where(short, extra, torch.zeros_like(extra))[:, None] * Q[:, :, 0]
+    return (P @ d[..., None])[..., 0]

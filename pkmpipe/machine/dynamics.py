@@ -106,15 +106,46 @@ def _solve_transpose_jacobian(xp: Any, x: Any, F: Any, machine: MachineConfig) -
 
 
 def inverse_dynamics(X: Any, Xd: Any, Xdd: Any, machine: MachineConfig) -> Any:
-    """Actuator forces ``tau = J^{-T}(M Ẍ + c + G + f_c) + tau_f(J Ẋ)`` (N), shape ``(..., 2)`` (eq. 6)."""
+    """Actuator forces ``tau = J^{-T}(M Ẍ + c + G + f_c) + tau_f(J Ẋ)`` (N), shape ``(..., 2)`` (eq. 6).
+
+    Written out in components, with ``p, q`` and their x-derivatives computed once: the
+    solver differentiates this twice, so every operation saved counts. It equals the
+    composition of :func:`mass_matrix`, :func:`coriolis`, :func:`gravity`,
+    :func:`task_contact_force` and :func:`joint_friction` (checked by the tests).
+    """
     xp = namespace(X, Xd, Xdd)
+    m = machine
     x = X[..., 0]
-    M = mass_matrix(x, machine)
-    F = (M @ Xdd[..., None])[..., 0] + coriolis(X, Xd, machine) + gravity(X, machine)
-    F = F + task_contact_force(Xd, machine)
-    return _solve_transpose_jacobian(xp, x, F, machine) + joint_friction(
-        joint_velocity(x, Xd, machine), machine
-    )
+    xd, yd = Xd[..., 0], Xd[..., 1]
+    a1, a2 = x - (m.R - m.r), x + (m.R - m.r)
+    L2 = m.L**2
+    s1 = xp.sqrt(L2 - a1 * a1)
+    s2 = xp.sqrt(L2 - a2 * a2)
+    p, q = -a1 / s1, -a2 / s2
+    dp, dq = -L2 / (s1 * s1 * s1), -L2 / (s2 * s2 * s2)
+    k11, k12 = m.m_s + m.m_leg / 3.0, m.m_s + m.m_leg / 2.0
+    m11 = m.m_ee + 2.0 * m.m_leg / 3.0 + k11 * (p * p + q * q)
+    m12 = k12 * (p + q)
+    m22 = m.m_ee + 2.0 * m.m_s + 2.0 * m.m_leg
+    d11 = 2.0 * k11 * (p * dp + q * dq)
+    d12 = k12 * (dp + dq)
+    # c = ẋ M' Ẋ - ½ [Ẋᵀ M' Ẋ, 0] with M' = [[d11, d12], [d12, 0]]
+    Fx = m11 * Xdd[..., 0] + m12 * Xdd[..., 1] + xd * (0.5 * d11 * xd)
+    Fy = m12 * Xdd[..., 0] + m22 * Xdd[..., 1] + xd * (d12 * xd)
+    if m.g_y != 0.0:
+        Fx = Fx - m.g_y * k12 * (p + q)
+        Fy = Fy - m.g_y * (m.m_ee + m.m_leg + 2.0 * k12)
+    if m.has_contact:
+        fc = task_contact_force(Xd, machine)
+        Fx, Fy = Fx + fc[..., 0], Fy + fc[..., 1]
+    det = p - q
+    tau1 = (Fx - q * Fy) / det
+    tau2 = (p * Fy - Fx) / det
+    qd1, qd2 = p * xd + yd, q * xd + yd
+    sign = 2.0 / math.pi
+    tau1 = tau1 + m.F_v * qd1 + m.F_c * sign * xp.arctan(qd1 / m.eps_f)
+    tau2 = tau2 + m.F_v * qd2 + m.F_c * sign * xp.arctan(qd2 / m.eps_f)
+    return stack_last(xp, [tau1, tau2])
 
 
 def decoupling_force(X: Any, Xd: Any, v: Any, machine: MachineConfig) -> Any:

@@ -159,11 +159,14 @@ class Evaluation:
         return self.cost_energy + self.cost_kinetic + self.cost_time
 
 
-def forces(tr: Transcription, X: Tensor, Xd: Tensor, v: Tensor) -> tuple[Tensor, Tensor]:
-    """``tau_k^-`` and ``tau_k^+`` (N), each ``(B, N, 2)``: forces at both ends of period ``k``."""
+def forces(
+    tr: Transcription, Xk: Tensor, Xdk: Tensor, X1: Tensor, Xd1: Tensor, v: Tensor
+) -> tuple[Tensor, Tensor]:
+    """``tau_k^-`` and ``tau_k^+`` (N), each ``(B, N, 2)``: forces at both ends of period ``k``,
+    from the states at its start ``(Xk, Xdk)`` and end ``(X1, Xd1)``, each ``(B, N, 2)``."""
     machine = tr.config.machine
-    Xa = torch.cat([X[:, :-1], X[:, 1:]], 1)
-    Xda = torch.cat([Xd[:, :-1], Xd[:, 1:]], 1)
+    Xa = torch.cat([Xk, X1], 1)
+    Xda = torch.cat([Xdk, Xd1], 1)
     va = torch.cat([v, v], 1)
     tau = inverse_dynamics(Xa, Xda, decoupled_acceleration(Xda, va, machine), machine)
     return tau[:, : tr.N], tau[:, tr.N :]
@@ -171,17 +174,37 @@ def forces(tr: Transcription, X: Tensor, Xd: Tensor, v: Tensor) -> tuple[Tensor,
 
 def evaluate(tr: Transcription, h: Tensor, v: Tensor, data: BatchData) -> Evaluation:
     """Rollout, forces, cost terms (eq. 17) and scaled constraints at ``(h, v)``."""
+    X, Xd = rollout(tr, h, v, data)
+    return evaluate_periods(tr, X[:, :-1], Xd[:, :-1], X[:, 1:], Xd[:, 1:], h, v, data)
+
+
+def evaluate_periods(
+    tr: Transcription,
+    Xk: Tensor,
+    Xdk: Tensor,
+    X1: Tensor,
+    Xd1: Tensor,
+    h: Tensor,
+    v: Tensor,
+    data: BatchData,
+) -> Evaluation:
+    """Cost terms and scaled constraints from the states at the start ``(Xk, Xdk)`` and end
+    ``(X1, Xd1)`` of every period (each ``(B, N, 2)``), the periods ``h`` and accelerations ``v``.
+
+    Every term but the travel time depends on one period's ``(Xk, Xdk, v, h)`` and its end
+    state only, which is what lets the solver assemble exact Hessians period by period.
+    """
     cfg = tr.config
     lim, ws = cfg.limits, cfg.workspace
     N = tr.N
-    X, Xd = rollout(tr, h, v, data)
-    tau_m, tau_p = forces(tr, X, Xd, v)
+    X = torch.cat([Xk, X1[:, -1:]], 1)
+    Xd = torch.cat([Xdk, Xd1[:, -1:]], 1)
+    tau_m, tau_p = forces(tr, Xk, Xdk, X1, Xd1, v)
     tmax = torch.tensor(lim.tau_max, dtype=DTYPE)
     tmin = torch.tensor(lim.tau_min, dtype=DTYPE)
     w_e, w_v, w_t = tr.weights
 
     e_m = ((tau_m / tmax) ** 2).sum(-1)
-    Xdk = Xd[:, :-1]
     if cfg.cost.quadrature == "left":
         cost_energy = w_e * (h * e_m).sum(-1)
         cost_kinetic = w_v * (h * (Xdk**2).sum(-1)).sum(-1) / lim.v_max**2
@@ -189,7 +212,7 @@ def evaluate(tr: Transcription, h: Tensor, v: Tensor, data: BatchData) -> Evalua
         e_p = ((tau_p / tmax) ** 2).sum(-1)
         cost_energy = w_e * (0.5 * h * (e_m + e_p)).sum(-1)
         # ∫_0^h |Ẋ_k + t a_k|² dt with a_k the mean acceleration (exact without contact)
-        a = (Xd[:, 1:] - Xdk) / h[..., None]
+        a = (Xd1 - Xdk) / h[..., None]
         hh = h[..., None]
         integ = hh * Xdk**2 + hh**2 * Xdk * a + hh**3 * a**2 / 3.0
         cost_kinetic = w_v * integ.sum((-1, -2)) / lim.v_max**2
