@@ -35,7 +35,8 @@ class Backend(enum.StrEnum):
 def generate_command(
     n_trajectories: Annotated[
         int | None,
-        typer.Option("--n-trajectories", help="Number of random pairs [default: dataset.n_trajectories].",
+        typer.Option("--n-trajectories",
+                     help="Number of random pairs [default: dataset.n_trajectories].",
                      show_default=False),
     ] = None,
     seed: Annotated[
@@ -207,7 +208,8 @@ def _summary_table(report: Any) -> Any:
                   f"(total {sec['total']:.1f} s)")
     for label, key, unit in (("cost", "cost_range", ""), ("travel time", "travel_time_range", " s")):
         span = s.get(key)
-        table.add_row(f"{label} range", "–" if span is None else f"{span[0]:.4g} … {span[1]:.4g}{unit}")
+        text = "–" if span is None else f"{span[0]:.4g} … {span[1]:.4g}{unit}"
+        table.add_row(f"{label} range", text)
     active = s.get("active_constraints", {})
     table.add_row("active constraints (sum)",
                   ", ".join(f"{k} {v}" for k, v in active.items() if v) or "none")

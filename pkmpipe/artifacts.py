@@ -238,7 +238,8 @@ def config_differences(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[s
         a, b = old.get(section, {}), new.get(section, {})
         for key in sorted(set(a) | set(b)):
             if a.get(key, "<absent>") != b.get(key, "<absent>"):
-                diffs.append(f"{section}.{key}: {a.get(key, '<absent>')} -> {b.get(key, '<absent>')}")
+                before, after = a.get(key, "<absent>"), b.get(key, "<absent>")
+                diffs.append(f"{section}.{key}: {before} -> {after}")
     return diffs
 
 

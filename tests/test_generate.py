@@ -219,19 +219,24 @@ def test_batch_composition_is_bit_identical() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="with the default tolerances a trajectory's status can depend on its "
-                   "batch (reported to the ALD author)", strict=True)
 @pytest.mark.filterwarnings("ignore::pkmpipe.exceptions.ConvergenceWarning")
-def test_batch_composition_keeps_the_status_at_default_tolerances() -> None:
-    """Measured: pair 0 of seed 2024 at N = 6 converges (35 inner iterations) in a batch of
-    three and stops at max_iter (130) alone."""
+def test_batch_composition_keeps_status_and_iterations_at_default_tolerances() -> None:
+    """Default tolerances, N = 6: a trajectory alone and in a batch of three (one of them
+    infeasible) stop with the same status after the same iterations, equal to round-off.
+    (An earlier ALD flipped pair 0 from converged in the batch to max_iter alone.)"""
     from pkmpipe.ald import solve_batch
 
     cfg = Config().with_overrides(["problem.N=6"])
     problems = [make_problem(cfg, p[:2], p[2:]) for p in draw_pairs(3, 2024, cfg.workspace)]
     batch = solve_batch(problems)
-    alone = solve_batch(problems[:1])[0]
-    assert (alone.status, alone.n_inner) == (batch[0].status, batch[0].n_inner)
+    for j in range(3):
+        alone = solve_batch([problems[j]])[0]
+        assert (alone.status, alone.n_outer, alone.n_inner) == (
+            batch[j].status, batch[j].n_outer, batch[j].n_inner)
+        for name in ("h", "v", "tau_start", "tau_end"):
+            np.testing.assert_allclose(getattr(alone.trajectory, name),
+                                       getattr(batch[j].trajectory, name),
+                                       rtol=1e-8, atol=1e-6, err_msg=name)
 
 
 # --- resume ------------------------------------------------------------------------------------

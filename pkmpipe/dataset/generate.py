@@ -341,7 +341,8 @@ def generate_dataset(
     run_dir : path
         The pipeline's run directory.
     pairs : (n, 4) array, optional
-        Start/goal pairs (m) to plan instead of random ones (:func:`~pkmpipe.dataset.pairs.read_pairs`);
+        Start/goal pairs (m) to plan instead of random ones
+        (:func:`~pkmpipe.dataset.pairs.read_pairs`);
         ``dataset.n_trajectories`` becomes ``n``.
     pairs_source : str, optional
         Where the pairs come from (a file name), for the manifest.
@@ -534,7 +535,11 @@ def _summary(
         "cost_range": span("cost"),
         "travel_time_range": span("tf"),
         "active_constraints": dict(sorted(active.items())),
-        "errors": {str(row["traj_id"]): r["error"] for row, r in zip(rows, records, strict=True) if r["error"]},
+        "errors": {
+            str(row["traj_id"]): r["error"]
+            for row, r in zip(rows, records, strict=True)
+            if r["error"]
+        },
         "pairs": {"source": source, "hash": phash},
         "chunks": {"count": n_parts, "size": size},
     }
@@ -559,7 +564,9 @@ def _executor(backend: str, jobs: int, scheduler: str | None, n_tasks: int) -> I
         yield lambda config, chunks, solver: _run_loky(min(jobs, n_tasks), config, chunks, solver)
 
 
-def _run_loky(jobs: int, config: Config, chunks: Sequence[Chunk], solver: str) -> Iterator[ChunkResult]:
+def _run_loky(
+    jobs: int, config: Config, chunks: Sequence[Chunk], solver: str
+) -> Iterator[ChunkResult]:
     from joblib import Parallel, delayed
 
     parallel = Parallel(n_jobs=jobs, backend="loky", return_as="generator_unordered")
@@ -601,11 +608,14 @@ def _dask_client(jobs: int, scheduler: str | None) -> Iterator[Any]:
         yield client
 
 
-def _run_dask(client: Any, config: Config, chunks: Sequence[Chunk], solver: str) -> Iterator[ChunkResult]:
+def _run_dask(
+    client: Any, config: Config, chunks: Sequence[Chunk], solver: str
+) -> Iterator[ChunkResult]:
     from dask.distributed import as_completed
 
     futures = [
-        client.submit(plan_chunk, config, c, solver, pure=False, key=f"pkm-{c.name}-{uuid.uuid4().hex[:12]}")
+        client.submit(plan_chunk, config, c, solver, pure=False,
+                      key=f"pkm-{c.name}-{uuid.uuid4().hex[:12]}")
         for c in chunks
     ]
     try:

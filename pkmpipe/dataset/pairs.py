@@ -65,7 +65,9 @@ def split_counts(n: int, train_fraction: float, test_fraction: float) -> tuple[i
     return n_train, n_test, n - n_train - n_test
 
 
-def split_labels(n: int, seed: int, train_fraction: float = 0.8, test_fraction: float = 0.1) -> np.ndarray:
+def split_labels(
+    n: int, seed: int, train_fraction: float = 0.8, test_fraction: float = 0.1
+) -> np.ndarray:
     """Split label (``train``/``test``/``check``) of each of ``n`` trajectories, shape ``(n,)``.
 
     By trajectory, never by row; a random permutation from the child seed
