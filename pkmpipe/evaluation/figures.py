@@ -96,3 +96,264 @@ def plot_path(results: Sequence[tuple[str, PlanResult]], config: Config, title: 
     ax.set(xlabel="x (m)", ylabel="y (m)", title=title or "EE path", aspect="equal")
     ax.legend(fontsize=7)
     return fig
+
+
+# --- evaluation report figures ------------------------------------------------------------------
+
+
+def _force_steps(tr: Trajectory, i: int) -> tuple[np.ndarray, np.ndarray]:
+    tt, tau, _ = _steps(tr)
+    return tt, tau[:, i]
+
+
+def plot_time_energy(
+    time_energy: PlanResult, energy_only: PlanResult, config: Config, paper_percent: float = 21.0
+) -> Figure:
+    """Paper Fig. 8: the time–energy optimum against the energy-only one (periods frozen at
+    ``T_max / N``): periods, positions, forces, and travel times with the % saved."""
+    fig = Figure(figsize=(11, 7.5), layout="constrained")
+    axs = fig.subplots(2, 2)
+    runs = (("time-energy", time_energy.trajectory, "-"), ("energy only", energy_only.trajectory, "--"))
+    for label, tr, ls in runs:
+        axs[0, 0].step(np.arange(tr.h.size), tr.h, ls, where="post", marker=".", label=label)
+        axs[0, 1].plot(tr.t, tr.X[:, 0], ls, color="C0", label=f"x, {label}")
+        axs[0, 1].plot(tr.t, tr.X[:, 1], ls, color="C1", label=f"y, {label}")
+        for i, c in enumerate(("C2", "C3")):
+            tt, tau = _force_steps(tr, i)
+            axs[1, 0].plot(tt, tau, ls, color=c, label=f"tau{i + 1}, {label}")
+    lim = config.limits
+    axs[0, 0].axhline(lim.h_max, color="k", lw=0.8, ls=":", label="h_max")
+    axs[0, 0].set(xlabel="sample k", ylabel="h_k (s)", title="sampling periods")
+    axs[0, 1].set(xlabel="t (s)", ylabel="EE position (m)", title="EE x(t), y(t)")
+    axs[1, 0].set(xlabel="t (s)", ylabel="actuator force (N)", title="forces")
+    t_te, t_eo = time_energy.travel_time, energy_only.travel_time
+    pct = 100.0 * (t_eo - t_te) / t_eo if t_eo > 0 else float("nan")
+    bars = axs[1, 1].bar(["time-energy", "energy only"], [t_te, t_eo], color=["C0", "C1"])
+    axs[1, 1].bar_label(bars, fmt="%.3f s")
+    axs[1, 1].set(
+        ylabel="travel time (s)",
+        title=f"time-energy is {pct:.1f}% faster (paper: {paper_percent:.0f}%)",
+    )
+    for ax in axs.flat[:3]:
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    fig.suptitle("Fig. 8 analogue: time-energy vs energy-only planning")
+    return fig
+
+
+def plot_passages(
+    result: PlanResult,
+    passages: Sequence[tuple[float, float]],
+    config: Config,
+    paper_precision: float = 7e-4,
+) -> Figure:
+    """Paper Fig. 9: the paper case through imposed passages: path with the passage points,
+    forces against their limits, and the precision achieved at each passage."""
+    fig = Figure(figsize=(13, 4.5), layout="constrained")
+    axs = fig.subplots(1, 3)
+    tr = result.trajectory
+    P = np.asarray(passages, dtype=float).reshape(-1, 2)
+    axs[0].plot(tr.X[:, 0], tr.X[:, 1], ".-", label="ALD path")
+    axs[0].plot(P[:, 0], P[:, 1], "x", ms=9, color="C3", label="imposed passages")
+    axs[0].plot(*tr.X[0], "o", color="k", label="start")
+    axs[0].plot(*tr.X[-1], "s", color="k", label="goal")
+    axs[0].set(xlabel="x (m)", ylabel="y (m)", title="EE path", aspect="equal")
+    lim = config.limits
+    for i, c in enumerate(("C0", "C1")):
+        tt, tau = _force_steps(tr, i)
+        axs[1].plot(tt, tau, color=c, label=f"tau{i + 1}")
+        axs[1].axhline(lim.tau_max[i], color=c, lw=0.8, ls=":")
+        axs[1].axhline(lim.tau_min[i], color=c, lw=0.8, ls=":")
+    axs[1].set(xlabel="t (s)", ylabel="actuator force (N)", title="forces (dotted: limits)")
+    err = np.asarray(result.passage_errors, dtype=float)
+    if err.size:
+        axs[2].bar([f"p{i + 1}" for i in range(err.size)], np.maximum(err, 1e-16), color="C2")
+    axs[2].axhline(lim.tol_pass, color="k", ls=":", label=f"tol_pass = {lim.tol_pass:g} m")
+    axs[2].axhline(paper_precision, color="C3", ls="--", label=f"paper {paper_precision:g} m")
+    axs[2].set(yscale="log", ylabel="|X_k - p| (m)", title="passage precision")
+    for ax in axs:
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"Fig. 9 analogue: imposed passages (ALD {result.status.value})")
+    return fig
+
+
+def plot_mass_sensitivity(results: Sequence[tuple[str, PlanResult]], config: Config) -> Figure:
+    """Paper Fig. 10: the paper case for several EE masses: forces, periods, path."""
+    fig = Figure(figsize=(11, 7.5), layout="constrained")
+    axs = fig.subplots(2, 2)
+    styles = ("-", "--", ":", "-.")
+    for j, (label, r) in enumerate(results):
+        tr, ls = r.trajectory, styles[j % len(styles)]
+        for i in range(2):
+            tt, tau = _force_steps(tr, i)
+            axs[0, i].plot(tt, tau, ls, label=label)
+        axs[1, 0].step(np.arange(tr.h.size), tr.h, ls, where="post", marker=".", label=label)
+        axs[1, 1].plot(tr.X[:, 0], tr.X[:, 1], ls, marker=".", label=label)
+    lim = config.limits
+    for i in range(2):
+        axs[0, i].axhline(lim.tau_max[i], color="k", lw=0.8, ls=":")
+        axs[0, i].axhline(lim.tau_min[i], color="k", lw=0.8, ls=":")
+        axs[0, i].set(xlabel="t (s)", ylabel=f"tau{i + 1} (N)", title=f"actuator {i + 1} force")
+    axs[1, 0].set(xlabel="sample k", ylabel="h_k (s)", title="sampling periods")
+    axs[1, 1].set(xlabel="x (m)", ylabel="y (m)", title="EE path")
+    for ax in axs.flat:
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    fig.suptitle("Fig. 10 analogue: sensitivity to the EE mass")
+    return fig
+
+
+def _gaussians(
+    x: np.ndarray, lo: float, hi: float, a: np.ndarray, b: np.ndarray
+) -> np.ndarray:
+    """``exp(-((x_n - a_j) / b_j)^2)`` for ``x`` (physical) normalized into the training box."""
+    xn = (x - lo) / (hi - lo)
+    return np.asarray(np.exp(-(((xn[:, None] - a[None, :]) / b[None, :]) ** 2)))
+
+
+def plot_memberships(
+    input_bounds: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    input_names: Sequence[str],
+    units: Sequence[str],
+    initial: tuple[np.ndarray, np.ndarray] | None = None,
+    title: str = "",
+) -> Figure:
+    """Paper Fig. 11: the Gaussian membership functions of every rule, per input, over the
+    training range (physical units); ``initial`` (``a0, b0``: the clustering's) dashed."""
+    d = len(input_names)
+    cols = min(d, 3)
+    rows = -(-d // cols)
+    fig = Figure(figsize=(4.2 * cols, 3.3 * rows), layout="constrained")
+    axs = np.atleast_1d(fig.subplots(rows, cols)).ravel()
+    for i in range(d):
+        lo, hi = float(input_bounds[0, i]), float(input_bounds[1, i])
+        pad = 0.1 * (hi - lo)
+        x = np.linspace(lo - pad, hi + pad, 300)
+        ax = axs[i]
+        for j, mu in enumerate(_gaussians(x, lo, hi, a[:, i], b[:, i]).T):
+            ax.plot(x, mu, color=f"C{j % 10}", label=f"rule {j + 1}" if i == 0 else None)
+        if initial is not None:
+            for j, mu in enumerate(_gaussians(x, lo, hi, initial[0][:, i], initial[1][:, i]).T):
+                ax.plot(x, mu, "--", color=f"C{j % 10}", lw=0.8, alpha=0.6)
+        ax.axvspan(lo, hi, color="0.9", zorder=-1)
+        ax.set(xlabel=f"{input_names[i]} ({units[i]})", ylabel="membership", ylim=(0, 1.05))
+        ax.grid(alpha=0.3)
+    for ax in axs[d:]:
+        ax.set_visible(False)
+    if a.shape[0] <= 12:
+        axs[0].legend(fontsize=7)
+    note = " (dashed: after clustering; shaded: training range)" if initial is not None else ""
+    fig.suptitle((title or "Fig. 11 analogue: membership functions after training") + note)
+    return fig
+
+
+def plot_training_history(
+    histories: Sequence[tuple[str, np.ndarray, int]],
+    anchors: Sequence[tuple[str, float]] = (),
+) -> Figure:
+    """Paper Fig. 12: training (solid) and checking (dashed) RMS per epoch (normalized units);
+    ``histories``: ``(label, history (n, 3) [train, check, damping], best_epoch)``."""
+    fig = Figure(figsize=(7, 4.5), layout="constrained")
+    ax = fig.subplots()
+    for j, (label, hist, best) in enumerate(histories):
+        ep = np.arange(1, hist.shape[0] + 1)
+        c = f"C{j}"
+        ax.plot(ep, hist[:, 0], "-", color=c, marker=".", label=f"training RMS, {label}")
+        if np.isfinite(hist[:, 1]).any():
+            ax.plot(ep, hist[:, 1], "--", color=c, marker=".", label=f"checking RMS, {label}")
+        if 1 <= best <= hist.shape[0]:
+            ax.axvline(best, color=c, lw=0.8, ls=":")
+    for k, (label, value) in enumerate(anchors):
+        ax.axhline(value, color="k", lw=0.8, ls=(0, (1 + k, 2)), label=label)
+    ax.set(xlabel="epoch", ylabel="RMS error (normalized)", yscale="log",
+           title="Fig. 12 analogue: RMS per epoch (dotted verticals: kept epoch)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3, which="both")
+    return fig
+
+
+def plot_circle(
+    result: PlanResult, predictions: Sequence[tuple[str, np.ndarray]], config: Config
+) -> Figure:
+    """Paper Fig. 13: the circle planned by ALD, and a learned planner's forces and periods
+    along the same states (``predictions``: ``(label, (N, 3) tau1, tau2, h)``)."""
+    fig = Figure(figsize=(11, 7.5), layout="constrained")
+    axs = fig.subplots(2, 2)
+    tr = result.trajectory
+    k = np.arange(tr.h.size)
+    axs[0, 0].plot(tr.X[:, 0], tr.X[:, 1], ".-", label=f"ALD ({result.status.value})")
+    th = np.linspace(0.0, 2.0 * np.pi, 200)
+    from pkmpipe.ocp.problem import CIRCLE_CENTER, CIRCLE_RADIUS
+
+    axs[0, 0].plot(
+        CIRCLE_CENTER[0] + CIRCLE_RADIUS * np.cos(th),
+        CIRCLE_CENTER[1] + CIRCLE_RADIUS * np.sin(th),
+        ":", color="k", lw=0.8, label="circle",
+    )
+    axs[0, 0].set(xlabel="x (m)", ylabel="y (m)", title="EE path", aspect="equal")
+    panels = ((axs[0, 1], 0, "tau1 (N)"), (axs[1, 0], 1, "tau2 (N)"), (axs[1, 1], 2, "h_k (s)"))
+    ald = np.column_stack([tr.tau_start, tr.h])
+    for ax, i, ylabel in panels:
+        ax.plot(k, ald[:, i], "o-", color="k", label="ALD")
+        for j, (label, pred) in enumerate(predictions):
+            ax.plot(k, pred[:, i], "x--", color=f"C{j + 1}", label=label)
+        ax.set(xlabel="sample k", ylabel=ylabel)
+    axs[0, 1].set_title("force 1 at the start of each period")
+    axs[1, 0].set_title("force 2 at the start of each period")
+    axs[1, 1].set_title("sampling periods")
+    for ax in axs.flat:
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    fig.suptitle("Fig. 13 analogue: circle by ALD, NeFuMOP along the same states")
+    return fig
+
+
+def plot_closed_loop(
+    references: Sequence[np.ndarray],
+    rollouts: Sequence[tuple[str, Sequence[np.ndarray], Sequence[float]]],
+    config: Config,
+    n_paths: int = 6,
+    labels: Sequence[str] | None = None,
+) -> Figure:
+    """Online planning in closed loop against the ALD optimum.
+
+    ``references``: ALD paths ``(N+1, 2)`` (m) of the testing pairs; ``rollouts``: per
+    planner variant ``(label, paths (N+1, 2), final position errors (m))``, in the same order.
+    Left: the first ``n_paths`` pairs (ALD solid, variants dashed/dotted); right: final
+    position error per pair and variant (log scale), pairs named by ``labels``.
+    """
+    fig = Figure(figsize=(12, 5), layout="constrained")
+    axs = fig.subplots(1, 2)
+    ws = config.workspace
+    axs[0].add_patch(
+        Rectangle((ws.x_min, ws.y_min), ws.x_max - ws.x_min, ws.y_max - ws.y_min, fill=False, ls=":")
+    )
+    styles = ("--", ":", "-.")
+    for i, ref in enumerate(references[:n_paths]):
+        c = f"C{i % 10}"
+        axs[0].plot(ref[:, 0], ref[:, 1], "-", color=c, lw=1.5, label="ALD" if i == 0 else None)
+        axs[0].plot(*ref[0], "o", color=c, ms=4)
+        axs[0].plot(*ref[-1], "s", color=c, ms=5)
+        for j, (label, paths, _) in enumerate(rollouts):
+            P = paths[i]
+            axs[0].plot(P[:, 0], P[:, 1], styles[j % 3], color=c, lw=1.0,
+                        label=label if i == 0 else None)
+    axs[0].set(xlabel="x (m)", ylabel="y (m)", aspect="equal",
+               title="testing pairs: ALD (solid) vs closed loop (circle start, square goal)")
+    width = 0.8 / max(len(rollouts), 1)
+    n = len(references)
+    for j, (label, _, errors) in enumerate(rollouts):
+        e = np.asarray(errors, dtype=float)
+        axs[1].bar(np.arange(n) + j * width, np.where(np.isfinite(e), np.maximum(e, 1e-12), np.nan),
+                   width, label=label)
+    axs[1].set_xticks(np.arange(n) + 0.4 - width / 2,
+                      list(labels) if labels is not None else [str(i) for i in range(n)])
+    axs[1].set(xlabel="testing pair (traj_id)", ylabel="|X_N - X_T| (m)", yscale="log",
+               title="final position error of the closed loop")
+    for ax in axs:
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    return fig

@@ -1,0 +1,286 @@
+"""The evaluate stage (pkmpipe.evaluation.report, ``pkm evaluate``) on a tiny pipeline run.
+
+One module-scoped run: 8 short moves (given pairs, so that they plan fast and converge) of
+N = 15 samples, 3 training epochs; the evaluation's
+own ALD solves are capped (2 outer x 15 inner iterations) to keep it fast, so they end
+``max_iter``, which the report must carry as data. Checks: every file written, every metric
+present and finite, figures real PNGs; numbers recomputed independently from the saved
+artifacts (RMS from the saved model and the Parquet data set, closed loop from the saved model,
+ALD figures from the data set); stage discipline (up-to-date skip, one-line errors naming the
+command for a missing, mismatched or stale upstream).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from pkmpipe.artifacts import read_manifest, sha256_file
+from pkmpipe.config import Config
+from pkmpipe.evaluation.report import EvaluateResult, render_markdown, run_evaluate
+from pkmpipe.evaluation.rollout import closed_loop_batch
+from pkmpipe.exceptions import ArtifactError
+from pkmpipe.fuzzy.planner import OnlinePlanner
+
+PIPELINE_SET = [
+    "problem.N=15",
+    "dataset.n_trajectories=8",
+    "train.epochs=3",
+    "evaluate.table2_N=[10, 15]",
+]
+EVALUATE_SET = [*PIPELINE_SET, "solver.max_outer=2", "solver.max_inner=15"]
+
+#: Short moves (m): x0, y0, xT, yT; the split (seed 2024) puts 6 in train, 1 in test, 1 in check.
+PAIRS = np.array([
+    [-0.5, -1.5, -0.1, -1.3], [0.2, -1.0, 0.5, -1.3], [-0.3, -0.9, 0.0, -1.2],
+    [0.4, -1.6, 0.1, -1.3], [-0.6, -1.2, -0.3, -1.5], [0.0, -1.5, 0.3, -1.1],
+    [0.5, -0.9, 0.2, -0.8], [-0.2, -1.4, 0.2, -1.6],
+])
+
+FIGURES = (
+    "fig06_07_paper_case.png",
+    "fig06_paths_table2.png",
+    "fig08_time_energy.png",
+    "fig09_passages.png",
+    "fig10_mass.png",
+    "fig11_memberships_state.png",
+    "fig11_memberships_goal.png",
+    "fig12_training.png",
+    "fig13_circle.png",
+    "fig14_closed_loop.png",
+)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Config, EvaluateResult]:
+    from pkmpipe.dataset.generate import generate_dataset
+    from pkmpipe.fuzzy.stages import run_cluster, run_train
+
+    run_dir = tmp_path_factory.mktemp("pipeline")
+    cfg = Config().with_overrides(PIPELINE_SET)
+    generate_dataset(cfg, run_dir, jobs=1, pairs=PAIRS)
+    run_cluster(run_dir, cfg)
+    run_train(run_dir, cfg)
+    ev = Config().with_overrides(EVALUATE_SET)
+    steps: list[tuple[str, int, int]] = []
+    result = run_evaluate(run_dir, ev, progress=lambda d, i, n: steps.append((d, i, n)))
+    assert steps, "no progress reported"
+    assert steps[-1][1] == steps[-1][2], "progress did not reach its total"
+    return run_dir, ev, result
+
+
+def leaves(obj: Any, path: str = "") -> Iterator[tuple[str, Any]]:
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from leaves(v, f"{path}.{k}")
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            yield from leaves(v, f"{path}[{i}]")
+    else:
+        yield path, obj
+
+
+def test_every_file_is_written(run: tuple[Path, Config, EvaluateResult]) -> None:
+    run_dir, cfg, result = run
+    out = run_dir / "report"
+    assert not result.skipped
+    assert set(result.files) == {*FIGURES, "report.md", "metrics.json"}
+    for name in FIGURES:
+        data = (out / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert len(data) > 10_000, name
+    manifest = read_manifest(out)
+    assert manifest["stage"] == "evaluate"
+    assert manifest["config_hash"] == cfg.hash()
+    for name, entry in manifest["outputs"].items():
+        assert sha256_file(out / name) == entry["sha256"]
+    # the upstream hashes it was made from
+    ds = read_manifest(run_dir / "dataset")
+    assert manifest["inputs"]["dataset/samples.parquet"] == ds["outputs"]["samples.parquet"]["sha256"]
+    assert "model/params.npz" in manifest["inputs"]
+    # report.md is the metrics, rendered; it shows every figure
+    text = (out / "report.md").read_text()
+    assert text == render_markdown(json.loads((out / "metrics.json").read_text()))
+    for name in FIGURES:
+        assert f"]({name})" in text
+    for heading in ("Table II", "Fig. 8", "Fig. 9", "Fig. 10", "Tables III–IV", "Fig. 13",
+                    "closed loop", "Speed", "Paper anchors"):
+        assert heading in text
+
+
+def test_every_metric_is_present_and_finite(run: tuple[Path, Config, EvaluateResult]) -> None:
+    run_dir, _, _ = run
+    m = json.loads((run_dir / "report" / "metrics.json").read_text())
+    for key in ("table2", "paper_case", "time_energy", "passages", "mass_sensitivity", "models",
+                "rms", "circle", "closed_loop", "speed", "anchors", "figures", "dataset"):
+        assert key in m, key
+    assert [r["N"] for r in m["table2"]] == [10, 15]
+    for r in m["table2"]:
+        for k in ("status", "n_outer", "n_inner", "cpu_seconds", "travel_time", "energy",
+                  "eq_precision", "ineq_precision"):
+            assert k in r, k
+    assert "percent_faster" in m["time_energy"]
+    assert len(m["passages"]["passage_errors"]) == 3
+    assert set(m["rms"]) == {"state", "state+goal"}
+    for entry in m["rms"].values():
+        assert set(entry) == {"train", "test", "check", "test_perturbed", "check_perturbed"}
+    assert set(m["circle"]) == {"ald", "state", "state+goal"}
+    cl = m["closed_loop"]
+    assert cl["n_pairs"] >= 1
+    assert {"state", "state+goal"} <= set(cl["pairs"][0])
+    for v in ("state", "state+goal"):
+        assert m["speed"][v]["speedup_query_vs_ald"] > 1.0
+    diverged = {
+        f".closed_loop.pairs[{i}].{v}" for i, p in enumerate(cl["pairs"]) for v in p
+        if isinstance(p[v], dict) and p[v].get("diverged")
+    }
+    for path, value in leaves(m):
+        if value is None:
+            assert any(path.startswith(d) for d in diverged), f"{path} is not finite"
+        elif isinstance(value, float):
+            assert math.isfinite(value), path
+    # the anchors sit beside the paper's
+    whats = [a["what"] for a in m["anchors"]]
+    assert any("perturbed" in w for w in whats)
+    assert m["anchors_paper"]["rms_train"] == 0.0154
+
+
+def _split_arrays(run_dir: Path, inputs: tuple[str, ...]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per-split inputs/outputs of converged trajectories, read straight from the Parquet files."""
+    s = pq.read_table(run_dir / "dataset" / "samples.parquet").to_pandas()
+    t = pq.read_table(run_dir / "dataset" / "trajectories.parquet").to_pandas()
+    s = s.merge(t[["traj_id", "status", "xT", "yT"]], on="traj_id")
+    s = s[s["status"] == "converged"]
+    return {
+        split: (g[list(inputs)].to_numpy(), g[["tau1", "tau2", "h"]].to_numpy())
+        for split, g in s.groupby("split")
+    }
+
+
+def test_rms_recomputed_from_the_saved_model(run: tuple[Path, Config, EvaluateResult]) -> None:
+    run_dir, cfg, _ = run
+    m = json.loads((run_dir / "report" / "metrics.json").read_text())
+    trained = json.loads((run_dir / "model" / "metrics.json").read_text())
+    for variant, model_dir in (("state", run_dir / "model"),
+                               ("state+goal", run_dir / "report" / "variant-goal" / "model")):
+        planner = OnlinePlanner.load(model_dir)
+        span = planner.output_bounds[1] - planner.output_bounds[0]
+        data = _split_arrays(run_dir, planner.input_names)
+        for split in ("train", "test", "check"):
+            X, Y = data[split]
+            err = (planner.predict(X) - Y) / span
+            got = m["rms"][variant][split]
+            assert got["n"] == X.shape[0]
+            assert got["normalized"]["all"] == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-12)
+            assert got["physical"]["h"] == pytest.approx(
+                np.sqrt(np.mean((err[:, 2] * span[2]) ** 2)), rel=1e-12
+            )
+            if variant == "state":  # the train stage's own numbers
+                assert got["normalized"]["all"] == pytest.approx(
+                    trained[split]["normalized"]["all"], rel=1e-12
+                )
+        # Table IV: 5% of each input's range, uniform, the documented seed stream
+        vi = 0 if variant == "state" else 1
+        for si, split in enumerate(("test", "check")):
+            X, Y = data[split]
+            rng = np.random.default_rng(np.random.SeedSequence(cfg.evaluate.seed, spawn_key=(vi, si)))
+            ispan = planner.input_bounds[1] - planner.input_bounds[0]
+            Xp = X + cfg.evaluate.perturbation * ispan * rng.uniform(-1.0, 1.0, size=X.shape)
+            err = (planner.predict(Xp) - Y) / span
+            assert m["rms"][variant][f"{split}_perturbed"]["normalized"]["all"] == pytest.approx(
+                np.sqrt(np.mean(err**2)), rel=1e-12
+            )
+
+
+def test_closed_loop_and_ald_numbers_match_the_artifacts(
+    run: tuple[Path, Config, EvaluateResult],
+) -> None:
+    run_dir, cfg, _ = run
+    m = json.loads((run_dir / "report" / "metrics.json").read_text())
+    t = pq.read_table(run_dir / "dataset" / "trajectories.parquet").to_pandas()
+    test = t[(t["split"] == "test") & (t["status"] == "converged")].sort_values("traj_id")
+    pairs = m["closed_loop"]["pairs"]
+    assert [p["traj_id"] for p in pairs] == test["traj_id"].tolist()
+    for p, (_, row) in zip(pairs, test.iterrows(), strict=True):
+        assert p["ald"]["cost"] == row["cost"]
+        assert p["ald"]["travel_time"] == row["tf"]
+    planner = OnlinePlanner.load(run_dir / "model")
+    starts = test[["x0", "y0"]].to_numpy()
+    goals = test[["xT", "yT"]].to_numpy()
+    ro = closed_loop_batch(planner.predict, starts, goals, cfg)
+    for p, r in zip(pairs, ro, strict=True):
+        assert p["state"]["final_position_error"] == pytest.approx(r.final_position_error, rel=1e-12)
+        assert p["state"]["cost"] == pytest.approx(r.cost, rel=1e-12)
+        assert p["state"]["cost_ratio"] == pytest.approx(r.cost / p["ald"]["cost"], rel=1e-12)
+    # Table II's row at N = problem.N is the paper case of Fig. 6-7
+    row = next(r for r in m["table2"] if r["N"] == cfg.problem.N)
+    assert row["cost"] == m["paper_case"]["cost"]
+    assert m["time_energy"]["percent_faster"] == pytest.approx(
+        100 * (m["time_energy"]["energy_only"]["travel_time"] - row["travel_time"])
+        / m["time_energy"]["energy_only"]["travel_time"]
+    )
+    assert m["time_energy"]["energy_only"]["periods"] == pytest.approx(
+        [cfg.limits.T_max / cfg.problem.N] * cfg.problem.N
+    )
+
+
+def test_up_to_date_is_skipped(run: tuple[Path, Config, EvaluateResult]) -> None:
+    run_dir, cfg, first = run
+    again = run_evaluate(run_dir, cfg)
+    assert again.skipped
+    assert again.metrics["config_hash"] == first.metrics["config_hash"]
+
+
+def test_cli_prints_tables_and_skips(run: tuple[Path, Config, EvaluateResult]) -> None:
+    from cli.main import app
+
+    run_dir, _, _ = run
+    args = ["evaluate", "--run-dir", str(run_dir)]
+    for item in EVALUATE_SET:
+        args += ["--set", item]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+    assert "up to date" in res.output
+    for title in ("Paper anchors", "Table II", "RMS error per split", "closed loop", "Speed"):
+        assert title in res.output
+
+
+def test_a_missing_upstream_names_the_command(tmp_path: Path) -> None:
+    from cli.main import app
+
+    with pytest.raises(ArtifactError, match=r"run `pkm generate` first"):
+        run_evaluate(tmp_path, Config())
+    res = CliRunner().invoke(app, ["evaluate", "--run-dir", str(tmp_path)])
+    assert res.exit_code == 1
+    assert "pkm generate" in res.output
+    assert "Traceback" not in res.output
+
+
+def test_a_mismatched_configuration_is_refused(run: tuple[Path, Config, EvaluateResult]) -> None:
+    run_dir, cfg, _ = run
+    with pytest.raises(ArtifactError, match=r"problem\.N: 15 -> 20.*pkm generate --force"):
+        run_evaluate(run_dir, cfg.with_overrides(["problem.N=20"]))
+    with pytest.raises(ArtifactError, match=r"train\.epochs: 3 -> 4.*`pkm train`"):
+        run_evaluate(run_dir, cfg.with_overrides(["train.epochs=4"]))
+    with pytest.raises(ArtifactError, match=r"train\.inputs: state -> state\+goal.*`pkm cluster`"):
+        run_evaluate(run_dir, cfg.with_overrides(["train.inputs=state+goal"]))
+
+
+@pytest.mark.slow
+def test_full_solver_report(run: tuple[Path, Config, EvaluateResult]) -> None:
+    """The same run evaluated with the configuration's own solver settings (minutes)."""
+    run_dir, _, _ = run
+    cfg = Config().with_overrides(PIPELINE_SET)
+    result = run_evaluate(run_dir, cfg, force=True)
+    assert result.reasons == ("--force",)
+    m = result.metrics
+    assert m["paper_case"]["status"] == "converged"
+    assert m["time_energy"]["percent_faster"] > 0.0
