@@ -51,6 +51,8 @@ ACTIVE_TOL = 1e-5
 STEP_TOL = 1e-14
 #: Penalty increases without progress on feasibility after which a problem is infeasible.
 STALL_LIMIT = 4
+#: An outer iteration makes progress if it cuts the best infeasibility to this fraction.
+PROGRESS = 0.9
 #: Scaled violation above which a stalled problem is declared infeasible.
 INFEASIBLE_TOL = 1e-4
 
@@ -401,7 +403,8 @@ class _BatchSolver:
         iters = np.zeros(b, dtype=int)
         chi = np.full(b, np.inf)
         active = np.ones(b, dtype=bool)
-        z, radius = z.clone(), radius.clone()
+        # a radius that collapsed in the previous subproblem says nothing about this one
+        z, radius = z.clone(), radius.clamp(min=MIN_START_RADIUS)
         for _ in range(max_iter + 1):
             rows = np.flatnonzero(active)
             if rows.size == 0:
@@ -665,7 +668,7 @@ class _BatchSolver:
                     rows.eta[r] = max(rows.eta[r] / rows.mu[r] ** 0.9, opts.eta_star)
                     rows.omega[r] = max(rows.omega[r] / rows.mu[r], opts.omega_star)
                 else:
-                    if infeas[j] < 0.5 * rows.best_infeas[r]:
+                    if infeas[j] < PROGRESS * rows.best_infeas[r]:
                         rows.stall[r] = 0
                     else:
                         rows.stall[r] += 1
@@ -788,6 +791,8 @@ def _after(x: Tensor) -> Tensor:
 
 #: Largest trust radius (2-norm of a step in s and m/s²).
 MAX_RADIUS = 1.0
+#: Smallest trust radius a subproblem starts from.
+MIN_START_RADIUS = 1e-2
 
 
 def trust_region_step(g: Tensor, H: Tensor, A: Tensor, free: Tensor, radius: Tensor) -> Tensor:
