@@ -440,7 +440,10 @@ class _BatchSolver:
             pred = (gs * dm).sum(-1) + 0.5 * (dm * (Hs @ dm[..., None])[..., 0]).sum(-1)
             actual = ft - fs
             ratio = torch.where(pred < 0, actual / pred, torch.zeros_like(pred))
-            ok = (ratio > 1e-4) & torch.isfinite(ft) & (actual <= 0)
+            # below round-off the ratio is noise: take the model's word for a tiny step
+            noise = 1e-13 * fs.abs().clamp(min=1.0)
+            ok = ((ratio > 1e-4) & (actual <= 0)) | ((-pred < noise) & (actual < noise))
+            ok &= torch.isfinite(ft)
             dnorm = d.norm(dim=-1)
             Rs = torch.where(ratio < 0.25, 0.25 * torch.minimum(Rs, dnorm.clamp(min=1e-16)), Rs)
             Rs = torch.where((ratio > 0.75) & (dnorm >= 0.99 * Rs), 2.0 * Rs, Rs)
