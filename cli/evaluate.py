@@ -177,7 +177,7 @@ def closed_loop_table(m: Mapping[str, Any]) -> Table:
     s = cl["summary"]
     for name, v in s.items():
         if name == "ald":
-            table.add_row("ALD optimum", "0", "0", _f(v["travel_time"]["median"]), "1",
+            table.add_row("ALD optimum", "imposed", "imposed", _f(v["travel_time"]["median"]), "1",
                           _f(v["max_violation"]["max"], ".1e"), "–")
             continue
         table.add_row(name, _f(v["final_position_error"]["median"], ".2e"),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 from collections.abc import Sequence
 
+import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
@@ -228,23 +229,24 @@ def plot_memberships(
     rows = -(-d // cols)
     fig = Figure(figsize=(4.2 * cols, 3.3 * rows), layout="constrained")
     axs = np.atleast_1d(fig.subplots(rows, cols)).ravel()
+    colors = matplotlib.colormaps["tab20"]
     for i in range(d):
         lo, hi = float(input_bounds[0, i]), float(input_bounds[1, i])
         pad = 0.1 * (hi - lo)
         x = np.linspace(lo - pad, hi + pad, 300)
         ax = axs[i]
         for j, mu in enumerate(_gaussians(x, lo, hi, a[:, i], b[:, i]).T):
-            ax.plot(x, mu, color=f"C{j % 10}", label=f"rule {j + 1}" if i == 0 else None)
+            ax.plot(x, mu, color=colors(j % 20), label=f"rule {j + 1}" if i == 0 else None)
         if initial is not None:
             for j, mu in enumerate(_gaussians(x, lo, hi, initial[0][:, i], initial[1][:, i]).T):
-                ax.plot(x, mu, "--", color=f"C{j % 10}", lw=0.8, alpha=0.6)
+                ax.plot(x, mu, "--", color=colors(j % 20), lw=0.8, alpha=0.6)
         ax.axvspan(lo, hi, color="0.9", zorder=-1)
         ax.set(xlabel=f"{input_names[i]} ({units[i]})", ylabel="membership", ylim=(0, 1.05))
         ax.grid(alpha=0.3)
     for ax in axs[d:]:
         ax.set_visible(False)
-    if a.shape[0] <= 12:
-        axs[0].legend(fontsize=7)
+    if a.shape[0] <= 20:
+        axs[0].legend(fontsize=7, ncols=2 if a.shape[0] > 10 else 1)
     note = " (dashed: after clustering; shaded: training range)" if initial is not None else ""
     fig.suptitle((title or "Fig. 11 analogue: membership functions after training") + note)
     return fig
@@ -341,19 +343,30 @@ def plot_closed_loop(
             P = paths[i]
             axs[0].plot(P[:, 0], P[:, 1], styles[j % 3], color=c, lw=1.0,
                         label=label if i == 0 else None)
+    pad = 0.25
     axs[0].set(xlabel="x (m)", ylabel="y (m)", aspect="equal",
+               xlim=(ws.x_min - pad, ws.x_max + pad), ylim=(ws.y_min - pad, ws.y_max + pad),
                title="testing pairs: ALD (solid) vs closed loop (circle start, square goal)")
     width = 0.8 / max(len(rollouts), 1)
     n = len(references)
-    for j, (label, _, errors) in enumerate(rollouts):
-        e = np.asarray(errors, dtype=float)
-        axs[1].bar(np.arange(n) + j * width, np.where(np.isfinite(e), np.maximum(e, 1e-12), np.nan),
-                   width, label=label)
+    finite = [np.asarray(e, dtype=float) for _, _, e in rollouts]
+    top = max([float(np.nanmax(e)) for e in finite if np.isfinite(e).any()] or [1.0]) * 2.0
+    for j, (label, _, _) in enumerate(rollouts):
+        e = finite[j]
+        x = np.arange(n) + j * width
+        axs[1].bar(x, np.where(np.isfinite(e), np.maximum(e, 1e-12), np.nan), width, label=label,
+                   color=f"C{j}")
+        bad = ~np.isfinite(e)
+        if bad.any():
+            axs[1].plot(x[bad], np.full(int(bad.sum()), top), "x", color=f"C{j}", ms=8,
+                        label=f"{label}: diverged (left the reachable region)")
     axs[1].set_xticks(np.arange(n) + 0.4 - width / 2,
-                      list(labels) if labels is not None else [str(i) for i in range(n)])
+                      list(labels) if labels is not None else [str(i) for i in range(n)],
+                      rotation=90, fontsize=7)
     axs[1].set(xlabel="testing pair (traj_id)", ylabel="|X_N - X_T| (m)", yscale="log",
                title="final position error of the closed loop")
+    axs[0].legend(fontsize=7)
+    axs[1].legend(fontsize=7, loc="lower left")
     for ax in axs:
-        ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
     return fig

@@ -811,7 +811,7 @@ def _closed_loop_metrics(
         {"traj_id": int(pairs.traj_id[i]), "start": pairs.starts[i].tolist(),
          "goal": pairs.goals[i].tolist(),
          "ald": {"cost": float(pairs.cost[i]), "travel_time": float(pairs.travel_time[i]),
-                 "max_violation": float(pairs.max_violation[i]), "final_position_error": 0.0}}
+                 "max_violation": float(pairs.max_violation[i])}}
         for i in range(n)
     ]
     summary: dict[str, Any] = {
@@ -1146,9 +1146,9 @@ def render_markdown(m: Mapping[str, Any]) -> str:
           f"({cl['n_excluded_not_converged']} testing pairs left out: ALD did not converge). "
           "Worst violation: scaled, of the OCP's inequalities (forces at both ends of each "
           "period, velocity, workspace, conditioning, travel time); ALD's includes its final "
-          "state. Cost ratio: closed-loop cost / ALD cost for the same pair.", ""]
+          "state, which it imposes (SPEC §5). Cost ratio: closed-loop cost / ALD cost for the same pair.", ""]
     s = cl["summary"]
-    rows = [["ALD optimum", "0", "–", _f(s["ald"]["travel_time"]["median"]),
+    rows = [["ALD optimum", "imposed", "imposed", _f(s["ald"]["travel_time"]["median"]),
              _f(s["ald"]["cost"]["median"]), "1", _e(s["ald"]["max_violation"]["max"]), "–"]]
     for k in VARIANTS:
         if k not in s:
