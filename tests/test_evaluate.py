@@ -274,6 +274,29 @@ def test_a_mismatched_configuration_is_refused(run: tuple[Path, Config, Evaluate
         run_evaluate(run_dir, cfg.with_overrides(["train.inputs=state+goal"]))
 
 
+def test_a_given_goal_model_is_used(
+    run: tuple[Path, Config, EvaluateResult], tmp_path: Path
+) -> None:
+    import shutil
+
+    run_dir, cfg, first = run
+    copy = tmp_path / "run"
+    for stage in ("dataset", "clusters", "model"):
+        shutil.copytree(run_dir / stage, copy / stage)
+    shutil.copytree(run_dir / "report" / "variant-goal" / "model", copy / "model-goal")
+    result = run_evaluate(copy, cfg)
+    assert "model-goal" in result.metrics["models"]["state+goal"]["source"]
+    assert not (copy / "report" / "variant-goal").exists()
+    assert "model-goal/params.npz" in read_manifest(copy / "report")["inputs"]
+    # the same model, so the same numbers
+    assert result.metrics["rms"]["state+goal"] == first.metrics["rms"]["state+goal"]
+    # a given model of the wrong kind is refused
+    shutil.rmtree(copy / "model-goal")
+    shutil.copytree(run_dir / "model", copy / "model-goal")
+    with pytest.raises(ArtifactError, match="state\\+goal variant needs"):
+        run_evaluate(copy, cfg)
+
+
 @pytest.mark.slow
 def test_full_solver_report(run: tuple[Path, Config, EvaluateResult]) -> None:
     """The same run evaluated with the configuration's own solver settings (minutes)."""

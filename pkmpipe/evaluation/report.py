@@ -1089,7 +1089,12 @@ def render_markdown(m: Mapping[str, Any]) -> str:
               f"{_f(ms['energy_change_percent'], '+.2f')}%.", ""]
     L += _figure(m, "fig10_mass.png")
 
-    L += ["## NeFuMOP: the two planner variants", ""]
+    L += ["## NeFuMOP: the two planner variants", "",
+          "`state` is the paper's planner (inputs x, y, xd, yd); `state+goal` also sees the "
+          "goal (xT, yT). `DIR/model` holds the variant of `train.inputs`; the other one comes "
+          "from `DIR/model-goal` (`DIR/model-state`) if present, else the evaluate stage trains "
+          "it with the same settings into `report/variant-goal/` (`variant-state/`) by the "
+          "ordinary cluster and train stages (source column).", ""]
     L += _table(
         ["variant", "inputs", "rules", "consequent", "epochs (kept)", "training rows",
          "training s", "source"],
