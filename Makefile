@@ -8,8 +8,8 @@ RUN_DIR ?= data
 
 # The reduced pipeline CI runs: a few short trajectories, a few epochs.
 SMOKE_DIR ?= $(RUN_DIR)/smoke
-SMOKE_SET ?= --set problem.N=10 --set dataset.n_trajectories=10 --set train.epochs=5 \
-             --set 'evaluate.table2_N=[10]'
+SMOKE_SET ?= --set problem.N=15 --set dataset.n_trajectories=10 --set train.epochs=5 \
+             --set 'evaluate.table2_N=[15]'
 
 $(BIN)/pkm: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
