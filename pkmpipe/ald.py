@@ -19,6 +19,7 @@ does not depend on the batch it is solved in.
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -428,10 +429,18 @@ class _BatchSolver:
             sel = torch.as_tensor(np.flatnonzero(go))
             zs, gs, Hs, As, fs = zr[sel], g[sel], H[sel], A[sel], f[sel]
             Rs = radius[r_t[sel]]
-            d = trust_region_step(gs, Hs, As, free[sel], Rs)
+            fr = free[sel]
+            d = trust_region_step(gs, Hs, As, fr, Rs)
+            # variables on a bound that the step pushes out join the fixed set
+            blocked = ((zs <= self.lo + BOUND_TOL) & (d < 0)) | (
+                (zs >= self.hi - BOUND_TOL) & (d > 0)
+            )
+            if bool(blocked.any()):
+                fr = fr * (~blocked).to(DTYPE)
+                d = trust_region_step(gs, Hs, As, fr, Rs)
             zc = torch.clamp(zs + d, self.lo, self.hi)
             ps = pr.index(sel)
-            zt = self.restore(zc, ps.data, free[sel])
+            zt = self.restore(zc, ps.data, fr)
             with torch.no_grad():
                 ft = self.al_value(zt, ps)
             step = zt - zs
@@ -476,6 +485,13 @@ class _BatchSolver:
         out[:, :N, N:] = Hhv
         out[:, N:, :N] = Hhv.transpose(1, 2)
         return out
+
+    def step_to_box(self, z: Tensor, d: Tensor) -> Tensor:
+        """Largest ``alpha <= 1`` with ``z + alpha d`` inside the bounds, ``(b,)``."""
+        inf = torch.full_like(z, math.inf)
+        up = torch.where(d > 0, (self.hi - z) / d.clamp(min=1e-300), inf)
+        down = torch.where(d < 0, (self.lo - z) / d.clamp(max=-1e-300), inf)
+        return torch.minimum(up, down).amin(-1).clamp(min=0.0, max=1.0)
 
     def optimality(self, z: Tensor, r: Tensor) -> Tensor:
         """``||P_box(z - r) - z||_inf`` over the variables that are not frozen, ``(b,)``."""
@@ -792,6 +808,8 @@ def _after(x: Tensor) -> Tensor:
     return torch.flip(torch.cumsum(torch.flip(x, [1]), 1), [1]) - x
 
 
+#: A variable this close to a bound (s or m/s²) counts as on it.
+BOUND_TOL = 1e-10
 #: Largest trust radius (2-norm of a step in s and m/s²).
 MAX_RADIUS = 1.0
 #: Smallest trust radius a subproblem starts from.
