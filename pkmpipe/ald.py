@@ -19,7 +19,6 @@ does not depend on the batch it is solved in.
 from __future__ import annotations
 
 import contextlib
-import math
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -485,13 +484,6 @@ class _BatchSolver:
         out[:, :N, N:] = Hhv
         out[:, N:, :N] = Hhv.transpose(1, 2)
         return out
-
-    def step_to_box(self, z: Tensor, d: Tensor) -> Tensor:
-        """Largest ``alpha <= 1`` with ``z + alpha d`` inside the bounds, ``(b,)``."""
-        inf = torch.full_like(z, math.inf)
-        up = torch.where(d > 0, (self.hi - z) / d.clamp(min=1e-300), inf)
-        down = torch.where(d < 0, (self.lo - z) / d.clamp(max=-1e-300), inf)
-        return torch.minimum(up, down).amin(-1).clamp(min=0.0, max=1.0)
 
     def optimality(self, z: Tensor, r: Tensor) -> Tensor:
         """``||P_box(z - r) - z||_inf`` over the variables that are not frozen, ``(b,)``."""
