@@ -31,11 +31,11 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
+from pkmpipe import OnlinePlanner
 from pkmpipe.artifacts import atomic_write_table, read_manifest, sha256_file, write_manifest
 from pkmpipe.config import Config
 from pkmpipe.dataset.schema import SAMPLES_SCHEMA, trajectories_table
 from pkmpipe.exceptions import ArtifactError, DataError
-from pkmpipe.fuzzy.planner import OnlinePlanner
 from pkmpipe.fuzzy.stages import load_training_data, run_cluster, run_train
 from pkmpipe.fuzzy.subclust import SubtractiveClustering
 
