@@ -1,0 +1,185 @@
+"""``pkm plan``: the paper case end to end (JSON, Parquet, PNG), bad inputs as one-line errors,
+an infeasible plan as a non-zero exit that names what it violates."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from pkmpipe.config import Config
+from pkmpipe.machine import condition_number, inverse_dynamics, inverse_kinematics
+
+SAMPLE_COLUMNS = [
+    "traj_id", "k", "split", "t", "x", "y", "xd", "yd", "ax", "ay", "tau1", "tau2",
+    "tau1_end", "tau2_end", "h", "q1", "q2", "q1d", "q2d", "kappa",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def runner() -> CliRunner:
+    return CliRunner()
+
+
+@pytest.fixture(scope="module")
+def paper_run(runner, tmp_path_factory):
+    """One solve of the default (paper) case, writing every artifact ``pkm plan`` offers."""
+    d = tmp_path_factory.mktemp("plan")
+    out, png = d / "x.parquet", d / "x.png"
+    result = runner.invoke(app, ["plan", "--json", "--out", str(out), "--plot", str(png)])
+    return result, out, png
+
+
+def _assert_one_line_error(result, *fragments: str) -> None:
+    assert result.exit_code == 1, (result.exit_code, result.output)
+    assert result.stdout == ""
+    err = result.stderr
+    assert "Traceback" not in err
+    assert err.startswith("error: "), err
+    assert err.endswith("\n"), err
+    assert err.count("\n") == 1, err
+    for fragment in fragments:
+        assert fragment in err, (fragment, err)
+
+
+# --- the paper case --------------------------------------------------------------------------
+
+
+def test_plan_json_on_the_paper_case(paper_run):
+    result, _, _ = paper_run
+    assert result.exit_code == 0, (result.stdout, result.stderr)
+    assert "Traceback" not in result.output
+    summary = json.loads(result.stdout)
+    assert summary["status"] == "converged"
+    assert summary["max_violation"] <= 1e-6
+    assert 0 < summary["travel_time"] <= 10.0
+    assert summary["cost"] == pytest.approx(
+        summary["cost_energy"] + summary["cost_kinetic"] + summary["cost_time"], rel=1e-12
+    )
+
+
+def test_plan_out_writes_the_sample_columns(paper_run):
+    result, out, _ = paper_run
+    assert result.exit_code == 0, result.stderr
+    table = pq.read_table(out)
+    assert table.column_names == SAMPLE_COLUMNS
+    cols = {c: table.column(c).to_numpy() for c in SAMPLE_COLUMNS}
+    N = Config().problem.N
+    assert table.num_rows == N
+    np.testing.assert_array_equal(cols["k"], np.arange(N))
+    assert str(table.schema.field("traj_id").type) == "int32"
+    assert str(table.schema.field("k").type) == "int16"
+    for c in SAMPLE_COLUMNS[3:]:
+        assert str(table.schema.field(c).type) == "double", c
+    # the rows are one trajectory of the exact dynamics, from the paper start to its goal
+    h = cols["h"]
+    X = np.stack([cols["x"], cols["y"]], 1)
+    Xd = np.stack([cols["xd"], cols["yd"]], 1)
+    a = np.stack([cols["ax"], cols["ay"]], 1)
+    np.testing.assert_allclose(X[0], [-0.7, -1.1], atol=1e-15)
+    np.testing.assert_allclose(Xd[0], [0.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(cols["t"], np.concatenate([[0.0], np.cumsum(h)[:-1]]), atol=1e-12)
+    X1 = X + h[:, None] * Xd + 0.5 * h[:, None] ** 2 * a
+    Xd1 = Xd + h[:, None] * a
+    np.testing.assert_allclose(X1[:-1], X[1:], atol=1e-12)
+    np.testing.assert_allclose(Xd1[:-1], Xd[1:], atol=1e-12)
+    np.testing.assert_allclose(X1[-1], [0.7, -1.6], atol=1e-9)
+    np.testing.assert_allclose(Xd1[-1], [0.0, 0.0], atol=1e-9)
+    # forces at both ends, joints and conditioning from the machine model
+    m = Config().machine
+    tau = np.stack([cols["tau1"], cols["tau2"]], 1)
+    tau_end = np.stack([cols["tau1_end"], cols["tau2_end"]], 1)
+    np.testing.assert_allclose(tau, inverse_dynamics(X, Xd, a, m), rtol=1e-10, atol=1e-8)
+    np.testing.assert_allclose(tau_end, inverse_dynamics(X1, Xd1, a, m), rtol=1e-10, atol=1e-8)
+    q = inverse_kinematics(X, m)
+    np.testing.assert_allclose(np.stack([cols["q1"], cols["q2"]], 1), q, atol=1e-12)
+    np.testing.assert_allclose(cols["kappa"], condition_number(X[:, 0], m), rtol=1e-12)
+    # the configuration travels with the data
+    meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
+    assert Config.from_dict(json.loads(meta["pkmpipe.config"])) == Config()
+    assert meta["pkmpipe.config_hash"] == Config().hash()
+    assert json.loads(meta["pkmpipe.summary"])["status"] == "converged"
+
+
+def test_plan_plot_writes_a_png(paper_run):
+    result, _, png = paper_run
+    assert result.exit_code == 0, result.stderr
+    data = png.read_bytes()
+    assert data.startswith(b"\x89PNG\r\n\x1a\n")
+    assert len(data) > 10_000
+
+
+def test_plan_rich_output_on_a_short_move(runner):
+    result = runner.invoke(app, ["plan", "--start", "0", "-1", "--goal", "0.3", "-1.2"])
+    assert result.exit_code == 0, (result.stdout, result.stderr)
+    assert "Traceback" not in result.output
+    assert "ALD convergence" in result.stdout
+    assert "converged" in result.stdout
+    assert "active constraints" in result.stdout
+
+
+# --- bad inputs: one line, the field and the value, exit 1 ---------------------------------
+
+
+@pytest.mark.parametrize(
+    ("args", "fragments"),
+    [
+        (["--start", "0.9", "-1.0"], ["start = (0.9, -1.0)", "outside the workspace"]),
+        (["--goal", "0", "-2"], ["goal = (0.0, -2.0)", "outside the workspace"]),
+        (["--start", "-0.7", "-0.1"], ["start = (-0.7, -0.1)", "outside the workspace"]),
+        (["--set", "limits.h_min=-1"], ["limits.h_min = -1.0", "must be > 0"]),
+        (["--set", "limits.tau_max=[1,2,3]"], ["limits.tau_max = [1, 2, 3]", "2 values"]),
+        (["--set", "limits.nope=1"], ["limits.nope", "unknown key"]),
+        (["--set", "nosection.key=1"], ["nosection", "unknown section"]),
+        (["--set", "limits.T_max"], ["limits.T_max", "expected section.key=value"]),
+        (["--passage", "0.1"], ["--passage '0.1'", 'expected two numbers "X Y"']),
+        (["--passage", "a b"], ["--passage 'a b'", "expected two numbers"]),
+        (["--passage", "0 -1.4 2"], ["--passage '0 -1.4 2'", "expected two numbers"]),
+        (["--passage", "0.9 -1.0"], ["passage 1 = (0.9, -1.0)", "outside the workspace"]),
+        (["--circle", "--passage", "0 -1.4"], ["--circle", "--passage"]),
+        (["--energy-only", "--set", "limits.T_max=20"], ["energy-only", "T_max / N = 1 s"]),
+    ],
+)
+def test_plan_bad_input_is_a_one_line_error(runner, args, fragments):
+    _assert_one_line_error(runner.invoke(app, ["plan", *args]), *fragments)
+
+
+def test_plan_missing_config_file(runner, tmp_path):
+    missing = tmp_path / "missing.toml"
+    _assert_one_line_error(
+        runner.invoke(app, ["plan", "--config", str(missing)]),
+        f"--config {missing}",
+        "cannot read",
+    )
+
+
+def test_plan_bad_config_file(runner, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[limits]\nv_max = -0.2\n")
+    _assert_one_line_error(
+        runner.invoke(app, ["plan", "--config", str(bad)]), "limits.v_max = -0.2", "> 0"
+    )
+
+
+# --- an infeasible plan --------------------------------------------------------------------
+
+
+def test_plan_infeasible_exits_non_zero_and_names_the_violations(runner):
+    result = runner.invoke(app, ["plan", "--json", "--set", "limits.T_max=2"])
+    assert result.exit_code != 0
+    assert "Traceback" not in result.output
+    summary = json.loads(result.stdout)
+    assert summary["status"] == "infeasible"
+    violated = [k for k, v in summary["violations"].items() if v > 1e-6]
+    assert violated
+    err = result.stderr
+    assert err.startswith("error: plan infeasible")
+    assert err.count("\n") == 1, err
+    assert "violated: " in err
+    for kind in violated:
+        assert kind in err
+    assert "travel_time" in violated or "velocity" in violated
