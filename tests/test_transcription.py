@@ -283,8 +283,13 @@ def test_workspace_violation_is_positive_and_scaled():
     assert (_kind_max(lay, ev, "workspace") < 0).all()
 
 
-def test_force_violation_is_positive_and_scaled():
-    cfg = Config()
+@pytest.mark.parametrize(
+    "overrides",
+    [[], ["limits.tau_min=[-400.0, -300.0]", "limits.tau_max=[650.0, 500.0]"]],
+    ids=["symmetric", "asymmetric"],
+)
+def test_force_violation_is_positive_and_scaled(overrides):
+    cfg = Config().with_overrides(overrides)
     h, v = _rest_to_rest(3, 9.0, a=0.0)
     v[:, 0] = [2.0, 0.0]  # a hard push at the start, from rest
     v[:, 1] = [-2.0, 0.0]  # and back to rest
@@ -301,6 +306,13 @@ def test_force_violation_is_positive_and_scaled():
     want = np.maximum((tau - tmax) / tmax, (tmin - tau) / -tmin).max((1, 2))
     assert (want > 0).all()
     np.testing.assert_allclose(_kind_max(lay, ev, "force"), want, rtol=1e-12)
+    # every force constraint, each bound scaled by its own limit (compared as sorted sets:
+    # the stacking order is the transcription's business)
+    every = np.concatenate(
+        [((tau - tmax) / tmax).reshape(3, -1), ((tmin - tau) / -tmin).reshape(3, -1)], 1
+    )
+    got = ev.g[:, lay.ineq["force"]].numpy()
+    np.testing.assert_allclose(np.sort(got, 1), np.sort(every, 1), rtol=1e-12, atol=1e-14)
     # the gentle move keeps every force inside
     lay, ev = _g(cfg, *_rest_to_rest(3, 9.0))
     assert (_kind_max(lay, ev, "force") < 0).all()
