@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import typer
 
+from cli.cluster import cluster_command
 from cli.config_cmd import config_command
+from cli.evaluate import evaluate_command
+from cli.generate import generate_command
+from cli.plan import plan_command
+from cli.train import train_command
 
 app = typer.Typer(
     name="pkm",
@@ -21,29 +26,11 @@ def _root() -> None:
 
 
 app.command("config")(config_command)
-
-
-def _mount_optional() -> None:
-    """Mount the stage commands; each lives in its own module."""
-    import importlib
-
-    for module, name, func in (
-        ("cli.plan", "plan", "plan_command"),
-        ("cli.generate", "generate", "generate_command"),
-        ("cli.cluster", "cluster", "cluster_command"),
-        ("cli.train", "train", "train_command"),
-        ("cli.evaluate", "evaluate", "evaluate_command"),
-    ):
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as e:
-            if e.name != module:
-                raise
-            continue
-        app.command(name)(getattr(mod, func))
-
-
-_mount_optional()
+app.command("plan")(plan_command)
+app.command("generate")(generate_command)
+app.command("cluster")(cluster_command)
+app.command("train")(train_command)
+app.command("evaluate")(evaluate_command)
 
 
 def main() -> None:
