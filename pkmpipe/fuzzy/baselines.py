@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from pkmpipe.exceptions import ConfigError, DataError, NotFittedError
+from pkmpipe.fuzzy._validate import as_matrix as _matrix
 
 __all__ = ["KNNRegressor", "MLPRegressor", "RidgeRegressor"]
 
@@ -235,17 +236,3 @@ def _mlp_forward(params: list[Any], X: Any) -> Any:
 def _std(A: np.ndarray) -> np.ndarray:
     s = A.std(axis=0)
     return np.where(s > 0.0, s, 1.0)
-
-
-def _matrix(name: str, A: Any, ncols: int | None = None) -> np.ndarray:
-    try:
-        M = np.asarray(A, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise DataError(f"{name} must be a numeric array: {e}") from e
-    if M.ndim != 2 or M.shape[0] < 1 or M.shape[1] < 1:
-        raise DataError(f"{name} has shape {M.shape}; expected a 2-D array (n, d) with n >= 1")
-    if ncols is not None and M.shape[1] != ncols:
-        raise DataError(f"{name} has {M.shape[1]} columns; expected {ncols}")
-    if not np.all(np.isfinite(M)):
-        raise DataError(f"{name} holds NaN or infinite values")
-    return M

@@ -37,6 +37,7 @@ import torch
 
 from pkmpipe.config import TrainConfig
 from pkmpipe.exceptions import ConfigError, DataError, NotFittedError
+from pkmpipe.fuzzy._validate import as_matrix as _matrix
 
 __all__ = [
     "DEFAULT_EPS",
@@ -706,18 +707,6 @@ def _t(A: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(A, dtype=np.float64))
 
 
-def _matrix(name: str, A: Any, ncols: int | None = None) -> np.ndarray:
-    try:
-        M = np.asarray(A, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise DataError(f"{name} must be a numeric array: {e}") from e
-    if M.ndim != 2 or M.shape[0] < 1 or M.shape[1] < 1:
-        raise DataError(f"{name} has shape {M.shape}; expected a 2-D array (n, d) with n >= 1")
-    if ncols is not None and M.shape[1] != ncols:
-        raise DataError(f"{name} has {M.shape[1]} columns; expected {ncols}")
-    if not np.all(np.isfinite(M)):
-        raise DataError(f"{name} holds NaN or infinite values")
-    return M
 
 
 def _outputs(name: str, Y: Any, n: int, ncols: int | None = None) -> np.ndarray:

@@ -1,0 +1,24 @@
+"""Input checks shared by the estimators (no torch import)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from pkmpipe.exceptions import DataError
+
+
+def as_matrix(name: str, A: Any, ncols: int | None = None) -> np.ndarray:
+    """``A`` as a finite float64 array of shape ``(n, d)``, ``n >= 1``; else :class:`DataError`."""
+    try:
+        M = np.asarray(A, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise DataError(f"{name} must be a numeric array: {e}") from e
+    if M.ndim != 2 or M.shape[0] < 1 or M.shape[1] < 1:
+        raise DataError(f"{name} has shape {M.shape}; expected a 2-D array (n, d) with n >= 1")
+    if ncols is not None and M.shape[1] != ncols:
+        raise DataError(f"{name} has {M.shape[1]} columns; expected {ncols}")
+    if not np.all(np.isfinite(M)):
+        raise DataError(f"{name} holds NaN or infinite values")
+    return M
