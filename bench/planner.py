@@ -183,7 +183,7 @@ def summarize(ipopt: dict[str, Any], ald: dict[str, Any] | None) -> dict[str, di
 def render(rows: dict[str, dict[str, Any]], n: int, console: Console) -> None:
     table = Table(title=f"Planner benchmark: {n} random moves (SPEC §6 pairs), one core")
     for col in ("solver", "success", "median s", "max s", "median CPU s", "traj/s",
-                "median iter", "cost gap to IPOPT: median [min, max]", "max scaled viol."):
+                "median iter", "cost gap med [min, max]", "max scaled viol."):
         table.add_column(col, justify="left" if col == "solver" else "right")
     for name, r in rows.items():
         it = f"{r['median_iterations']:.0f}"

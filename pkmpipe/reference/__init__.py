@@ -79,28 +79,33 @@ def _openblas_thread_controls() -> list[tuple[Callable[[], int], Callable[[int],
 
 
 @contextlib.contextmanager
-def single_thread_blas() -> Iterator[None]:
-    """Run the block with one BLAS thread (threadpoolctl where installed, else every loaded
-    OpenBLAS through its own API), then restore the previous counts.
+def single_thread_blas(
+    controls: list[tuple[Callable[[], int], Callable[[int], None]]] | None = None,
+) -> Iterator[None]:
+    """Run the block with one BLAS thread, then restore the previous counts.
 
-    The problems here are small (tens of variables): BLAS threads only add synchronization,
-    and on a loaded machine their spin-waiting makes SciPy's SLSQP some ten times slower.
+    ``controls``: the OpenBLAS thread controls to use (default: threadpoolctl where installed,
+    else every OpenBLAS loaded when the block starts, through its own API). The problems here
+    are small (tens of variables): BLAS threads only add synchronization, and on a loaded
+    machine their spin-waiting makes SciPy's SLSQP some ten times slower.
     """
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        controls = _openblas_thread_controls()
-        before = [get() for get, _ in controls]
-        for _, put in controls:
-            put(1)
+    if controls is None:
         try:
-            yield
-        finally:
-            for (_, put), n in zip(controls, before, strict=True):
-                put(n)
-    else:
-        with threadpool_limits(1):
-            yield
+            from threadpoolctl import threadpool_limits
+        except ImportError:
+            controls = _openblas_thread_controls()
+        else:
+            with threadpool_limits(1):
+                yield
+            return
+    before = [get() for get, _ in controls]
+    for _, put in controls:
+        put(1)
+    try:
+        yield
+    finally:
+        for (_, put), n in zip(controls, before, strict=True):
+            put(n)
 
 
 def __getattr__(name: str) -> Any:

@@ -34,6 +34,7 @@ import numpy as np
 from pkmpipe.config import Config
 from pkmpipe.exceptions import ConfigError
 from pkmpipe.ocp.problem import PlanningProblem, arc_length_indices
+from pkmpipe.reference import _openblas_thread_controls, single_thread_blas
 
 Point = tuple[float, float]
 
@@ -304,6 +305,9 @@ class IpoptPlanner:
         self._ipopt_options.update(ipopt_options or {})
         started = time.perf_counter()
         self._build(_casadi())
+        # IPOPT's linear algebra (MUMPS on casadi's OpenBLAS) runs on one thread: the KKT
+        # systems are small, and BLAS threads would only compete with the caller's work
+        self._blas = _openblas_thread_controls()
         #: Wall-clock seconds spent building the NLP and IPOPT's solver object.
         self.build_seconds = time.perf_counter() - started
 
@@ -599,9 +603,10 @@ class IpoptPlanner:
             x0 = self.initial_guess(start, goal, pts, idx, start_velocity)
         z0 = np.clip(self._pack(*x0), self._lbx, self._ubx)
         started, cpu = time.perf_counter(), time.process_time()
-        sol = self._solver(
-            x0=z0, p=par, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg
-        )
+        with single_thread_blas(self._blas):
+            sol = self._solver(
+                x0=z0, p=par, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg
+            )
         seconds, cpu = time.perf_counter() - started, time.process_time() - cpu
         stats = dict(self._solver.stats())
         z = np.asarray(sol["x"], dtype=float).ravel()
