@@ -194,7 +194,7 @@ def test_cluster_writes_artifacts_and_manifest(run_dir: Path) -> None:
     assert desc["columns"] == ["x", "y", "xd", "yd", "tau1", "tau2", "h"]
     assert desc["n_rules"] == res.n_rules == arrays["centers"].shape[0] >= 1
     assert desc["parameters"] == {"radius": 0.9, "squash_factor": 0.5, "accept_ratio": 1.0,
-                                  "reject_ratio": 0.7, "block_size": 2048}
+                                  "reject_ratio": 0.7, "block_size": config.cluster.block_size}
 
     # cross-check: bounds are the training split's, centres are training rows, same rules as
     # subtractive clustering run here on the normalized joint training data
