@@ -845,6 +845,8 @@ def trust_region_step(g: Tensor, H: Tensor, A: Tensor, free: Tensor, radius: Ten
         dphi = -0.5 * dq2 / (q2 * nrm).clamp(min=1e-300)
         new = shift - phi / dphi.clamp(min=1e-300)
         shift = torch.where(phi < 0, torch.maximum(new, lo), shift)  # |d| > radius: raise
+        if bool((newton_ok | (phi * radius > -1e-8)).all()):  # |d| within 1e-8 of the radius
+            break
     shift = torch.where(newton_ok, torch.zeros_like(shift), shift)
     d = -(Q @ (gam / (lam + shift[:, None]))[..., None])[..., 0]
     # hard case (gradient orthogonal to the lowest eigenvector): fill the radius along it

@@ -163,7 +163,7 @@ class SolverConfig:
     mu_max: float = 1e12
     max_outer: int = 30
     max_inner: int = 200
-    batch_size: int = 64
+    batch_size: int = 100  # trajectories solved together; larger batches amortize overhead
 
     def validate(self) -> None:
         _positive(self, "solver", ("omega_star", "eta_star", "mu0", "mu_max"))
