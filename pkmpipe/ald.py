@@ -267,16 +267,8 @@ class _BatchSolver:
             Lam = _after(lX)  # Σ_{k>j} λX_k
             Gam = _after(lXd)
             Psi = _after(lX * t[..., None]) - t[..., None] * Lam  # Σ_{k>j} λX_k (t_k - t_j)
-            P = torch.einsum("bia,bla->bil", v, Lam)  # v_i · Λ_l
-            Hhh = torch.triu(P) + torch.triu(P, 1).transpose(1, 2)
-            Hhh = Hhh + (prm.mu * (tT > 0)).reshape(b, 1, 1) / T_max**2
-            H[:, :N, :N] += Hhh
-            # ∂²/∂h_i∂v_{j,a}: i == j: Ψ_j + Γ_j;  j < i: h_j Λ_i;  i < j: 0
-            Q = (h[:, None, :, None] * Lam[:, :, None, :]) * lower[None, :, :, None]  # [b,i,j,a]
-            Q = Q + torch.diag_embed((Psi + Gam).transpose(1, 2)).permute(0, 2, 3, 1)
-            Hhv = Q.reshape(b, N, 2 * N)
-            H[:, :N, N:] += Hhv
-            H[:, N:, :N] += Hhv.transpose(1, 2)
+            H = H + _rollout_curvature(h, v, Lam, Gam, Psi)
+            H[:, :N, :N] += (prm.mu * (tT > 0)).reshape(b, 1, 1) / T_max**2
         return f, g, H
 
     def value_and_grad(self, z: Tensor, prm: _ALParams) -> tuple[Tensor, Tensor]:
@@ -466,24 +458,12 @@ class _BatchSolver:
     def final_curvature(self, z: Tensor, lam: Tensor) -> Tensor:
         """``Σ_i lam_i ∇²c_i`` of the final state ``c = (X_N - X_T, Ẋ_N)`` (exact rollout),
         ``(b, n, n)``: the curvature of the manifold the iterates move on."""
-        N = self.N
         h, v = self.split(z)
         b = z.shape[0]
-        lX, lXd = lam[:, None, 0:2], lam[:, None, 2:4]  # (b, 1, 2)
         t = torch.cat([h.new_zeros(b, 1), torch.cumsum(h, 1)], 1)
-        T = t[:, -1:]
-        out = z.new_zeros(b, self.n, self.n)
-        vl = (v * lX).sum(-1)  # (b, N): v_i · λX
-        i = torch.arange(N)
-        out[:, :N, :N] = vl[:, torch.minimum(i[:, None], i[None, :])]
-        lower = torch.tril(torch.ones(N, N, dtype=DTYPE), -1)  # [i, j] = 1 if j < i
-        Q = (h[:, None, :, None] * lX[:, :, None, :]) * lower[None, :, :, None]
-        diag = lX * (T - t[:, :-1])[..., None] + lXd  # (b, N, 2)
-        Q = Q + torch.diag_embed(diag.transpose(1, 2)).permute(0, 2, 3, 1)
-        Hhv = Q.reshape(b, N, 2 * N)
-        out[:, :N, N:] = Hhv
-        out[:, N:, :N] = Hhv.transpose(1, 2)
-        return out
+        lX = lam[:, None, 0:2].expand(b, self.N, 2)  # the weight of X_N, seen from every j < N
+        lXd = lam[:, None, 2:4].expand(b, self.N, 2)
+        return _rollout_curvature(h, v, lX, lXd, lX * (t[:, -1:] - t[:, :-1])[..., None])
 
     def optimality(self, z: Tensor, r: Tensor) -> Tensor:
         """``||P_box(z - r) - z||_inf`` over the variables that are not frozen, ``(b,)``."""
@@ -523,8 +503,7 @@ class _BatchSolver:
         Jacobian (eqs. 25–26 with the metric ``Hinv``), the optimality measure
         ``||P_box(z - r) - z||_inf`` and the free mask."""
         free, r = self.free_mask(z, g, A)
-        fixed_box = (self.hi - self.lo) <= 0.0
-        chi = ((torch.clamp(z - r, self.lo, self.hi) - z).abs() * (~fixed_box)).amax(-1)
+        chi = self.optimality(z, r)
         Hf = Hinv * free[:, :, None] * free[:, None, :]
         Af = A * free[:, None, :]
         HA = Hf @ Af.transpose(1, 2)  # (b, n, 4)
@@ -604,7 +583,8 @@ class _BatchSolver:
             cpu=np.zeros(B),
         )
         best_z = z.clone()
-        Hinv = torch.eye(self.n, dtype=DTYPE).repeat(B, 1, 1)
+        # the BFGS fallback's inverse Hessians, or the trust radii of the Newton inner loop
+        Hinv = torch.eye(self.n, dtype=DTYPE).repeat(0 if self.structured else B, 1, 1)
         radius = torch.full((B,), 0.1, dtype=DTYPE)
         best_viol = np.full(B, np.inf)
         chi = np.full(B, np.inf)
@@ -855,3 +835,25 @@ def trust_region_step(g: Tensor, H: Tensor, A: Tensor, free: Tensor, radius: Ten
     extra = torch.sqrt(torch.clamp(radius**2 - nrm**2, min=0.0))
     d = d + torch.where(short, extra, torch.zeros_like(extra))[:, None] * Q[:, :, 0]
     return (P @ d[..., None])[..., 0]
+
+
+def _rollout_curvature(h: Tensor, v: Tensor, Lam: Tensor, Gam: Tensor, Psi: Tensor) -> Tensor:
+    """Second-order terms of the exact rollout, ``Σ_k λX_k ∇²X_k + λẊ_k ∇²Ẋ_k``, ``(b, n, n)``.
+
+    Weights summed over the samples after ``j`` (each ``(b, N, 2)``): ``Lam_j = Σ_{k>j} λX_k``,
+    ``Gam_j = Σ_{k>j} λẊ_k``, ``Psi_j = Σ_{k>j} λX_k (t_k - t_j)``. From
+    ``∂²X_k/∂h_i∂h_l = v_min(i,l)``, ``∂²X_k/∂h_i∂v_j = t_k - t_j`` (i = j), ``h_j`` (j < i),
+    and ``∂²Ẋ_k/∂h_j∂v_j = 1`` (all for indices below k).
+    """
+    b, N = h.shape
+    out = h.new_zeros(b, 3 * N, 3 * N)
+    P = torch.einsum("bia,bla->bil", v, Lam)  # v_i · Λ_l
+    out[:, :N, :N] = torch.triu(P) + torch.triu(P, 1).transpose(1, 2)
+    lower = torch.tril(torch.ones(N, N, dtype=h.dtype), -1)  # [i, j] = 1 if j < i
+    # ∂²/∂h_i∂v_{j,a}: i == j: Ψ_j + Γ_j;  j < i: h_j Λ_i;  i < j: 0
+    Q = (h[:, None, :, None] * Lam[:, :, None, :]) * lower[None, :, :, None]  # [b, i, j, a]
+    Q = Q + torch.diag_embed((Psi + Gam).transpose(1, 2)).permute(0, 2, 3, 1)
+    Hhv = Q.reshape(b, N, 2 * N)
+    out[:, :N, N:] = Hhv
+    out[:, N:, :N] = Hhv.transpose(1, 2)
+    return out

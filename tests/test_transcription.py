@@ -471,6 +471,28 @@ def test_exact_hessian_matches_dense_autodiff(overrides, kw):
         np.testing.assert_allclose(H[b].numpy(), Hd.numpy(), rtol=0, atol=1e-9 * scale)
 
 
+def test_final_curvature_matches_autodiff_of_the_final_state():
+    """Σ λ_i ∇²c_i of the final state (closed form) against torch's Hessian of λᵀ c."""
+    solver = _solver(Config())
+    rng = np.random.default_rng(5)
+    h, v = _wavy_hv(rng)
+    z = _z(h, v)
+    lam = _t(rng.normal(size=(3, 4)))
+    C = solver.final_curvature(z, lam)
+    for b in range(3):
+        data = solver.data.index(torch.tensor([b]))
+        Hd = torch.autograd.functional.hessian(
+            lambda zz, b=b, data=data: (
+                final_state(solver.tr, *solver.split(zz[None]), data)[0] * lam[b]
+            ).sum(),
+            z[b],
+        )
+        assert float(Hd.abs().max()) > 1.0  # the curvature is not trivially zero
+        np.testing.assert_allclose(
+            C[b].numpy(), Hd.numpy(), rtol=0, atol=1e-12 * float(Hd.abs().max())
+        )
+
+
 def test_final_jacobian_closed_form_matches_autodiff(rng):
     solver = _solver(Config())
     assert solver.linear_final
