@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import warnings
 from pathlib import Path
@@ -62,11 +63,9 @@ def plan_command(
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        if as_json:
+        # no spinner when stdout is the JSON summary
+        with contextlib.nullcontext() if as_json else console.status("planning with ALD…"):
             result = solve(problem)
-        else:
-            with console.status("planning with ALD…"):
-                result = solve(problem)
     if out is not None:
         _write_samples(out, result, cfg)
     if plot is not None:

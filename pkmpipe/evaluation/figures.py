@@ -29,12 +29,12 @@ def _energy_rate(tr: Trajectory, config: Config) -> tuple[np.ndarray, np.ndarray
     return tr.t, np.concatenate([[0.0], np.cumsum(0.5 * tr.h * (e0 + e1))])
 
 
-def _steps(tr: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _steps(tr: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     """Piecewise-constant force plots: times ``(2N,)``, forces ``(2N, 2)`` at both period ends."""
     t = tr.t
     tt = np.stack([t[:-1], t[1:]], -1).reshape(-1)
     tau = np.stack([tr.tau_start, tr.tau_end], 1).reshape(-1, 2)
-    return tt, tau, t
+    return tt, tau
 
 
 def plot_plan(
@@ -58,11 +58,11 @@ def plot_plan(
         axs[0, 2].step(tr.t[:-1], tr.h, ls, where="post", label=label)
         t, E = _energy_rate(tr, config)
         axs[1, 2].plot(t, E, ls, label=label)
-    tt, tau, _ = _steps(result.trajectory)
+    tt, tau = _steps(result.trajectory)
     lim = config.limits
     for i, (ax, c) in enumerate(zip(axs[1, :2], ("C0", "C1"), strict=True)):
         ax.plot(tt, tau[:, i], "-", color=c, label=f"tau{i + 1} (ALD)")
-        tti, taui, _ = _steps(result.initial)
+        tti, taui = _steps(result.initial)
         ax.plot(tti, taui[:, i], "--", color="gray", label=f"tau{i + 1} (initial)")
         ax.axhline(lim.tau_max[i], color="k", lw=0.8, ls=":")
         ax.axhline(lim.tau_min[i], color="k", lw=0.8, ls=":", label="limits")
@@ -103,7 +103,7 @@ def plot_path(results: Sequence[tuple[str, PlanResult]], config: Config, title: 
 
 
 def _force_steps(tr: Trajectory, i: int) -> tuple[np.ndarray, np.ndarray]:
-    tt, tau, _ = _steps(tr)
+    tt, tau = _steps(tr)
     return tt, tau[:, i]
 
 

@@ -69,13 +69,9 @@ def initial_guess(problem: PlanningProblem) -> tuple[np.ndarray, np.ndarray]:
         return max(D / (v_path * area), float(np.sqrt(D / (a_path * r * area))))
 
     fixed = problem.fixed_period
-    ramps = range(1, N // 2 + 1)
-    if fixed is None:
-        r = min(ramps, key=needed_h)
-        h0 = min(max(needed_h(r), lim.h_min), lim.h_max, lim.T_max / N)
-    else:
-        h0 = fixed
-        r = min(ramps, key=lambda r: max(needed_h(r) / h0, 0.0))
+    # the ramp that needs the shortest periods; with frozen periods, the one with most margin
+    r = min(range(1, N // 2 + 1), key=needed_h)
+    h0 = fixed if fixed is not None else min(max(needed_h(r), lim.h_min), lim.h_max, lim.T_max / N)
     speed = D / (h0 * (N - r)) * _profile(N, r)  # (N+1,) m/s
     # arc length at each sample (trapezoid rule = exact for piecewise-linear speed)
     s = np.concatenate([[0.0], np.cumsum(0.5 * h0 * (speed[1:] + speed[:-1]))])
