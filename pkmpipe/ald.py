@@ -133,6 +133,23 @@ class _Rows:
     best_infeas: np.ndarray
     history: list[list[OuterRecord]]
     cpu: np.ndarray
+    best_z: Tensor  # (B, n) the best iterate so far (least violation)
+    best_viol: np.ndarray
+    chi: np.ndarray  # optimality measure at the last inner iterate
+
+
+@dataclass(frozen=True)
+class _Duals:
+    """Multipliers of every row: ``rho`` ``(B, m_ineq)``, ``sigma`` ``(B, m_eq)``, and the
+    penalties ``mu`` ``(B,)`` (numpy, shared with :class:`_Rows`)."""
+
+    rho: Tensor
+    sigma: Tensor
+    mu: np.ndarray
+
+    def params(self, data: BatchData, rows: Tensor) -> _ALParams:
+        mu = torch.as_tensor(self.mu[rows.numpy()], dtype=DTYPE)
+        return _ALParams(data.index(rows), self.rho[rows], self.sigma[rows], mu)
 
 
 class _BatchSolver:
@@ -384,76 +401,75 @@ class _BatchSolver:
             active[rows[go][stuck]] = False
         return z, Hinv, iters, chi
 
-    def inner_newton(
-        self, z: Tensor, radius: Tensor, prm: _ALParams, omega: np.ndarray, max_iter: int
-    ) -> tuple[Tensor, Tensor, np.ndarray, np.ndarray]:
-        """Minimize the AL over the box with the final state held: projected trust-region
-        Newton with exact Hessians (the TR subproblem solved exactly in the eigenbasis of the
-        reduced Hessian). ``radius`` ``(b,)`` is each row's trust radius, kept across outer
-        iterations. Returns ``(z, radius, iterations, chi)``."""
-        b = z.shape[0]
-        iters = np.zeros(b, dtype=int)
-        chi = np.full(b, np.inf)
-        active = np.ones(b, dtype=bool)
-        # a radius that collapsed in the previous subproblem says nothing about this one
-        z, radius = z.clone(), radius.clamp(min=MIN_START_RADIUS)
-        for _ in range(max_iter + 1):
-            rows = np.flatnonzero(active)
-            if rows.size == 0:
-                break
-            r_t = torch.as_tensor(rows)
-            zr, pr = z[r_t], prm.index(r_t)
-            f, g, H = self.exact_derivatives(zr, pr)
-            _, A = self.final_jacobian(zr, pr.data)
-            with torch.no_grad():
-                free, r = self.free_mask(zr, g, A)
-                chi_r = self.optimality(zr, r)
-                # Hessian of the Lagrangian: the AL's plus the final state's curvature
-                H = H + self.final_curvature(zr, self.multipliers(zr, g, A, free))
-            chi[rows] = chi_r.numpy()
-            stop = (chi_r.numpy() <= omega[rows]) | (iters[rows] >= max_iter)
-            stop |= radius[r_t].numpy() < 1e-13
-            active[rows[stop]] = False
-            go = ~stop
-            if not go.any():
-                break
-            sel = torch.as_tensor(np.flatnonzero(go))
-            zs, gs, Hs, As, fs = zr[sel], g[sel], H[sel], A[sel], f[sel]
-            Rs = radius[r_t[sel]]
-            fr = free[sel]
+    def newton_step(
+        self,
+        rows: np.ndarray,
+        z: Tensor,
+        radius: Tensor,
+        duals: _Duals,
+        omega: np.ndarray,
+        iters: np.ndarray,
+        max_iter: int,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One iteration of the inner loop on ``rows``: minimize each row's AL over the box
+        with the final state held, by a projected trust-region Newton step with exact Hessians
+        (the TR subproblem solved exactly in the eigenbasis of the reduced Hessian).
+
+        ``z`` ``(B, n)``, ``radius`` ``(B,)`` (trust radii) and ``iters`` (iterations of each
+        row's current subproblem) are updated in place for ``rows``. Returns ``(chi, stop)``
+        per row of ``rows``: the optimality measure at the iterate before the step, and
+        whether the row's subproblem is finished (``chi <= omega``, ``max_iter`` reached, a
+        collapsed radius or a step below ``STEP_TOL``).
+        """
+        r_t = torch.as_tensor(rows)
+        zr, pr = z[r_t], duals.params(self.data, r_t)
+        f, g, H = self.exact_derivatives(zr, pr)
+        _, A = self.final_jacobian(zr, pr.data)
+        with torch.no_grad():
+            free, r = self.free_mask(zr, g, A)
+            chi_r = self.optimality(zr, r).numpy()
+            # Hessian of the Lagrangian: the AL's plus the final state's curvature
+            H = H + self.final_curvature(zr, self.multipliers(zr, g, A, free))
+        stop = (chi_r <= omega) | (iters[rows] >= max_iter)
+        stop |= radius[r_t].numpy() < 1e-13
+        go = ~stop
+        if not go.any():
+            return chi_r, stop
+        sel = torch.as_tensor(np.flatnonzero(go))
+        zs, gs, Hs, As, fs = zr[sel], g[sel], H[sel], A[sel], f[sel]
+        Rs = radius[r_t[sel]]
+        fr = free[sel]
+        d = trust_region_step(gs, Hs, As, fr, Rs)
+        # variables on a bound that the step pushes out join the fixed set
+        blocked = ((zs <= self.lo + BOUND_TOL) & (d < 0)) | ((zs >= self.hi - BOUND_TOL) & (d > 0))
+        if bool(blocked.any()):
+            fr = fr * (~blocked).to(DTYPE)
             d = trust_region_step(gs, Hs, As, fr, Rs)
-            # variables on a bound that the step pushes out join the fixed set
-            blocked = ((zs <= self.lo + BOUND_TOL) & (d < 0)) | (
-                (zs >= self.hi - BOUND_TOL) & (d > 0)
-            )
-            if bool(blocked.any()):
-                fr = fr * (~blocked).to(DTYPE)
-                d = trust_region_step(gs, Hs, As, fr, Rs)
-            zc = torch.clamp(zs + d, self.lo, self.hi)
-            ps = pr.index(sel)
-            zt = self.restore(zc, ps.data, fr)
-            with torch.no_grad():
-                ft = self.al_value(zt, ps)
-            step = zt - zs
-            # model of the step on the manifold: the tangent step with the Lagrangian's Hessian
-            dm = zc - zs
-            pred = (gs * dm).sum(-1) + 0.5 * (dm * (Hs @ dm[..., None])[..., 0]).sum(-1)
-            actual = ft - fs
-            ratio = torch.where(pred < 0, actual / pred, torch.zeros_like(pred))
-            # below round-off the ratio is noise: take the model's word for a tiny step
-            noise = 1e-13 * fs.abs().clamp(min=1.0)
-            ok = ((ratio > 1e-4) & (actual <= 0)) | ((-pred < noise) & (actual < noise))
-            ok &= torch.isfinite(ft)
-            dnorm = d.norm(dim=-1)
-            Rs = torch.where(ratio < 0.25, 0.25 * torch.minimum(Rs, dnorm.clamp(min=1e-16)), Rs)
-            Rs = torch.where((ratio > 0.75) & (dnorm >= 0.99 * Rs), 2.0 * Rs, Rs)
-            radius[r_t[sel]] = Rs.clamp(max=MAX_RADIUS)
-            upd = r_t[sel][ok]
-            z[upd] = zt[ok]
-            iters[rows[go]] += 1
-            tiny = (step.abs().amax(-1) <= STEP_TOL).numpy() & ok.numpy()
-            active[rows[go][tiny]] = False
-        return z, radius, iters, chi
+        zc = torch.clamp(zs + d, self.lo, self.hi)
+        ps = pr.index(sel)
+        zt = self.restore(zc, ps.data, fr)
+        with torch.no_grad():
+            ft = self.al_value(zt, ps)
+        step = zt - zs
+        # model of the step on the manifold: the tangent step with the Lagrangian's Hessian
+        dm = zc - zs
+        pred = (gs * dm).sum(-1) + 0.5 * (dm * (Hs @ dm[..., None])[..., 0]).sum(-1)
+        actual = ft - fs
+        ratio = torch.where(pred < 0, actual / pred, torch.zeros_like(pred))
+        # below round-off the ratio is noise: take the model's word for a tiny step
+        noise = 1e-13 * fs.abs().clamp(min=1.0)
+        ok = ((ratio > 1e-4) & (actual <= 0)) | ((-pred < noise) & (actual < noise))
+        ok &= torch.isfinite(ft)
+        dnorm = d.norm(dim=-1)
+        Rs = torch.where(ratio < 0.25, 0.25 * torch.minimum(Rs, dnorm.clamp(min=1e-16)), Rs)
+        Rs = torch.where((ratio > 0.75) & (dnorm >= 0.99 * Rs), 2.0 * Rs, Rs)
+        radius[r_t[sel]] = Rs.clamp(max=MAX_RADIUS)
+        upd = r_t[sel][ok]
+        z[upd] = zt[ok]
+        iters[rows[go]] += 1
+        tiny = (step.abs().amax(-1) <= STEP_TOL).numpy() & ok.numpy()
+        stop[np.flatnonzero(go)[tiny]] = True
+        return chi_r, stop
 
     def final_curvature(self, z: Tensor, lam: Tensor) -> Tensor:
         """``Σ_i lam_i ∇²c_i`` of the final state ``c = (X_N - X_T, Ẋ_N)`` (exact rollout),
@@ -565,9 +581,6 @@ class _BatchSolver:
         z = torch.clamp(z, self.lo, self.hi)
         z = self.restore(z, self.data, torch.ones_like(z))
         z_init = z.clone()
-        m, me = self.layout.n_ineq, self.layout.n_eq
-        rho = torch.zeros((B, m), dtype=DTYPE)
-        sigma = torch.zeros((B, me), dtype=DTYPE)
         mu0 = opts.mu0
         rows = _Rows(
             mu=np.full(B, mu0),
@@ -581,102 +594,157 @@ class _BatchSolver:
             best_infeas=np.full(B, np.inf),
             history=[[] for _ in range(B)],
             cpu=np.zeros(B),
+            best_z=z.clone(),
+            best_viol=np.full(B, np.inf),
+            chi=np.full(B, np.inf),
         )
-        best_z = z.clone()
-        # the BFGS fallback's inverse Hessians, or the trust radii of the Newton inner loop
-        Hinv = torch.eye(self.n, dtype=DTYPE).repeat(0 if self.structured else B, 1, 1)
+        duals = _Duals(
+            torch.zeros((B, self.layout.n_ineq), dtype=DTYPE),
+            torch.zeros((B, self.layout.n_eq), dtype=DTYPE),
+            rows.mu,
+        )
+        if self.structured:
+            self.run_newton(z, duals, rows)
+        else:
+            self.run_bfgs(z, duals, rows)
+        return [
+            self.result(
+                r,
+                rows.best_z[r : r + 1],
+                z_init[r : r + 1],
+                rows,
+                duals.rho[r : r + 1],
+                float(rows.chi[r]),
+            )
+            for r in range(B)
+        ]
+
+    def run_newton(self, z: Tensor, duals: _Duals, rows: _Rows) -> None:
+        """The outer loop with Newton inner loops, each row at its own pace: every pass takes
+        one inner step on every live row, and a row whose subproblem is finished gets its outer
+        update at once, so the batch never waits for its slowest row's subproblem."""
+        opts = self.opts
+        B = z.shape[0]
         radius = torch.full((B,), 0.1, dtype=DTYPE)
-        best_viol = np.full(B, np.inf)
-        chi = np.full(B, np.inf)
+        iters = np.zeros(B, dtype=int)  # iterations of each row's current subproblem
+        fresh = np.ones(B, dtype=bool)  # the row starts a new subproblem
+        while True:
+            live = np.flatnonzero(~rows.done)
+            if live.size == 0:
+                break
+            t0 = time.process_time()
+            start = live[fresh[live]]
+            if start.size:
+                # a radius that collapsed in the previous subproblem says nothing about this one
+                st = torch.as_tensor(start)
+                radius[st] = radius[st].clamp(min=MIN_START_RADIUS)
+                fresh[start] = False
+            omega = np.maximum(rows.omega[live], opts.omega_star)
+            chi, stop = self.newton_step(live, z, radius, duals, omega, iters, opts.max_inner)
+            rows.chi[live] = chi
+            rows.cpu[live] += (time.process_time() - t0) / live.size
+            finished = live[stop]
+            if finished.size:
+                self.outer_update(finished, z, iters[finished], duals, rows)
+                iters[finished] = 0
+                fresh[finished] = True
+
+    def run_bfgs(self, z: Tensor, duals: _Duals, rows: _Rows) -> None:
+        """The outer loop with BFGS inner loops, the batch in lockstep (the fallback)."""
+        opts = self.opts
+        B = z.shape[0]
+        Hinv = torch.eye(self.n, dtype=DTYPE).repeat(B, 1, 1)
         for _outer in range(opts.max_outer):
             live = np.flatnonzero(~rows.done)
             if live.size == 0:
                 break
             t0 = time.process_time()
             lt = torch.as_tensor(live)
-            mu_t = torch.as_tensor(rows.mu[live], dtype=DTYPE)
-            prm = _ALParams(self.data.index(lt), rho[lt], sigma[lt], mu_t)
+            prm = duals.params(self.data, lt)
             omega = np.maximum(rows.omega[live], opts.omega_star)
-            if self.structured:
-                z_l, R_l, it, chi_l = self.inner_newton(
-                    z[lt], radius[lt], prm, omega, opts.max_inner
-                )
-                radius[lt] = R_l
-            else:
-                z_l, H_l, it, chi_l = self.inner(z[lt], Hinv[lt], prm, omega, opts.max_inner)
-                Hinv[lt] = H_l
-            z = z.clone()
+            z_l, H_l, it, chi_l = self.inner(z[lt], Hinv[lt], prm, omega, opts.max_inner)
+            Hinv[lt] = H_l
             z[lt] = z_l
-            chi[live] = chi_l
-            with torch.no_grad():
-                ev = self.evaluate(z_l, self.data.index(lt))
-                g_l, s_l = ev.g, ev.s
-                rho_l = rho[lt]
-                comp = torch.maximum(g_l, -rho_l / mu_t[:, None])
-                infeas = torch.cat([comp.abs(), s_l.abs()], 1).amax(-1).numpy()
-                viol = (
-                    torch.cat([torch.clamp(g_l, min=0.0), s_l.abs(), ev.final.abs()], 1)
-                    .amax(-1)
-                    .numpy()
-                )
-            dt = (time.process_time() - t0) / live.size
-            rows.n_outer[live] += 1
-            rows.n_inner[live] += it
-            rows.cpu[live] += dt
-            for j, r in enumerate(live):
-                if viol[j] < best_viol[r] or viol[j] <= opts.eta_star:
-                    best_viol[r] = viol[j]
-                    best_z[r] = z_l[j]
-                rows.history[r].append(
-                    OuterRecord(
-                        outer=int(rows.n_outer[r]),
-                        inner_iterations=int(it[j]),
-                        cpu_seconds=float(rows.cpu[r]),
-                        travel_time=float(z_l[j, : self.N].sum()),
-                        energy=float(ev.cost_energy[j]),
-                        cost=float(ev.cost[j]),
-                        eq_precision=float(torch.cat([ev.final[j].abs(), s_l[j].abs()]).max()),
-                        ineq_precision=float(torch.clamp(g_l[j], min=0.0).max()),
-                        kkt=float(chi_l[j]),
-                        mu=float(rows.mu[r]),
-                    )
-                )
-            # multiplier / penalty / tolerance updates (LANCELOT)
-            ok = infeas <= rows.eta[live]
-            conv = ok & (infeas <= opts.eta_star) & (chi_l <= opts.omega_star)
-            upd = torch.as_tensor(ok)
-            new_rho = torch.clamp(rho_l + mu_t[:, None] * g_l, min=0.0)
-            rho[lt[upd]] = new_rho[upd]
-            if me:
-                sigma[lt[upd]] = (sigma[lt] + mu_t[:, None] * s_l)[upd]
-            for j, r in enumerate(live):
-                if conv[j]:
-                    rows.done[r] = True
-                    rows.status[r] = Status.CONVERGED
-                    best_z[r] = z_l[j]
-                    continue
-                if ok[j]:
-                    rows.eta[r] = max(rows.eta[r] / rows.mu[r] ** 0.9, opts.eta_star)
-                    rows.omega[r] = max(rows.omega[r] / rows.mu[r], opts.omega_star)
-                else:
-                    if infeas[j] < PROGRESS * rows.best_infeas[r]:
-                        rows.stall[r] = 0
-                    else:
-                        rows.stall[r] += 1
-                    rows.mu[r] = min(rows.mu[r] * opts.mu_growth, opts.mu_max)
-                    rows.eta[r] = max(rows.mu[r] ** -0.1, opts.eta_star)
-                    rows.omega[r] = max(1.0 / rows.mu[r], opts.omega_star)
-                    at_cap = rows.mu[r] >= opts.mu_max
-                    if (rows.stall[r] >= STALL_LIMIT or at_cap) and viol[j] > INFEASIBLE_TOL:
-                        rows.done[r] = True
-                        rows.status[r] = Status.INFEASIBLE
-                rows.best_infeas[r] = min(rows.best_infeas[r], infeas[j])
-        return [
-            self.result(
-                r, best_z[r : r + 1], z_init[r : r + 1], rows, rho[r : r + 1], float(chi[r])
+            rows.chi[live] = chi_l
+            rows.cpu[live] += (time.process_time() - t0) / live.size
+            self.outer_update(live, z, it, duals, rows)
+
+    def outer_update(
+        self, live: np.ndarray, z: Tensor, it: np.ndarray, duals: _Duals, rows: _Rows
+    ) -> None:
+        """Record the outer iteration of ``live`` rows whose subproblems ended at ``z[live]``
+        after ``it`` inner iterations, and update their multipliers, penalty and tolerances
+        (LANCELOT), statuses and best iterates."""
+        t0 = time.process_time()
+        opts = self.opts
+        lt = torch.as_tensor(live)
+        z_l = z[lt]
+        rho, sigma = duals.rho, duals.sigma
+        mu_t = torch.as_tensor(rows.mu[live], dtype=DTYPE)
+        me = self.layout.n_eq
+        with torch.no_grad():
+            ev = self.evaluate(z_l, self.data.index(lt))
+            g_l, s_l = ev.g, ev.s
+            rho_l = rho[lt]
+            comp = torch.maximum(g_l, -rho_l / mu_t[:, None])
+            infeas = torch.cat([comp.abs(), s_l.abs()], 1).amax(-1).numpy()
+            viol = (
+                torch.cat([torch.clamp(g_l, min=0.0), s_l.abs(), ev.final.abs()], 1)
+                .amax(-1)
+                .numpy()
             )
-            for r in range(B)
-        ]
+        rows.n_outer[live] += 1
+        rows.n_inner[live] += it
+        rows.cpu[live] += (time.process_time() - t0) / live.size
+        for j, r in enumerate(live):
+            if viol[j] < rows.best_viol[r] or viol[j] <= opts.eta_star:
+                rows.best_viol[r] = viol[j]
+                rows.best_z[r] = z_l[j]
+            rows.history[r].append(
+                OuterRecord(
+                    outer=int(rows.n_outer[r]),
+                    inner_iterations=int(it[j]),
+                    cpu_seconds=float(rows.cpu[r]),
+                    travel_time=float(z_l[j, : self.N].sum()),
+                    energy=float(ev.cost_energy[j]),
+                    cost=float(ev.cost[j]),
+                    eq_precision=float(torch.cat([ev.final[j].abs(), s_l[j].abs()]).max()),
+                    ineq_precision=float(torch.clamp(g_l[j], min=0.0).max()),
+                    kkt=float(rows.chi[r]),
+                    mu=float(rows.mu[r]),
+                )
+            )
+        ok = infeas <= rows.eta[live]
+        conv = ok & (infeas <= opts.eta_star) & (rows.chi[live] <= opts.omega_star)
+        upd = torch.as_tensor(ok)
+        new_rho = torch.clamp(rho_l + mu_t[:, None] * g_l, min=0.0)
+        rho[lt[upd]] = new_rho[upd]
+        if me:
+            sigma[lt[upd]] = (sigma[lt] + mu_t[:, None] * s_l)[upd]
+        for j, r in enumerate(live):
+            if conv[j]:
+                rows.done[r] = True
+                rows.status[r] = Status.CONVERGED
+                rows.best_z[r] = z_l[j]
+                continue
+            if ok[j]:
+                rows.eta[r] = max(rows.eta[r] / rows.mu[r] ** 0.9, opts.eta_star)
+                rows.omega[r] = max(rows.omega[r] / rows.mu[r], opts.omega_star)
+            else:
+                if infeas[j] < PROGRESS * rows.best_infeas[r]:
+                    rows.stall[r] = 0
+                else:
+                    rows.stall[r] += 1
+                rows.mu[r] = min(rows.mu[r] * opts.mu_growth, opts.mu_max)
+                rows.eta[r] = max(rows.mu[r] ** -0.1, opts.eta_star)
+                rows.omega[r] = max(1.0 / rows.mu[r], opts.omega_star)
+                at_cap = rows.mu[r] >= opts.mu_max
+                if (rows.stall[r] >= STALL_LIMIT or at_cap) and viol[j] > INFEASIBLE_TOL:
+                    rows.done[r] = True
+                    rows.status[r] = Status.INFEASIBLE
+            rows.best_infeas[r] = min(rows.best_infeas[r], infeas[j])
+            if rows.n_outer[r] >= opts.max_outer:
+                rows.done[r] = True  # status stays max_iter
 
     # --- results ---------------------------------------------------------------------------------
 
