@@ -410,26 +410,37 @@ class _BatchSolver:
         omega: np.ndarray,
         iters: np.ndarray,
         max_iter: int,
+        cache: _NewtonCache,
     ) -> tuple[np.ndarray, np.ndarray]:
         """One iteration of the inner loop on ``rows``: minimize each row's AL over the box
         with the final state held, by a projected trust-region Newton step with exact Hessians
         (the TR subproblem solved exactly in the eigenbasis of the reduced Hessian).
 
         ``z`` ``(B, n)``, ``radius`` ``(B,)`` (trust radii) and ``iters`` (iterations of each
-        row's current subproblem) are updated in place for ``rows``. Returns ``(chi, stop)``
+        row's current subproblem) are updated in place for ``rows``, and ``cache`` keeps what
+        was computed at the rows whose step was rejected. Returns ``(chi, stop)``
         per row of ``rows``: the optimality measure at the iterate before the step, and
         whether the row's subproblem is finished (``chi <= omega``, ``max_iter`` reached, a
         collapsed radius or a step below ``STEP_TOL``).
         """
         r_t = torch.as_tensor(rows)
         zr, pr = z[r_t], duals.params(self.data, r_t)
-        f, g, H = self.exact_derivatives(zr, pr)
-        _, A = self.final_jacobian(zr, pr.data)
-        with torch.no_grad():
-            free, r = self.free_mask(zr, g, A)
-            chi_r = self.optimality(zr, r).numpy()
-            # Hessian of the Lagrangian: the AL's plus the final state's curvature
-            H = H + self.final_curvature(zr, self.multipliers(zr, g, A, free))
+        # rows whose last step was rejected sit where they were: their derivatives are cached
+        hit = cache.valid[rows]
+        f, g, H, A = cache.f[r_t], cache.g[r_t], cache.H[r_t], cache.A[r_t]
+        free, chi_t = cache.free[r_t], cache.chi[r_t]
+        if not hit.all():
+            m = torch.as_tensor(np.flatnonzero(~hit))
+            zm, pm = zr[m], pr.index(m)
+            f[m], g[m], Hm = self.exact_derivatives(zm, pm)
+            _, A[m] = self.final_jacobian(zm, pm.data)
+            with torch.no_grad():
+                free[m], rm = self.free_mask(zm, g[m], A[m])
+                chi_t[m] = self.optimality(zm, rm)
+                # Hessian of the Lagrangian: the AL's plus the final state's curvature
+                lam = self.multipliers(zm, g[m], A[m], free[m])
+                H[m] = Hm + self.final_curvature(zm, lam)
+        chi_r = chi_t.numpy()
         stop = (chi_r <= omega) | (iters[rows] >= max_iter)
         stop |= radius[r_t].numpy() < 1e-13
         go = ~stop
@@ -439,7 +450,11 @@ class _BatchSolver:
         zs, gs, Hs, As, fs = zr[sel], g[sel], H[sel], A[sel], f[sel]
         Rs = radius[r_t[sel]]
         fr = free[sel]
-        d = trust_region_step(gs, Hs, As, fr, Rs)
+        model = cache.model(r_t[sel])
+        fresh = torch.as_tensor(~hit[go])
+        if bool(fresh.any()):
+            model.put(fresh, ReducedModel.of(gs[fresh], Hs[fresh], As[fresh], fr[fresh]))
+        d = model.step(Rs)
         # variables on a bound that the step pushes out join the fixed set
         blocked = ((zs <= self.lo + BOUND_TOL) & (d < 0)) | ((zs >= self.hi - BOUND_TOL) & (d > 0))
         if bool(blocked.any()):
@@ -467,6 +482,8 @@ class _BatchSolver:
         upd = r_t[sel][ok]
         z[upd] = zt[ok]
         iters[rows[go]] += 1
+        # a rejected step leaves the row where it was: keep what was computed there
+        cache.store(r_t[sel], ~ok, fs, gs, Hs, As, free[sel], chi_t[sel], model)
         tiny = (step.abs().amax(-1) <= STEP_TOL).numpy() & ok.numpy()
         stop[np.flatnonzero(go)[tiny]] = True
         return chi_r, stop
@@ -628,6 +645,7 @@ class _BatchSolver:
         radius = torch.full((B,), 0.1, dtype=DTYPE)
         iters = np.zeros(B, dtype=int)  # iterations of each row's current subproblem
         fresh = np.ones(B, dtype=bool)  # the row starts a new subproblem
+        cache = _NewtonCache.empty(B, self.n)
         while True:
             live = np.flatnonzero(~rows.done)
             if live.size == 0:
@@ -640,12 +658,15 @@ class _BatchSolver:
                 radius[st] = radius[st].clamp(min=MIN_START_RADIUS)
                 fresh[start] = False
             omega = np.maximum(rows.omega[live], opts.omega_star)
-            chi, stop = self.newton_step(live, z, radius, duals, omega, iters, opts.max_inner)
+            chi, stop = self.newton_step(
+                live, z, radius, duals, omega, iters, opts.max_inner, cache
+            )
             rows.chi[live] = chi
             rows.cpu[live] += (time.process_time() - t0) / live.size
             finished = live[stop]
             if finished.size:
                 self.outer_update(finished, z, iters[finished], duals, rows)
+                cache.valid[finished] = False  # new multipliers, new function
                 iters[finished] = 0
                 fresh[finished] = True
 
@@ -858,51 +879,135 @@ MIN_START_RADIUS = 1e-2
 
 def trust_region_step(g: Tensor, H: Tensor, A: Tensor, free: Tensor, radius: Tensor) -> Tensor:
     """Exact trust-region step ``argmin gᵀd + ½ dᵀHd`` s.t. ``A d = 0``, ``d_fixed = 0``,
-    ``|d|_2 <= radius`` per row (Moré–Sorensen in the eigenbasis of the reduced Hessian).
+    ``|d|_2 <= radius`` per row (Moré–Sorensen in the eigenbasis of the reduced Hessian)."""
+    return ReducedModel.of(g, H, A, free).step(radius)
 
-    The constraints are handled by the orthogonal projector ``P`` onto their null space
-    (eqs. 25–26): the step lives in ``range(P)``, where ``P H P`` is diagonalized; the
-    complement gets a large eigenvalue and no gradient, so it never moves.
-    """
-    n = g.shape[1]
-    Af = A * free[:, None, :]
-    S = Af @ Af.transpose(1, 2) + 1e-14 * torch.eye(A.shape[1], dtype=g.dtype)
-    P = torch.diag_embed(free) - Af.transpose(1, 2) @ torch.linalg.solve(S, Af)
-    Hr = P @ H @ P
-    big = 10.0 * (Hr.abs().amax((-1, -2)) + 1.0)
-    Hr = Hr + big[:, None, None] * (torch.eye(n, dtype=g.dtype) - P)
-    Hr = 0.5 * (Hr + Hr.transpose(1, 2))
-    lam, Q = torch.linalg.eigh(Hr)
-    gam = (Q.transpose(1, 2) @ (P @ g[..., None]))[..., 0]  # (b, n)
-    lam_min = lam[:, 0]
-    scale = lam.abs().amax(-1).clamp(min=1.0)
-    lo = torch.clamp(-lam_min, min=0.0) + 1e-12 * scale
 
-    def norm2(shift: Tensor) -> Tensor:
-        return ((gam / (lam + shift[:, None])) ** 2).sum(-1)
+@dataclass
+class ReducedModel:
+    """The quadratic model ``gᵀd + ½ dᵀHd`` on the null space of ``A`` and of the fixed
+    variables, diagonalized: ``P`` ``(b, n, n)`` the orthogonal projector onto that space
+    (eqs. 25–26), ``lam`` ``(b, n)`` and ``Q`` ``(b, n, n)`` the eigenpairs of ``P H P``
+    (the complement gets a large eigenvalue and no gradient, so it never moves), ``gam``
+    ``(b, n)`` the projected gradient in the eigenbasis."""
 
-    # Newton step where H is positive definite on range(P) and the step fits
-    newton_ok = (lam_min > 1e-12 * scale) & (norm2(torch.zeros_like(lam_min)) <= radius**2)
-    shift = lo.clone()
-    # secular equation 1/|d(s)| = 1/radius by Newton's method from the left (Moré–Sorensen)
-    for _ in range(30):
-        q2 = norm2(shift)
-        dq2 = -2.0 * ((gam**2) / (lam + shift[:, None]) ** 3).sum(-1)
-        nrm = q2.sqrt().clamp(min=1e-300)
-        phi = 1.0 / nrm - 1.0 / radius
-        dphi = -0.5 * dq2 / (q2 * nrm).clamp(min=1e-300)
-        new = shift - phi / dphi.clamp(min=1e-300)
-        shift = torch.where(phi < 0, torch.maximum(new, lo), shift)  # |d| > radius: raise
-        if bool((newton_ok | (phi * radius > -1e-8)).all()):  # |d| within 1e-8 of the radius
-            break
-    shift = torch.where(newton_ok, torch.zeros_like(shift), shift)
-    d = -(Q @ (gam / (lam + shift[:, None]))[..., None])[..., 0]
-    # hard case (gradient orthogonal to the lowest eigenvector): fill the radius along it
-    nrm = d.norm(dim=-1)
-    short = (~newton_ok) & (nrm < 0.999 * radius) & (lam_min < 0)
-    extra = torch.sqrt(torch.clamp(radius**2 - nrm**2, min=0.0))
-    d = d + torch.where(short, extra, torch.zeros_like(extra))[:, None] * Q[:, :, 0]
-    return (P @ d[..., None])[..., 0]
+    P: Tensor
+    lam: Tensor
+    Q: Tensor
+    gam: Tensor
+
+    @classmethod
+    def of(cls, g: Tensor, H: Tensor, A: Tensor, free: Tensor) -> ReducedModel:
+        n = g.shape[1]
+        Af = A * free[:, None, :]
+        S = Af @ Af.transpose(1, 2) + 1e-14 * torch.eye(A.shape[1], dtype=g.dtype)
+        P = torch.diag_embed(free) - Af.transpose(1, 2) @ torch.linalg.solve(S, Af)
+        Hr = P @ H @ P
+        big = 10.0 * (Hr.abs().amax((-1, -2)) + 1.0)
+        Hr = Hr + big[:, None, None] * (torch.eye(n, dtype=g.dtype) - P)
+        Hr = 0.5 * (Hr + Hr.transpose(1, 2))
+        lam, Q = torch.linalg.eigh(Hr)
+        gam = (Q.transpose(1, 2) @ (P @ g[..., None]))[..., 0]
+        return cls(P, lam, Q, gam)
+
+    def put(self, rows: Tensor, other: ReducedModel) -> None:
+        """Overwrite ``rows`` (a mask or indices) with ``other``'s rows."""
+        self.P[rows], self.lam[rows], self.Q[rows], self.gam[rows] = (
+            other.P,
+            other.lam,
+            other.Q,
+            other.gam,
+        )
+
+    def step(self, radius: Tensor) -> Tensor:
+        """The exact trust-region step of every row for its ``radius`` ``(b,)``, ``(b, n)``."""
+        lam, Q, gam = self.lam, self.Q, self.gam
+        lam_min = lam[:, 0]
+        scale = lam.abs().amax(-1).clamp(min=1.0)
+        lo = torch.clamp(-lam_min, min=0.0) + 1e-12 * scale
+
+        def norm2(shift: Tensor) -> Tensor:
+            return ((gam / (lam + shift[:, None])) ** 2).sum(-1)
+
+        # Newton step where H is positive definite on range(P) and the step fits
+        newton_ok = (lam_min > 1e-12 * scale) & (norm2(torch.zeros_like(lam_min)) <= radius**2)
+        shift = lo.clone()
+        # secular equation 1/|d(s)| = 1/radius by Newton's method from the left (Moré–Sorensen)
+        for _ in range(30):
+            q2 = norm2(shift)
+            dq2 = -2.0 * ((gam**2) / (lam + shift[:, None]) ** 3).sum(-1)
+            nrm = q2.sqrt().clamp(min=1e-300)
+            phi = 1.0 / nrm - 1.0 / radius
+            dphi = -0.5 * dq2 / (q2 * nrm).clamp(min=1e-300)
+            new = shift - phi / dphi.clamp(min=1e-300)
+            shift = torch.where(phi < 0, torch.maximum(new, lo), shift)  # |d| > radius: raise
+            if bool((newton_ok | (phi * radius > -1e-8)).all()):  # |d| within 1e-8 of radius
+                break
+        shift = torch.where(newton_ok, torch.zeros_like(shift), shift)
+        d = -(Q @ (gam / (lam + shift[:, None]))[..., None])[..., 0]
+        # hard case (gradient orthogonal to the lowest eigenvector): fill the radius along it
+        nrm = d.norm(dim=-1)
+        short = (~newton_ok) & (nrm < 0.999 * radius) & (lam_min < 0)
+        extra = torch.sqrt(torch.clamp(radius**2 - nrm**2, min=0.0))
+        d = d + torch.where(short, extra, torch.zeros_like(extra))[:, None] * Q[:, :, 0]
+        return (self.P @ d[..., None])[..., 0]
+
+
+@dataclass
+class _NewtonCache:
+    """What the Newton inner loop computed at each row's iterate (rows of ``valid`` only):
+    a rejected step leaves the iterate, and so all of this, unchanged."""
+
+    valid: np.ndarray  # (B,) bool
+    f: Tensor  # (B,)
+    g: Tensor  # (B, n)
+    H: Tensor  # (B, n, n), the Lagrangian's
+    A: Tensor  # (B, 4, n)
+    free: Tensor  # (B, n)
+    chi: Tensor  # (B,)
+    reduced: ReducedModel
+
+    @classmethod
+    def empty(cls, B: int, n: int) -> _NewtonCache:
+        def zeros(*shape: int) -> Tensor:
+            return torch.zeros(shape, dtype=DTYPE)
+
+        return cls(
+            np.zeros(B, dtype=bool),
+            zeros(B),
+            zeros(B, n),
+            zeros(B, n, n),
+            zeros(B, 4, n),
+            zeros(B, n),
+            zeros(B),
+            ReducedModel(zeros(B, n, n), zeros(B, n), zeros(B, n, n), zeros(B, n)),
+        )
+
+    def model(self, rows: Tensor) -> ReducedModel:
+        """Copies of the cached reduced models of ``rows``."""
+        m = self.reduced
+        return ReducedModel(m.P[rows], m.lam[rows], m.Q[rows], m.gam[rows])
+
+    def store(
+        self,
+        rows: Tensor,
+        keep: Tensor,
+        f: Tensor,
+        g: Tensor,
+        H: Tensor,
+        A: Tensor,
+        free: Tensor,
+        chi: Tensor,
+        model: ReducedModel,
+    ) -> None:
+        """Keep the values of ``rows[keep]`` (their iterate stays) and drop the others."""
+        self.valid[rows.numpy()] = keep.numpy()
+        r = rows[keep]
+        self.f[r], self.g[r], self.H[r], self.A[r] = f[keep], g[keep], H[keep], A[keep]
+        self.free[r], self.chi[r] = free[keep], chi[keep]
+        self.reduced.put(
+            r, ReducedModel(model.P[keep], model.lam[keep], model.Q[keep], model.gam[keep])
+        )
 
 
 def _rollout_curvature(h: Tensor, v: Tensor, Lam: Tensor, Gam: Tensor, Psi: Tensor) -> Tensor:
