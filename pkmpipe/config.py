@@ -230,18 +230,25 @@ class ClusterConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """NeFuMOP training (SPEC §7): inputs, consequent kind, epochs and LM damping."""
+    """NeFuMOP training (SPEC §7): inputs, consequent kind, epochs, LM premise step and damping.
+
+    ``premise_step``: ``varpro`` (LM on the premises with the consequents eliminated by the
+    least squares, Kaufman's projected Jacobian) or ``alternating`` (LM with the epoch's
+    consequents held).
+    """
 
     inputs: str = "state"
     consequent: str = "tsukamoto"
     epochs: int = 50
     ridge: float = 1e-8
     lm_damping: float = 1e-2
+    premise_step: str = "varpro"
     seed: int = 0
 
     def validate(self) -> None:
         _choice(self, "train", "inputs", ("state", "state+goal"))
         _choice(self, "train", "consequent", ("tsukamoto", "sugeno"))
+        _choice(self, "train", "premise_step", ("varpro", "alternating"))
         if self.epochs < 1:
             raise ConfigError(f"train.epochs = {self.epochs} must be at least 1")
         _nonnegative(self, "train", ("ridge",))

@@ -3,7 +3,8 @@
 Cross-checks: the six layers against a direct per-rule loop written here; the least squares
 against consequents known by construction; the analytic Jacobian against central finite
 differences; the LM premises against ``scipy.optimize.least_squares(method="lm")`` on the
-same residual (computed here independently).
+same residual (computed here independently); the variable-projection gradient against finite
+differences of the reduced objective, and its LM against scipy's on the reduced residual.
 """
 
 from __future__ import annotations
@@ -24,9 +25,11 @@ from pkmpipe.fuzzy.nefumop import (
     fit_nefumop,
     layer_outputs,
     lm_premises,
+    lm_varpro,
     premise_jacobian,
     premises_from_clusters,
     solve_consequents,
+    varpro_jacobian,
 )
 from pkmpipe.fuzzy.subclust import SubtractiveClustering
 
@@ -155,6 +158,67 @@ def test_lm_premises_agree_with_scipy_least_squares(noise: float) -> None:
         np.testing.assert_allclose(ours.b, b_true, atol=1e-7)
 
 
+def reduced_residual(
+    X: np.ndarray, Y: np.ndarray, a: np.ndarray, b: np.ndarray, ridge: float
+) -> np.ndarray:
+    """``[o - Y; sqrt(ridge) C]`` with ``C`` the least squares of the direct model (numpy)."""
+    k = a.shape[0]
+    L = layer_outputs(X, a, b, np.zeros((2 * k, Y.shape[1])))
+    Phi = np.hstack([L["wbar"], L["wbar"] * L["logit"]])
+    A = np.vstack([Phi, math.sqrt(ridge) * np.eye(2 * k)])
+    C = np.linalg.lstsq(A, np.vstack([Y, np.zeros((2 * k, Y.shape[1]))]), rcond=None)[0]
+    r = (direct_outputs(X, a, b, C, "tsukamoto") - Y).ravel()
+    return np.concatenate([r, math.sqrt(ridge) * C.ravel()]) if ridge > 0 else r
+
+
+@pytest.mark.parametrize("ridge", [0.0, 1e-3])
+def test_varpro_gradient_matches_finite_differences(ridge: float) -> None:
+    # Kaufman's Jacobian drops a term orthogonal to the residual: J^T r is still the exact
+    # gradient of the reduced objective |r(theta)|^2 / 2
+    rng = np.random.default_rng(6)
+    a, b, C = random_model(rng, 3, 2, 2, "tsukamoto")
+    X = rng.uniform(0, 1, size=(40, 2))
+    Y = direct_outputs(X, a, b, C, "tsukamoto") + 0.05 * rng.standard_normal((40, 2))
+    a1, b1 = a + rng.uniform(-0.1, 0.1, a.shape), b * rng.uniform(0.8, 1.2, b.shape)
+    J, r = varpro_jacobian(X, Y, a1, b1, ridge=ridge)
+    np.testing.assert_allclose(r, reduced_residual(X, Y, a1, b1, ridge), atol=1e-12)
+    theta = np.concatenate([a1.ravel(), b1.ravel()])
+
+    def f(t: np.ndarray) -> float:
+        res = reduced_residual(X, Y, t[:6].reshape(3, 2), t[6:].reshape(3, 2), ridge)
+        return 0.5 * float(res @ res)
+
+    h = 1e-6
+    grad_fd = np.array([(f(theta + h * e) - f(theta - h * e)) / (2 * h)
+                        for e in np.eye(theta.size)])
+    np.testing.assert_allclose(J.T @ r, grad_fd, rtol=1e-5, atol=1e-9)
+
+
+@pytest.mark.parametrize("ridge", [0.0, 1e-4])
+def test_lm_varpro_agrees_with_scipy_least_squares(ridge: float) -> None:
+    rng = np.random.default_rng(7)
+    k, d = 2, 2
+    a_true = np.array([[0.25, 0.3], [0.75, 0.7]])
+    b_true = np.array([[0.35, 0.4], [0.45, 0.3]])
+    C = np.array([[0.2, 1.0], [0.9, -0.5], [0.05, 0.1], [-0.08, 0.04]])
+    X = rng.uniform(0, 1, size=(80, d))
+    Y = direct_outputs(X, a_true, b_true, C, "tsukamoto") + 0.02 * rng.standard_normal((80, 2))
+    a0 = a_true + rng.uniform(-0.05, 0.05, size=(k, d))
+    b0 = b_true * rng.uniform(0.9, 1.1, size=(k, d))
+
+    def residual(theta: np.ndarray) -> np.ndarray:
+        return reduced_residual(X, Y, theta[:4].reshape(k, d), theta[4:].reshape(k, d), ridge)
+
+    ref = least_squares(residual, np.concatenate([a0.ravel(), b0.ravel()]), method="lm",
+                        xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    ours = lm_varpro(X, Y, a0, b0, ridge=ridge, max_iter=200)
+    assert ours.converged
+    assert np.all(np.diff(ours.history) < 0)
+    assert ours.sse == pytest.approx(float(ref.fun @ ref.fun), rel=1e-8)
+    np.testing.assert_allclose(ours.a, ref.x[:4].reshape(k, d), atol=1e-6)
+    np.testing.assert_allclose(ours.b, ref.x[4:].reshape(k, d), atol=1e-6)
+
+
 def synthetic(rng: np.random.Generator, n: int, noise: float = 0.0) -> tuple[np.ndarray, ...]:
     X = rng.uniform(0, 1, size=(n, 3))
     Y = np.column_stack([
@@ -175,21 +239,36 @@ def problem() -> dict[str, np.ndarray]:
     return {"X": X, "Y": Y, "Xc": Xc, "Yc": Yc, "C": sc.centers_, "S": sc.sigmas_}
 
 
+@pytest.mark.parametrize("step", ["varpro", "alternating"])
 @pytest.mark.parametrize("kind", ["tsukamoto", "sugeno"])
-def test_training_lowers_the_error(problem: dict[str, np.ndarray], kind: str) -> None:
+def test_training_lowers_the_error(problem: dict[str, np.ndarray], kind: str, step: str) -> None:
     P = problem
     a0, b0 = premises_from_clusters(P["C"], P["S"], 3)
-    C0 = solve_consequents(P["X"], P["Y"], a0, b0, kind, ridge=1e-8)
+    C0 = solve_consequents(P["X"], P["Y"], a0, b0, kind, ridge=0.0)
     rms0 = float(np.sqrt(np.mean((layer_outputs(P["X"], a0, b0, C0, kind)["o"] - P["Y"]) ** 2)))
-    model = NeFuMOP(consequent=kind, epochs=15).fit(P["X"], P["Y"], P["C"], P["S"])
+    # without ridge the objective is the training error: epochs never raise it
+    model = NeFuMOP(consequent=kind, epochs=15, ridge=0.0, premise_step=step).fit(
+        P["X"], P["Y"], P["C"], P["S"]
+    )
     train = model.history_[:, 0]
-    assert np.all(np.diff(train) <= 1e-15)  # hybrid epochs never raise the training error
+    assert np.all(np.diff(train) <= 1e-15)
     assert train[-1] < 0.7 * rms0
     assert model.best_epoch_ == int(np.argmin(train)) + 1
     assert model.rms(P["X"], P["Y"]) == pytest.approx(train[model.best_epoch_ - 1], rel=1e-10)
     np.testing.assert_allclose(model.predict(P["X"]), model.layers(P["X"])["o"], rtol=1e-12)
     assert model.n_rules_ == P["C"].shape[0]
     assert np.all(np.isnan(model.history_[:, 1]))
+
+
+@pytest.mark.parametrize("kind", ["tsukamoto", "sugeno"])
+def test_varpro_trains_faster_than_alternating(problem: dict[str, np.ndarray], kind: str) -> None:
+    P = problem
+    rms = {
+        step: NeFuMOP(consequent=kind, epochs=15, premise_step=step)
+        .fit(P["X"], P["Y"], P["C"], P["S"]).history_[-1, 0]
+        for step in ("varpro", "alternating")
+    }
+    assert rms["varpro"] < 0.5 * rms["alternating"]  # measured: 1/8 and 1/40
 
 
 def test_checking_data_select_the_epoch_and_never_alter_training(
@@ -243,6 +322,8 @@ def test_failure_paths(problem: dict[str, np.ndarray]) -> None:
         NeFuMOP(consequent="mamdani").fit(P["X"], P["Y"], P["C"], P["S"])
     with pytest.raises(ConfigError, match="epochs"):
         NeFuMOP(epochs=0).fit(P["X"], P["Y"], P["C"], P["S"])
+    with pytest.raises(ConfigError, match="premise_step = 'newton'"):
+        NeFuMOP(premise_step="newton").fit(P["X"], P["Y"], P["C"], P["S"])
     with pytest.raises(DataError, match="Y has 10 rows"):
         NeFuMOP().fit(P["X"], P["Y"][:10], P["C"], P["S"])
     with pytest.raises(DataError, match="both X_check and Y_check"):

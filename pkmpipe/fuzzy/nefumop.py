@@ -13,9 +13,18 @@ Layers, for normalized inputs ``x`` of shape ``(d,)`` and ``k`` rules:
 
 The output is linear in the consequents, so each training epoch (a) solves them by least
 squares for the current premises (``a``, ``b``), then (b) takes one Levenberg–Marquardt step on
-the premises with the consequents held (analytic Jacobian, adaptive damping). An epoch's
-errors are those of the model at its end (the premises after its LM step with the
-consequents of its LSE), so the training RMS never rises from one epoch to the next. The model
+the premises (analytic Jacobian, adaptive damping). Two premise steps are available:
+
+- ``"varpro"`` (default): variable projection (Golub & Pereyra 1973, with Kaufman's 1975
+  Jacobian). LM works on the premises of the *reduced* problem, the consequents eliminated
+  by the least squares: the Jacobian is the held-consequents one projected off the range of
+  the consequent features, and a trial step is judged with its own least-squares
+  consequents. The model at an epoch's end is its LM premises with their LSE consequents.
+- ``"alternating"``: the LM step with the consequents of the epoch's LSE held (block
+  coordinate descent; slower: each half ignores how the other would respond).
+
+The objective (residual sum of squares plus the ridge term) never rises from one epoch to
+the next. The model
 of the epoch with the lowest checking RMS is kept (MATLAB ``anfis`` semantics; without
 checking data, the lowest training RMS).
 
@@ -42,18 +51,22 @@ from pkmpipe.fuzzy._validate import as_matrix as _matrix
 __all__ = [
     "DEFAULT_EPS",
     "KINDS",
+    "PREMISE_STEPS",
     "LMResult",
     "NeFuMOP",
     "Normalizer",
     "fit_nefumop",
     "layer_outputs",
     "lm_premises",
+    "lm_varpro",
     "premise_jacobian",
     "premises_from_clusters",
     "solve_consequents",
+    "varpro_jacobian",
 ]
 
 KINDS = ("tsukamoto", "sugeno")
+PREMISE_STEPS = ("varpro", "alternating")
 DEFAULT_EPS = 1e-6
 """Rule strengths are clipped into ``[eps, 1 - eps]`` before the Tsukamoto inversion."""
 
@@ -258,6 +271,39 @@ def premise_jacobian(
     return J.numpy()
 
 
+def varpro_jacobian(
+    X: np.ndarray,
+    Y: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    kind: str = "tsukamoto",
+    ridge: float = 0.0,
+    eps: float = DEFAULT_EPS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Residual and Kaufman Jacobian of the reduced problem (consequents eliminated).
+
+    The residual is that of ``min_C |Phi C - Y|^2 + ridge |C|^2`` at the premises: rows
+    ``i m + q`` for output ``q`` of sample ``i``, then (with ridge) ``sqrt(ridge) C`` in
+    row-major order. ``J^T r`` is half the gradient of the reduced objective.
+
+    Returns
+    -------
+    J : ndarray of shape (rows, 2 k d)
+        Columns ``a.ravel()`` then ``b.ravel()``.
+    r : ndarray of shape (rows,)
+    """
+    X, a, b, _ = _check_model_arrays(X, a, b, None, kind)
+    Yt = _t(_matrix("Y", Y))
+    if Yt.shape[0] != X.shape[0]:
+        raise DataError(f"Y has {Yt.shape[0]} rows; X has {X.shape[0]}")
+    with _torch_threads():
+        core = _Core(X, kind, eps)
+        ta, tb = _t(a), _t(b)
+        J, r = _projected_jacobian(core, Yt, ta, tb, core.solve(ta, tb, Yt, float(ridge)),
+                                   float(ridge))
+    return J.numpy(), r.numpy()
+
+
 @dataclass(frozen=True)
 class LMResult:
     """Outcome of :func:`lm_premises`: premises, final sum of squares and per-step history."""
@@ -312,6 +358,49 @@ def lm_premises(
     return LMResult(ta.numpy(), tb.numpy(), sse, it, lam, converged, np.asarray(hist))
 
 
+def lm_varpro(
+    X: np.ndarray,
+    Y: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    kind: str = "tsukamoto",
+    ridge: float = 0.0,
+    eps: float = DEFAULT_EPS,
+    max_iter: int = 200,
+    damping: float = 1e-2,
+    ftol: float = 1e-15,
+) -> LMResult:
+    """Levenberg–Marquardt on the premises of the reduced problem (variable projection).
+
+    Minimizes ``min_C |o(X; a, b, C) - Y|^2 + ridge |C|^2`` over ``a``, ``b`` (shapes (k, d)),
+    the consequents ``C`` eliminated by least squares; ``sse`` and ``history`` are that
+    objective. Stops as :func:`lm_premises`.
+    """
+    X, a, b, _ = _check_model_arrays(X, a, b, None, kind)
+    Yt = _t(_matrix("Y", Y))
+    if Yt.shape[0] != X.shape[0]:
+        raise DataError(f"Y has {Yt.shape[0]} rows; X has {X.shape[0]}")
+    with _torch_threads():
+        core = _Core(X, kind, eps)
+        ta, tb = _t(a), _t(b)
+        sol = core.solve(ta, tb, Yt, float(ridge))
+        hist = [sol.obj]
+        lam = float(damping)
+        converged = False
+        it = 0
+        for it in range(1, max_iter + 1):
+            old = sol.obj
+            ta, tb, sol, lam, _, ok = _vp_step(core, Yt, ta, tb, sol, lam, float(ridge))
+            if not ok:
+                converged, it = True, it - 1
+                break
+            hist.append(sol.obj)
+            if old - sol.obj <= ftol * old:
+                converged = True
+                break
+    return LMResult(ta.numpy(), tb.numpy(), sol.obj, it, lam, converged, np.asarray(hist))
+
+
 # --- the estimator ----------------------------------------------------------------------------
 
 
@@ -324,11 +413,15 @@ class NeFuMOP:
         Tsukamoto sigmoid consequents (the paper's) or first-order Sugeno (a baseline).
     epochs : int
         Hybrid epochs (one LSE + one LM step each); training stops earlier if no LM step can
-        lower the training error (a stationary point).
+        lower the training objective (a stationary point).
     ridge : float
         Tikhonov weight of the consequent least squares (>= 0).
     lm_damping : float
         Initial Levenberg–Marquardt damping (Marquardt scaling by ``diag(J^T J)``).
+    premise_step : {"varpro", "alternating"}
+        The LM step on the premises: on the reduced problem, consequents eliminated by least
+        squares (variable projection, Kaufman's Jacobian), or with the epoch's consequents
+        held.
     seed : int
         Recorded for the artifact metadata; training is deterministic (the premises start at
         the cluster centres and nothing is drawn at random).
@@ -364,6 +457,7 @@ class NeFuMOP:
         epochs: int = 50,
         ridge: float = 1e-8,
         lm_damping: float = 1e-2,
+        premise_step: str = "varpro",
         seed: int = 0,
         callback: Callback | None = None,
         eps: float = DEFAULT_EPS,
@@ -372,6 +466,7 @@ class NeFuMOP:
         self.epochs = epochs
         self.ridge = ridge
         self.lm_damping = lm_damping
+        self.premise_step = premise_step
         self.seed = seed
         self.callback = callback
         self.eps = eps
@@ -460,12 +555,18 @@ class NeFuMOP:
     ) -> tuple[list[tuple[float, float, float]], _Best | None]:
         n, m = Yt.shape
         lam = float(self.lm_damping)
+        ridge = float(self.ridge)
         history: list[tuple[float, float, float]] = []
         best: _Best | None = None
+        sol = core.solve(ta, tb, Yt, ridge)
         for epoch in range(1, int(self.epochs) + 1):
-            tc = core.lstsq(ta, tb, Yt, float(self.ridge))
-            sse0 = core.sse(ta, tb, tc, Yt)
-            ta, tb, sse, lam, lam_used, ok = _lm_step(core, Yt, ta, tb, tc, lam, sse0)
+            if self.premise_step == "varpro":
+                # the LSE of the current premises is sol; the step re-solves its trials
+                ta, tb, sol, lam, lam_used, ok = _vp_step(core, Yt, ta, tb, sol, lam, ridge)
+                tc, sse = sol.C, sol.sse
+            else:
+                tc = sol.C
+                ta, tb, sse, lam, lam_used, ok = _lm_step(core, Yt, ta, tb, tc, lam, sol.sse)
             train_rms = math.sqrt(sse / (n * m))
             check_rms = math.nan
             if check is not None:
@@ -478,6 +579,8 @@ class NeFuMOP:
                 best = (score, epoch, ta.clone(), tb.clone(), tc.clone())
             if not ok:
                 break
+            if self.premise_step != "varpro":
+                sol = core.solve(ta, tb, Yt, ridge)
 
         return history, best
 
@@ -506,6 +609,11 @@ class NeFuMOP:
             raise ConfigError(f"epochs = {self.epochs!r} must be an integer >= 1")
         if not (math.isfinite(self.ridge) and self.ridge >= 0.0):
             raise ConfigError(f"ridge = {self.ridge} is not allowed: it must be >= 0")
+        if self.premise_step not in PREMISE_STEPS:
+            raise ConfigError(
+                f"premise_step = {self.premise_step!r} is not allowed; allowed: "
+                f"{', '.join(PREMISE_STEPS)}"
+            )
         if not (math.isfinite(self.lm_damping) and self.lm_damping > 0.0):
             raise ConfigError(f"lm_damping = {self.lm_damping} is not allowed: it must be > 0")
         if not 0.0 < self.eps < 0.5:
@@ -533,6 +641,7 @@ def fit_nefumop(
         epochs=config.epochs,
         ridge=config.ridge,
         lm_damping=config.lm_damping,
+        premise_step=config.premise_step,
         seed=config.seed,
         callback=callback,
     )
@@ -584,22 +693,36 @@ class _Core:
     def lstsq(
         self, a: torch.Tensor, b: torch.Tensor, Y: torch.Tensor, ridge: float
     ) -> torch.Tensor:
+        return self.solve(a, b, Y, ridge).C
+
+    def solve(
+        self, a: torch.Tensor, b: torch.Tensor, Y: torch.Tensor, ridge: float
+    ) -> _Solved:
+        """Least-squares consequents for the premises ``a``, ``b``, and what VarPro needs."""
         _, wbar, g, _ = self.terms(a, b)
         Phi = self.features(wbar, g)
-        rhs = Y
+        n, p = Phi.shape
+        A, rhs = Phi, Y
         if ridge > 0.0:
-            p = Phi.shape[1]
-            Phi = torch.cat([Phi, math.sqrt(ridge) * torch.eye(p, dtype=Phi.dtype)], dim=0)
+            A = torch.cat([Phi, math.sqrt(ridge) * torch.eye(p, dtype=Phi.dtype)], dim=0)
             rhs = torch.cat([Y, torch.zeros((p, Y.shape[1]), dtype=Y.dtype)], dim=0)
         # Householder QR: deterministic (MKL's gelsy is not: its rounding depends on memory
         # alignment, measured). A nearly singular R (ridge = 0 and collinear features) falls
-        # back to the SVD's minimum-norm solution.
-        Q, R = torch.linalg.qr(Phi)
+        # back to the SVD's minimum-norm solution. Either way Q is an orthonormal basis of the
+        # range of the (augmented) features, which variable projection projects off.
+        Q, R = torch.linalg.qr(A)
         diag = torch.diagonal(R).abs()
         if float(diag.min()) > 1e-10 * float(diag.max()):
-            return torch.linalg.solve_triangular(R, Q.T @ rhs, upper=True)
-        sol = np.linalg.lstsq(Phi.numpy(), rhs.numpy(), rcond=None)[0]
-        return torch.from_numpy(np.ascontiguousarray(sol))
+            C = torch.linalg.solve_triangular(R, Q.T @ rhs, upper=True)
+        else:
+            U, sv, Vh = torch.linalg.svd(A, full_matrices=False)
+            keep = sv > float(sv[0]) * max(A.shape) * np.finfo(np.float64).eps
+            Q = U[:, keep]
+            C = Vh[keep].T @ ((Q.T @ rhs) / sv[keep, None])
+        r = Phi @ C - Y
+        sse = float((r * r).sum())
+        obj = sse + ridge * float((C * C).sum()) if ridge > 0.0 else sse
+        return _Solved(C, Q[:n], Q[n:], sse, obj)
 
     def jacobian(
         self, a: torch.Tensor, b: torch.Tensor, C: torch.Tensor
@@ -622,6 +745,81 @@ class _Core:
         m = Dt.shape[1]
         J = Dt[:, :, None, :, None] * G[:, None]  # (n, m, 2, k, d)
         return O, J.reshape(n * m, 2 * k * d)
+
+
+@dataclass(frozen=True)
+class _Solved:
+    """Consequents ``C`` of the LSE, the basis ``[Q_top; Q_bot]`` of the range of the augmented
+    features ``[Phi; sqrt(ridge) I]`` (``Q_bot`` has no rows without ridge), the residual sum
+    of squares and the objective (``sse + ridge |C|^2``)."""
+
+    C: torch.Tensor
+    Q_top: torch.Tensor
+    Q_bot: torch.Tensor
+    sse: float
+    obj: float
+
+
+def _projected_jacobian(
+    core: _Core, Y: torch.Tensor, a: torch.Tensor, b: torch.Tensor, sol: _Solved, ridge: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Kaufman's variable-projection Jacobian and residual of the reduced problem.
+
+    The residual of ``min_C |Phi C - Y|^2 + ridge |C|^2`` is ``r = P_perp [Y; 0]`` with
+    ``P_perp`` the projector off the range of ``[Phi; sqrt(ridge) I]``; Kaufman's Jacobian
+    drops the term of its derivative that is orthogonal to ``r``:
+    ``J_K = P_perp [dPhi/dtheta C; 0]``, per output column. Its gradient ``J_K^T r`` is the
+    reduced objective's exact one. Returns ``J_K`` ((n + p) m or n m rows, 2 k d columns,
+    rows in output-major order per block) and ``r`` alike.
+    """
+    n, m = Y.shape
+    O, J = core.jacobian(a, b, sol.C)
+    P = J.shape[1]
+    J3 = J.reshape(n, m, P)
+    T = torch.einsum("np,nmc->pmc", sol.Q_top, J3)  # Q_top^T J_q for every output q
+    J_top = (J3 - torch.einsum("np,pmc->nmc", sol.Q_top, T)).reshape(n * m, P)
+    r_top = (O - Y).reshape(-1)
+    if sol.Q_bot.shape[0] == 0:
+        return J_top, r_top
+    J_bot = -torch.einsum("np,pmc->nmc", sol.Q_bot, T).reshape(-1, P)
+    r_bot = math.sqrt(ridge) * sol.C.reshape(-1)
+    return torch.cat([J_top, J_bot]), torch.cat([r_top, r_bot])
+
+
+def _vp_step(
+    core: _Core,
+    Y: torch.Tensor,
+    a: torch.Tensor,
+    b: torch.Tensor,
+    sol: _Solved,
+    lam: float,
+    ridge: float,
+) -> tuple[torch.Tensor, torch.Tensor, _Solved, float, float, bool]:
+    """One accepted variable-projection LM step on the premises (damping raised until the
+    reduced objective falls; each trial re-solves its consequents).
+
+    Returns the premises, their LSE solution, the damping for the next step, the damping of
+    this step and whether a step was accepted (if not, everything is unchanged).
+    """
+    J, r = _projected_jacobian(core, Y, a, b, sol, ridge)
+    A = J.T @ J
+    grad = J.T @ r
+    dg = torch.diagonal(A)
+    scale = dg.clamp_min(max(float(dg.max()) * 1e-12, 1e-300))
+    theta = torch.cat([a.reshape(-1), b.reshape(-1)])
+    half = a.numel()
+    while True:
+        L, info = torch.linalg.cholesky_ex(A + torch.diag(lam * scale))
+        if int(info) == 0:
+            t = theta - torch.cholesky_solve(grad[:, None], L)[:, 0]
+            a1, b1 = t[:half].reshape(a.shape), t[half:].reshape(b.shape)
+            if float(b1.min()) > _B_MIN:
+                new = core.solve(a1, b1, Y, ridge)
+                if math.isfinite(new.obj) and new.obj < sol.obj:
+                    return a1, b1, new, max(lam * _LAM_DEC, _LAM_MIN), lam, True
+        if lam * _LAM_INC > _LAM_MAX:
+            return a, b, sol, lam, lam, False
+        lam *= _LAM_INC
 
 
 def _lm_step(
