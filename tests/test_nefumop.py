@@ -388,3 +388,28 @@ def test_mlp_is_deterministic_and_learns(problem: dict[str, np.ndarray]) -> None
     assert lb.loss_history_[-1] < lb.loss_history_[0]
     with pytest.raises(NotFittedError):
         MLPRegressor().predict(P["X"])
+    with pytest.raises(DataError, match="both X_check and Y_check"):
+        MLPRegressor().fit(P["X"], P["Y"], X_check=P["Xc"])
+
+
+def test_mlp_checking_data_select_the_step_and_never_alter_training(
+    problem: dict[str, np.ndarray],
+) -> None:
+    P = problem
+    rng = np.random.default_rng(8)
+    Yn = P["Y"] + 0.1 * rng.standard_normal(P["Y"].shape)  # noisy: a wide net overfits
+    kw = {"hidden": (64,), "epochs": 600, "lr": 2e-2, "check_every": 20}
+    plain = MLPRegressor(**kw).fit(P["X"], Yn)
+    checked = MLPRegressor(**kw).fit(P["X"], Yn, P["Xc"], P["Yc"])
+    assert checked.loss_history_ == plain.loss_history_
+    assert plain.best_step_ == 600
+    assert checked.best_step_ % 20 == 0
+    assert checked.best_step_ < 600
+
+    def check_rms(m: MLPRegressor) -> float:
+        return float(np.sqrt(np.mean((m.predict(P["Xc"]) - P["Yc"]) ** 2)))
+
+    assert check_rms(checked) < check_rms(plain)
+    # the kept weights are those of the kept step: retrain for exactly that many steps
+    again = MLPRegressor(**{**kw, "epochs": checked.best_step_}).fit(P["X"], Yn)
+    np.testing.assert_allclose(again.predict(P["Xc"]), checked.predict(P["Xc"]), rtol=1e-12)

@@ -116,6 +116,9 @@ class MLPRegressor(_Base):
 
     Inputs and outputs are standardized internally with the training data's mean and
     standard deviation; weights start from a seeded generator (no global torch state).
+    With checking data (``fit(X, Y, X_check, Y_check)``) the weights kept are those of the
+    step with the lowest checking error, evaluated every ``check_every`` steps: the same
+    model selection as NeFuMOP's (MATLAB ``anfis``); the checking data never alter a step.
 
     Parameters
     ----------
@@ -129,7 +132,17 @@ class MLPRegressor(_Base):
         L2 penalty on the weights, in the standardized units.
     optimizer : {"adam", "lbfgs"}
         Full-batch Adam (default) or ``torch.optim.LBFGS`` with a strong-Wolfe line search.
+    check_every : int
+        Steps between evaluations of the checking error (Adam; L-BFGS checks every outer
+        iteration).
     seed : int
+
+    Attributes
+    ----------
+    loss_history_ : list of float
+        Training loss (standardized units) per step.
+    best_step_ : int
+        1-based step whose weights were kept (the last one without checking data).
     """
 
     def __init__(
@@ -139,6 +152,7 @@ class MLPRegressor(_Base):
         lr: float = 1e-2,
         weight_decay: float = 0.0,
         optimizer: str = "adam",
+        check_every: int = 10,
         seed: int = 0,
     ) -> None:
         self.hidden = hidden
@@ -146,9 +160,10 @@ class MLPRegressor(_Base):
         self.lr = lr
         self.weight_decay = weight_decay
         self.optimizer = optimizer
+        self.check_every = check_every
         self.seed = seed
 
-    def fit(self, X: Any, Y: Any) -> Self:
+    def fit(self, X: Any, Y: Any, X_check: Any = None, Y_check: Any = None) -> Self:
         import torch
 
         from pkmpipe.fuzzy.nefumop import _torch_threads
@@ -157,15 +172,27 @@ class MLPRegressor(_Base):
             raise ConfigError(
                 f"optimizer = {self.optimizer!r} is not allowed; allowed: adam, lbfgs"
             )
-        if int(self.epochs) < 1 or any(int(h) < 1 for h in self.hidden):
+        if (int(self.epochs) < 1 or int(self.check_every) < 1
+                or any(int(h) < 1 for h in self.hidden)):
             raise ConfigError(
-                f"epochs = {self.epochs} and hidden = {self.hidden} must be positive integers"
+                f"epochs = {self.epochs}, check_every = {self.check_every} and hidden = "
+                f"{self.hidden} must be positive integers"
             )
+        if (X_check is None) != (Y_check is None):
+            raise DataError("give both X_check and Y_check, or neither")
         Xa, Ya = self._fit_arrays(X, Y)
+        check = None
+        if X_check is not None:
+            Xc = _matrix("X_check", X_check, ncols=Xa.shape[1])
+            Yc = np.asarray(Y_check, dtype=np.float64).reshape(len(Xc), -1)
+            Yc = _matrix("Y_check", Yc, ncols=Ya.shape[1])
         self._xm, self._xs = Xa.mean(axis=0), _std(Xa)
         self._ym, self._ys = Ya.mean(axis=0), _std(Ya)
         Xt = torch.from_numpy((Xa - self._xm) / self._xs)
         Yt = torch.from_numpy((Ya - self._ym) / self._ys)
+        if X_check is not None:
+            check = (torch.from_numpy((Xc - self._xm) / self._xs),
+                     torch.from_numpy((Yc - self._ym) / self._ys))
 
         gen = torch.Generator().manual_seed(int(self.seed))
         sizes = [Xa.shape[1], *map(int, self.hidden), Ya.shape[1]]
@@ -184,6 +211,20 @@ class MLPRegressor(_Base):
             return loss
 
         self.loss_history_: list[float] = []
+        # output scales, so the checking error is the RMS in the caller's units
+        ys2 = torch.from_numpy(self._ys**2)
+        best: tuple[float, int, list[torch.Tensor]] | None = None
+
+        def consider(step: int) -> None:
+            nonlocal best
+            if check is None:
+                return
+            with torch.no_grad():
+                r = _mlp_forward(params, check[0]) - check[1]
+                err = float(((r * r) * ys2).mean())
+            if best is None or err < best[0]:
+                best = (err, step, [p.detach().clone() for p in params])
+
         with _torch_threads():
             if self.optimizer == "adam":
                 # Plain full-batch Adam (Kingma & Ba, default betas), written out: the first
@@ -201,6 +242,8 @@ class MLPRegressor(_Base):
                             denom = (v / (1 - b2**step)).sqrt_().add_(tiny)
                             p.addcdiv_(u, denom, value=-lr / (1 - b1**step))
                     self.loss_history_.append(float(loss.detach()))
+                    if step % int(self.check_every) == 0 or step == int(self.epochs):
+                        consider(step)
             else:
                 lbfgs = torch.optim.LBFGS(params, max_iter=20, line_search_fn="strong_wolfe")
 
@@ -210,8 +253,13 @@ class MLPRegressor(_Base):
                     loss.backward()
                     return loss
 
-                for _ in range(int(self.epochs)):
+                for step in range(1, int(self.epochs) + 1):
                     self.loss_history_.append(float(lbfgs.step(closure).detach()))
+                    consider(step)
+        self.best_step_ = int(self.epochs)
+        if best is not None:
+            _, self.best_step_, kept = best
+            params = kept
         self._weights = [p.detach().numpy().copy() for p in params]
         return self
 
