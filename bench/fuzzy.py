@@ -10,7 +10,11 @@ into a temporary folder with ``pkm generate`` (``--n-trajectories``). Measured:
 - training time of NeFuMOP for ``--epochs`` epochs;
 - RMS per output and split, normalized (training split's bounds) and physical, for NeFuMOP
   (Tsukamoto, the paper's), its first-order Sugeno variant, an MLP with about as many
-  parameters, k-NN and ridge, for ``state`` and ``state+goal`` inputs;
+  parameters (10 000 full-batch Adam steps, the step kept chosen on the checking split, as
+  NeFuMOP's epoch), k-NN and ridge, for ``state`` and ``state+goal`` inputs, with the paper's
+  clustering parameters and 50 epochs (the defaults); then NeFuMOP again with the settings
+  of ``TUNED``, chosen on the checking split only (never the testing split), beside an MLP of
+  its size;
 - the online planner: one query of shape ``(d,)`` and a batch of 10^5.
 
 Run as ``python -m bench.fuzzy [--run-dir DIR] [--big-rows N] [--epochs E]``; prints rich tables
@@ -53,6 +57,18 @@ TARGET_ONE_QUERY_US = 20.0
 TARGET_BATCH_QPS = 1e6
 INPUT_SETS = ("state", "state+goal")
 BATCH = 100_000
+MLP_STEPS = 10_000
+
+# Settings chosen by the lowest *checking* RMS in a sweep of cluster radius (and the subclust
+# ratios), ridge and epochs (variable-projection LM); the testing split played no part.
+TUNED: dict[str, dict[str, dict[str, Any]]] = {
+    "state": {"cluster": {"radius": 0.45}, "train": {"epochs": 100, "ridge": 1e-5}},
+    "state+goal": {
+        "cluster": {"radius": 0.7, "squash_factor": 1.25, "accept_ratio": 0.5,
+                    "reject_ratio": 0.15},
+        "train": {"epochs": 150, "ridge": 1e-5},
+    },
+}
 
 Predict = Callable[[np.ndarray], np.ndarray]
 
@@ -157,6 +173,15 @@ def run(run_dir: Path, source: str, epochs: int, big_rows: int, console: Console
         results["models"][inputs] = entry
         console.print(_rms_table(inputs, entry))
         results["inference"][inputs] = _inference(planner, datasets[inputs])
+    results["tuned"] = {}
+    for inputs in INPUT_SETS:
+        config = _tuned_config(base, inputs)
+        label = _tuned_label(inputs)
+        console.print(f"training NeFuMOP {label} …")
+        entry, _ = _models(datasets[inputs], config, kinds=("tsukamoto",), baselines=("MLP",))
+        entry["settings"] = TUNED[inputs]
+        results["tuned"][inputs] = entry
+        console.print(_rms_table(inputs, entry, note=label))
     console.print(_inference_table(results["inference"]))
 
     # --- clustering at scale, last (minutes: the potentials are O(n^2)) ----------------------
@@ -213,7 +238,26 @@ def _time_clustering(label: str, Zn: np.ndarray, config: Config, repeat: bool) -
     }
 
 
-def _models(data: TrainingData, config: Config) -> tuple[dict[str, Any], OnlinePlanner]:
+def _tuned_config(base: Config, inputs: str) -> Config:
+    t = TUNED[inputs]
+    return base.replace(
+        cluster=dataclasses.replace(base.cluster, **t["cluster"]),
+        train=dataclasses.replace(base.train, inputs=inputs, **t["train"]),
+    )
+
+
+def _tuned_label(inputs: str) -> str:
+    t = TUNED[inputs]
+    parts = [f"{k}={v}" for sec in ("cluster", "train") for k, v in t[sec].items()]
+    return "tuned on checking split: " + ", ".join(parts)
+
+
+def _models(
+    data: TrainingData,
+    config: Config,
+    kinds: tuple[str, ...] = ("tsukamoto", "sugeno"),
+    baselines: tuple[str, ...] = ("MLP", "k-NN", "ridge"),
+) -> tuple[dict[str, Any], OnlinePlanner]:
     from pkmpipe.fuzzy.baselines import KNNRegressor, MLPRegressor, RidgeRegressor
     from pkmpipe.fuzzy.nefumop import Normalizer, fit_nefumop
 
@@ -232,7 +276,7 @@ def _models(data: TrainingData, config: Config) -> tuple[dict[str, Any], OnlineP
     out: dict[str, Any] = {"rules": k, "rows": {s: data.splits[s].n for s in SPLITS}}
     planner: OnlinePlanner | None = None
     tsuk_params = 0
-    for kind in ("tsukamoto", "sugeno"):
+    for kind in kinds:
         cfg = dataclasses.replace(config.train, consequent=kind)
         t0, c0 = time.perf_counter(), time.process_time()
         model = fit_nefumop(Xt, Yt, Xc, Yc, sc.centers_, sc.sigmas_, cfg)
@@ -252,18 +296,26 @@ def _models(data: TrainingData, config: Config) -> tuple[dict[str, Any], OnlineP
         return lambda X: yn.inverse_transform(model.predict(xn.transform(X)))
 
     hidden = max(2, round((tsuk_params - m) / (d + 1 + m)))
-    baselines: list[tuple[str, Any, int]] = [
-        (f"MLP (tanh, {hidden})", MLPRegressor(hidden=(hidden,), epochs=3000, lr=1e-2),
+    candidates: list[tuple[str, str, Any, int]] = [
+        ("MLP", f"MLP (tanh, {hidden})",
+         MLPRegressor(hidden=(hidden,), epochs=MLP_STEPS, lr=1e-2),
          (d + 1) * hidden + (hidden + 1) * m),
-        ("k-NN (k=5)", KNNRegressor(n_neighbors=5), Xt.size + Yt.size),
-        ("ridge", RidgeRegressor(alpha=1e-8), (d + 1) * m),
+        ("k-NN", "k-NN (k=5)", KNNRegressor(n_neighbors=5), Xt.size + Yt.size),
+        ("ridge", "ridge", RidgeRegressor(alpha=1e-8), (d + 1) * m),
     ]
-    for name, model, n_params in baselines:
+    for key, name, model, n_params in candidates:
+        if key not in baselines:
+            continue
         t0, c0 = time.perf_counter(), time.process_time()
-        model.fit(Xt, Yt)
+        if isinstance(model, MLPRegressor):  # the checking split picks the step, as for NeFuMOP
+            model.fit(Xt, Yt, Xc, Yc)
+        else:
+            model.fit(Xt, Yt)
         seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
         out[name] = {"train_seconds": seconds, "train_cpu_seconds": cpu, "n_params": n_params,
                      "rms": _rms(via_norm(model), data, yn)}
+        if isinstance(model, MLPRegressor):
+            out[name]["best_step"] = int(model.best_step_)
     if planner is None:  # pragma: no cover - the loop above sets it
         raise RuntimeError("no planner")
     return out, planner
@@ -332,6 +384,15 @@ def _targets(results: dict[str, Any]) -> list[dict[str, Any]]:
                          "target": f"<= {limit} and <= MLP {ref:.4f}",
                          "measured": f"{rms:.4f}",
                          "met": rms <= limit and rms <= ref})
+        tuned = results.get("tuned", {}).get(inputs)
+        if tuned is not None:
+            t_mlp = next(v for k, v in tuned.items() if k.startswith("MLP"))
+            rms, ref = _test_all(tuned["NeFuMOP (tsukamoto)"]), _test_all(t_mlp)
+            rows.append({"what": f"test RMS, normalized ({inputs}), NeFuMOP (tsukamoto), "
+                                 f"{_tuned_label(inputs)}",
+                         "target": f"<= {limit} and <= MLP of its size {ref:.4f}",
+                         "measured": f"{rms:.4f}",
+                         "met": rms <= limit and rms <= ref})
     for inputs in INPUT_SETS:
         inf = results["inference"][inputs]
         rows.append({"what": f"one query ({inputs})", "target": f"<= {TARGET_ONE_QUERY_US} us",
@@ -366,8 +427,8 @@ def _clustering_table(rows: list[dict[str, Any]], config: Config) -> Table:
     return table
 
 
-def _rms_table(inputs: str, entry: dict[str, Any]) -> Table:
-    table = Table(title=f"RMS per split, {inputs} inputs ({entry['rules']} rules); "
+def _rms_table(inputs: str, entry: dict[str, Any], note: str = "paper defaults") -> Table:
+    table = Table(title=f"RMS per split, {inputs} inputs ({entry['rules']} rules; {note}); "
                         "normalized by the training split's range, and physical")
     table.add_column("model")
     table.add_column("params", justify="right")
