@@ -3,25 +3,31 @@
 The ALD solver's Newton loop needs, for every period ``k``, the derivatives of the AL terms
 that depend on that period's local variables ``u_k = (x_k, y_k, ẋ_k, ẏ_k, v_xk, v_yk, h_k)``
 only (everything but the travel time, which the solver adds analytically). This module writes
-them out with plain tensor operations, no autodiff: every non-linearity is a function of a few
-atoms per period,
+them out with plain tensor operations, no autodiff. Every non-linearity is a function of a few
+atoms per period:
 
 - the forces ``tau(x, ẋ, ẏ, a_x, a_y)`` at the start ``(X_k, Ẋ_k)`` and at the end
-  ``(X_{k+1}, Ẋ_{k+1}) = step_exact(X_k, Ẋ_k, v_k, h_k)`` of the period, both with ``Ẍ = v_k``;
-  each component is ``Σ_j c_j(x) phi_j(ẋ, ẏ, a) + tau_f(r(x) ẋ + ẏ)`` with coefficients
-  ``c_j`` that are functions of ``x`` alone (through ``p, q`` and ``p', q'``), carried as
-  second-order 1-D jets ``(c, c', c'')``;
+  ``(X_{k+1}, Ẋ_{k+1}) = step_exact(X_k, Ẋ_k, v_k, h_k)`` of the period, both with ``Ẍ = v_k``.
+  Each component is ``Σ_j c_j(x) phi_j(ẋ, ẏ, a) + tau_f(r(x) ẋ + ẏ)``: ``tau = J^{-T} F``
+  with ``F`` linear in ``phi = (a_x, a_y, ẋ², 1, f_cx(ẋ), f_cy(ẏ))`` and coefficients that depend
+  on ``x`` alone (through ``p, q, p', q'``), carried as second-order 1-D jets ``(c, c', c'')``;
 - the condition number ``kappa(x)``, a 1-D jet as well;
 - polynomials: kinetic-energy quadrature, velocity, workspace and passage rows.
 
-Each AL term is then ``F(atoms, h)`` and the chain rule gives
-``∇²L = Σ (∂F/∂atom) ∇²atom + J_atomᵀ ∇²F J_atom``. The rows of ``g`` and ``s`` are those of
-:func:`pkmpipe.ocp.transcription.evaluate_periods`, in its layout.
+Each AL term is ``F(atoms, h)``, and the chain rule gives
+``∇²L = Σ (∂F/∂atom) ∇²atom + J_atomᵀ ∇²F J_atom``; the end state's Jacobian ``T`` is sparse,
+so ``Tᵀ A T`` is written out entry by entry. The Hessian is kept as its 28 distinct entries,
+each a ``(b, N)`` tensor, and stacked once at the end: on tensors this small the number of
+operations, not their size, sets the run time.
+
+The rows of ``g`` and ``s`` are those of :func:`pkmpipe.ocp.transcription.evaluate_periods`,
+in its layout.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 
@@ -47,16 +53,11 @@ class _Jet:
             return _Jet(self.d0 + o.d0, self.d1 + o.d1, self.d2 + o.d2)
         return _Jet(self.d0 + o, self.d1, self.d2)
 
-    __radd__ = __add__
-
     def __neg__(self) -> _Jet:
         return _Jet(-self.d0, -self.d1, -self.d2)
 
-    def __sub__(self, o: _Jet | float) -> _Jet:
-        return self + (-o)
-
-    def __rsub__(self, o: float) -> _Jet:
-        return (-self) + o
+    def __sub__(self, o: _Jet) -> _Jet:
+        return _Jet(self.d0 - o.d0, self.d1 - o.d1, self.d2 - o.d2)
 
     def __mul__(self, o: _Jet | float) -> _Jet:
         if isinstance(o, _Jet):
@@ -67,28 +68,78 @@ class _Jet:
             )
         return _Jet(self.d0 * o, self.d1 * o, self.d2 * o)
 
-    __rmul__ = __mul__
-
     def __truediv__(self, o: _Jet) -> _Jet:
         r0 = self.d0 / o.d0
         r1 = (self.d1 - r0 * o.d1) / o.d0
         r2 = (self.d2 - 2.0 * r1 * o.d1 - r0 * o.d2) / o.d0
         return _Jet(r0, r1, r2)
 
+    def reciprocal(self) -> _Jet:
+        r0 = 1.0 / self.d0
+        r1 = -r0 * r0 * self.d1
+        return _Jet(r0, r1, -(2.0 * r1 * self.d1 + r0 * self.d2) * r0)
+
     def sqrt(self) -> _Jet:
         r0 = torch.sqrt(self.d0)
         r1 = 0.5 * self.d1 / r0
-        r2 = (0.5 * self.d2 - r1 * r1) / r0
-        return _Jet(r0, r1, r2)
+        return _Jet(r0, r1, (0.5 * self.d2 - r1 * r1) / r0)
 
     def abs(self) -> _Jet:
         sign = torch.sign(self.d0)
         return _Jet(self.d0 * sign, self.d1 * sign, self.d2 * sign)
 
+    def unsqueeze(self, dim: int) -> _Jet:
+        return _Jet(self.d0.unsqueeze(dim), self.d1.unsqueeze(dim), self.d2.unsqueeze(dim))
 
-def _stack(jets: list[_Jet]) -> _Jet:
-    """Jets stacked along a new last axis."""
-    return _Jet(*(torch.stack([getattr(j, d) for j in jets], -1) for d in ("d0", "d1", "d2")))
+    def __getitem__(self, idx: Any) -> _Jet:
+        return _Jet(self.d0[idx], self.d1[idx], self.d2[idx])
+
+    @staticmethod
+    def const(value: float, like: Tensor) -> _Jet:
+        zero = torch.zeros_like(like)
+        return _Jet(zero + value, zero, zero)
+
+    @staticmethod
+    def stack(jets: list[_Jet], dim: int) -> _Jet:
+        return _Jet(
+            torch.stack([j.d0 for j in jets], dim),
+            torch.stack([j.d1 for j in jets], dim),
+            torch.stack([j.d2 for j in jets], dim),
+        )
+
+
+class _Hessian:
+    """Gradient and symmetric Hessian in ``u`` accumulated entry by entry, each ``(b, N)``."""
+
+    def __init__(self, b: int, N: int, like: Tensor) -> None:
+        self.shape = (b, N)
+        self.zero = like.new_zeros(b, N)
+        self.g: dict[int, Tensor] = {}
+        self.h: dict[tuple[int, int], Tensor] = {}
+
+    def _add(self, old: Tensor | None, val: Tensor | float) -> Tensor:
+        if old is not None:
+            return old + val
+        if isinstance(val, Tensor) and val.shape == self.shape:
+            return val
+        return self.zero + val
+
+    def grad(self, i: int, val: Tensor | float) -> None:
+        self.g[i] = self._add(self.g.get(i), val)
+
+    def hess(self, i: int, j: int, val: Tensor | float) -> None:
+        key = (i, j) if i <= j else (j, i)
+        self.h[key] = self._add(self.h.get(key), val)
+
+    def result(self) -> tuple[Tensor, Tensor]:
+        b, N = self.shape
+        G = torch.stack([self.g.get(i, self.zero).expand(b, N) for i in range(7)], -1)
+        entries = [
+            self.h.get((min(i, j), max(i, j)), self.zero).expand(b, N)
+            for i in range(7)
+            for j in range(7)
+        ]
+        return G, torch.stack(entries, -1).reshape(b, N, 7, 7)
 
 
 def _slopes(x: Tensor, d: float, L: float) -> tuple[_Jet, _Jet, _Jet, _Jet]:
@@ -123,15 +174,8 @@ def _kappa(P: _Jet, Q: _Jet) -> _Jet:
     """Jet of the condition number ``(A + √B) / (2 |p - q|)`` (SPEC App. A)."""
     s = P * P + Q * Q
     A = s + 2.0
-    sqrtB = (s * s + 8.0 * (P * Q) + 4.0).sqrt()
-    return (A + sqrtB) / (2.0 * (P - Q).abs())
-
-
-def _sym(H: Tensor, i: int, j: int, val: Tensor) -> None:
-    """Add ``val`` at ``(i, j)`` and ``(j, i)`` of the last two axes of ``H`` (once if ``i == j``)."""
-    H[..., i, j] += val
-    if i != j:
-        H[..., j, i] += val
+    sqrtB = (s * s + (P * Q) * 8.0 + 4.0).sqrt()
+    return (A + sqrtB) / ((P - Q).abs() * 2.0)
 
 
 def _active(rho: Tensor, g: Tensor, mu: Tensor) -> tuple[Tensor, Tensor]:
@@ -158,7 +202,8 @@ def period_al_derivatives(
     of ``evaluate_periods(tr, Xk, Xdk, X1, Xd1, hk, vk, data)`` with
     ``(X1, Xd1) = step_exact(Xk, Xdk, vk, hk)``; derivatives are taken in the local variables
     ``u_k = (x_k, y_k, ẋ_k, ẏ_k, v_xk, v_yk, h_k)`` of every period (the Hessian in ``u`` is
-    block-diagonal by period: block ``k`` is ``[:, k]``).
+    block-diagonal by period: block ``k`` is ``[:, k]``). No autodiff: run it under
+    ``torch.no_grad()`` or not, it builds no graph worth keeping.
 
     Parameters
     ----------
@@ -178,8 +223,8 @@ def period_al_derivatives(
     mu : Tensor, (b,)
         Penalties (``> 0``).
     weights : Tensor, (m_ineq,)
-        Mask of the inequality rows. The travel-time row couples all periods, so its weight
-        must be zero (:class:`ValueError` otherwise).
+        Weights of the inequality rows (a 0/1 mask). The travel-time row couples all
+        periods, so its weight must be zero (:class:`ValueError` otherwise).
 
     Returns
     -------
@@ -187,8 +232,7 @@ def period_al_derivatives(
     grad : Tensor, (b, N, 7)
     hess : Tensor, (b, N, 7, 7), symmetric
     """
-    cfg = tr.config
-    m, lim, ws = cfg.machine, cfg.limits, cfg.workspace
+    m = tr.config.machine
     if m.has_contact and any(c != 0.0 for c in m.C_dec):
         raise NotImplementedError(
             f"closed-form period derivatives need C_dec f_c = 0; machine.C_dec = {m.C_dec} "
@@ -203,26 +247,39 @@ def period_al_derivatives(
             "out (it couples all periods)"
         )
     b, N = hk.shape
-    h = hk
-    x, y = Xk[..., 0], Xk[..., 1]
-    xd, yd = Xdk[..., 0], Xdk[..., 1]
-    ax, ay = vk[..., 0], vk[..., 1]
-    X1, Xd1 = step_exact(Xk, Xdk, vk, hk)
-    mu2 = mu[:, None]  # (b, 1)
-    inv2mu = 0.5 / mu
-    wrho = w * rho
-    value = -(wrho * rho).sum(-1) * inv2mu
-    G = Xk.new_zeros(b, N, 7)
-    H = Xk.new_zeros(b, N, 7, 7)
+    acc = _Hessian(b, N, hk)
+    value = -(w * rho * rho).sum(-1) * (0.5 / mu)
+    val_f, P, Q = _forces(acc, tr, Xk, Xdk, vk, hk, rho, w, mu)
+    value = value + val_f + _kinetic_and_time(acc, tr, Xdk, vk, hk)
+    value = value + _sample_rows(acc, tr, Xk, Xdk, P[:, 1:, 0], Q[:, 1:, 0], rho, w, mu)
+    if tr.n_passages:
+        value = value + _passages(acc, tr, Xk, data, rho, sigma, w, mu)
+    G, H = acc.result()
+    return value, G, H
 
-    def rows(kind: str, shape: tuple[int, ...]) -> tuple[Tensor, Tensor]:
-        sl = layout.ineq[kind]
-        return rho[:, sl].reshape(b, *shape), w[sl].reshape(*shape)
 
-    # --- forces at both ends of the period: axis E (start, end), then axis I (leg 1, 2) ----------
-    xs = torch.stack([x, X1[..., 0]], -1)  # (b, N, E)
-    xds = torch.stack([xd, Xd1[..., 0]], -1)
-    yds = torch.stack([yd, Xd1[..., 1]], -1)
+def _forces(
+    acc: _Hessian,
+    tr: Transcription,
+    Xk: Tensor,
+    Xdk: Tensor,
+    vk: Tensor,
+    h: Tensor,
+    rho: Tensor,
+    w: Tensor,
+    mu: Tensor,
+) -> tuple[Tensor, _Jet, _Jet]:
+    """Energy quadrature and force rows at both ends of every period; returns their value
+    and the jets of ``p, q`` at both ends, ``(b, N, E)``."""
+    cfg = tr.config
+    m, lim = cfg.machine, cfg.limits
+    b, N = h.shape
+    xd, ax, ay = Xdk[..., 0], vk[..., 0], vk[..., 1]
+    X1, Xd1 = step_exact(Xk, Xdk, vk, h)
+    # axis E: start, end of the period; then axis I: leg 1, leg 2; then K: kinds of F's terms
+    xs = torch.stack([Xk[..., 0], X1[..., 0]], -1)  # (b, N, E)
+    XD = torch.stack([xd, Xd1[..., 0]], -1)[..., None]  # (b, N, E, 1)
+    YD = torch.stack([Xdk[..., 1], Xd1[..., 1]], -1)[..., None]
     P, Q, Pd, Qd = _slopes(xs, m.R - m.r, m.L)
     k11, k12 = m.m_s + m.m_leg / 3.0, m.m_s + m.m_leg / 2.0
     m22 = m.m_ee + 2.0 * m.m_s + 2.0 * m.m_leg
@@ -230,227 +287,321 @@ def period_al_derivatives(
     m12 = (P + Q) * k12
     half_d11 = (P * Pd + Q * Qd) * k11
     d12 = (Pd + Qd) * k12
-    inv = _Jet(torch.ones_like(xs), torch.zeros_like(xs), torch.zeros_like(xs)) / (P - Q)
-    # tau = J^{-T} F + tau_f, J^{-T} = [[1, -q], [-1, p]] / (p - q), per coefficient of
-    # F = (m11 a_x + m12 a_y + ½ d11 ẋ² + G_x + f_cx,  m12 a_x + m22 a_y + d12 ẋ² + G_y + f_cy)
-    c_ax = _stack([(m11 - Q * m12) * inv, (P * m12 - m11) * inv])  # (b, N, E, I)
-    c_ay = _stack([(m12 - Q * m22) * inv, (P * m22 - m12) * inv])
-    c_xx = _stack([(half_d11 - Q * d12) * inv, (P * d12 - half_d11) * inv])
-    c_fx = _stack([inv, -inv])
-    c_fy = _stack([-(Q * inv), P * inv])
-    r = _stack([P, Q])  # q̇_i = r_i ẋ + ẏ
 
-    AX, AY = ax[..., None, None], ay[..., None, None]
-    XD, YD = xds[..., None], yds[..., None]
-    XD2 = XD * XD
-    # value and derivatives in w = (x, ẋ, ẏ, a_x, a_y) of both components at both ends
-    T = c_ax.d0 * AX + c_ay.d0 * AY + c_xx.d0 * XD2
-    Tx = c_ax.d1 * AX + c_ay.d1 * AY + c_xx.d1 * XD2
-    Txx = c_ax.d2 * AX + c_ay.d2 * AY + c_xx.d2 * XD2
-    Txd = 2.0 * c_xx.d0 * XD
-    Tyd = torch.zeros_like(T)
-    Tx_xd = 2.0 * c_xx.d1 * XD
-    Tx_yd = torch.zeros_like(T)
-    Txd_xd = 2.0 * c_xx.d0
-    Txd_yd = torch.zeros_like(T)
-    Tyd_yd = torch.zeros_like(T)
+    def const(c: float) -> _Jet:
+        return _Jet.const(c, xs)
+
+    one = torch.ones_like(XD)
+    AX = ax[..., None, None].expand_as(XD)
+    AY = ay[..., None, None].expand_as(XD)
+    # F = Σ_K (Fx_K, Fy_K) phi_K: M a + (½ d11 ẋ², d12 ẋ²) + G + f_c
+    Fx, Fy, phi = [m11, m12, half_d11], [m12, const(m22), d12], [AX, AY, XD * XD]
+    fx = fy = None
     if m.g_y != 0.0:
-        Gx = (P + Q) * (-m.g_y * k12)
-        Gy = -m.g_y * (m.m_ee + m.m_leg + 2.0 * k12)
-        c_0 = _stack([(Gx - Q * Gy) * inv, (P * Gy - Gx) * inv])
-        T, Tx, Txx = T + c_0.d0, Tx + c_0.d1, Txx + c_0.d2
+        # G = -g_y (k12 (p + q), m_ee + m_leg + 2 k12)
+        Fx.append((P + Q) * (-m.g_y * k12))
+        Fy.append(const(-m.g_y * (m.m_ee + m.m_leg + 2.0 * k12)))
+        phi.append(one)
     if m.has_contact:
-        fx0, fx1, fx2 = _smooth(XD, m.C_v[0], m.C_d[0], m.eps_f)
-        fy0, fy1, fy2 = _smooth(YD, m.C_v[1], m.C_d[1], m.eps_f)
-        T = T + c_fx.d0 * fx0 + c_fy.d0 * fy0
-        Tx = Tx + c_fx.d1 * fx0 + c_fy.d1 * fy0
-        Txx = Txx + c_fx.d2 * fx0 + c_fy.d2 * fy0
-        Txd = Txd + c_fx.d0 * fx1
-        Tyd = Tyd + c_fy.d0 * fy1
-        Tx_xd = Tx_xd + c_fx.d1 * fx1
-        Tx_yd = Tx_yd + c_fy.d1 * fy1
-        Txd_xd = Txd_xd + c_fx.d0 * fx2
-        Tyd_yd = Tyd_yd + c_fy.d0 * fy2
+        fx = _smooth(XD, m.C_v[0], m.C_d[0], m.eps_f)
+        fy = _smooth(YD, m.C_v[1], m.C_d[1], m.eps_f)
+        Fx += [const(1.0), const(0.0)]
+        Fy += [const(0.0), const(1.0)]
+        phi += [fx[0], fy[0]]
+    Fxs, Fys = _Jet.stack(Fx, -1), _Jet.stack(Fy, -1)  # (b, N, E, K)
+    Pk, Qk = P.unsqueeze(-1), Q.unsqueeze(-1)
+    # tau = J^{-T} F with J^{-T} = [[1, -q], [-1, p]] / (p - q): coefficients (b, N, E, I, K)
+    c = _Jet.stack([Fxs - Qk * Fys, Pk * Fys - Fxs], -2) * (P - Q).reciprocal()[..., None, None]
+    PHI = torch.cat(phi, -1)[..., None, :]  # (b, N, E, 1, K)
+    c_ax, c_ay, c_xx = c[..., 0], c[..., 1], c[..., 2]
+    r = _Jet.stack([P, Q], -1)  # q̇_i = r_i ẋ + ẏ, (b, N, E, I)
+
+    # derivatives of tau in w = (x, ẋ, ẏ, a_x, a_y), each (b, N, E, I)
+    T = (c.d0 * PHI).sum(-1)
+    Tx = (c.d1 * PHI).sum(-1)
+    Txx = (c.d2 * PHI).sum(-1)
+    Txd = 2.0 * c_xx.d0 * XD
+    Tx_xd = 2.0 * c_xx.d1 * XD
+    Txd_xd = 2.0 * c_xx.d0
+    Tyd = Tx_yd = Tyd_yd = None
+    if fx is not None and fy is not None:
+        c_fx, c_fy = c[..., -2], c[..., -1]
+        Txd = Txd + c_fx.d0 * fx[1]
+        Tx_xd = Tx_xd + c_fx.d1 * fx[1]
+        Txd_xd = Txd_xd + c_fx.d0 * fx[2]
+        Tyd = c_fy.d0 * fy[1]
+        Tx_yd = c_fy.d1 * fy[1]
+        Tyd_yd = c_fy.d0 * fy[2]
     # joint friction tau_f(r ẋ + ẏ)
-    qd = r.d0 * XD + YD
-    f0, f1, f2 = _smooth(qd, m.F_v, m.F_c, m.eps_f)
+    f0, f1, f2 = _smooth(r.d0 * XD + YD, m.F_v, m.F_c, m.eps_f)
     rx = r.d1 * XD  # ∂q̇/∂x
+    f2rx = f2 * rx
     T = T + f0
     Tx = Tx + f1 * rx
-    Txx = Txx + f2 * rx * rx + f1 * r.d2 * XD
+    Txx = Txx + f2rx * rx + f1 * r.d2 * XD
     Txd = Txd + f1 * r.d0
-    Tyd = Tyd + f1
-    Tx_xd = Tx_xd + f2 * rx * r.d0 + f1 * r.d1
-    Tx_yd = Tx_yd + f2 * rx
+    Tx_xd = Tx_xd + f2rx * r.d0 + f1 * r.d1
     Txd_xd = Txd_xd + f2 * r.d0 * r.d0
-    Txd_yd = Txd_yd + f2 * r.d0
-    Tyd_yd = Tyd_yd + f2
+    Txd_yd = f2 * r.d0
+    Tyd = f1 if Tyd is None else Tyd + f1
+    Tx_yd = f2rx if Tx_yd is None else Tx_yd + f2rx
+    Tyd_yd = f2 if Tyd_yd is None else Tyd_yd + f2
     Tax, Tay = c_ax.d0, c_ay.d0
-    Tx_ax, Tx_ay = c_ax.d1, c_ay.d1
 
-    # outer function of (tau, h): energy quadrature and the force rows
+    # outer function of (tau, h): energy quadrature and force rows
     tmax = torch.tensor(lim.tau_max, dtype=DTYPE)
     tmin = torch.tensor(lim.tau_min, dtype=DTYPE)
     if cfg.cost.quadrature == "left":
         ce = torch.stack([tr.weights[0] / tmax**2, torch.zeros(2, dtype=DTYPE)])  # (E, I)
     else:
         ce = (0.5 * tr.weights[0] / tmax**2).expand(2, 2)
-    rho_f, w_f = rows("force", (4, N, 2))  # blocks: start ≤ max, start ≥ min, end ≤ max, end ≥ min
-    rho_up = rho_f[:, 0::2].permute(0, 2, 1, 3)  # (b, N, E, I)
-    rho_lo = rho_f[:, 1::2].permute(0, 2, 1, 3)
-    w_up = w_f[0::2].permute(1, 0, 2)  # (N, E, I)
-    w_lo = w_f[1::2].permute(1, 0, 2)
+    sl = tr.layout().ineq["force"]
+    # blocks: start <= max, start >= min, end <= max, end >= min; each (N, I)
+    rho_f, w_f = rho[:, sl].reshape(b, 4, N, 2), w[sl].reshape(4, N, 2)
+    # (b, N, E, I), contiguous: elementwise operations on strided views are much slower
+    rho_up = rho_f[:, 0::2].transpose(1, 2).contiguous()
+    rho_lo = rho_f[:, 1::2].transpose(1, 2).contiguous()
+    w_up = w_f[0::2].transpose(0, 1).contiguous()  # (N, E, I)
+    w_lo = w_f[1::2].transpose(0, 1).contiguous()
     mu4 = mu[:, None, None, None]
     t_up, a_up = _active(rho_up, (T - tmax) / tmax, mu4)
     t_lo, a_lo = _active(rho_lo, (tmin - T) / -tmin, mu4)
     hE = h[..., None, None]
     ceT = ce * T
-    alpha = w_up * t_up / tmax + w_lo * t_lo / tmin + 2.0 * hE * ceT  # ∂F/∂tau
+    wt_up, wt_lo = w_up * t_up, w_lo * t_lo
+    alpha = wt_up / tmax + wt_lo / tmin + 2.0 * hE * ceT  # ∂F/∂tau
     beta = mu4 * (w_up * a_up / tmax**2 + w_lo * a_lo / tmin**2) + 2.0 * hE * ce  # ∂²F/∂tau²
     gamma = 2.0 * ceT  # ∂²F/∂tau∂h
-    value = value + (hE * ceT * T).sum((1, 2, 3))
-    value = value + ((w_up * t_up * t_up + w_lo * t_lo * t_lo).sum((1, 2, 3))) * inv2mu
+    value = (hE * ceT * T).sum((1, 2, 3)) + (wt_up * t_up + wt_lo * t_lo).sum((1, 2, 3)) * (
+        0.5 / mu
+    )
 
-    # gradient (b, N, E, I, 6) of tau in w = (x, ẋ, ẏ, a_x, a_y, h)
-    zero = torch.zeros_like(T)
-    gT = torch.stack([Tx, Txd, Tyd, Tax.expand_as(T), Tay.expand_as(T), zero], -1)
-    gw = (alpha[..., None] * gT).sum(-2)  # (b, N, E, 6)
-    gw[..., 5] += (ceT * T).sum(-1)
-    Hw = (gT * beta[..., None]).transpose(-1, -2) @ gT  # Σ_I β ∇τ ∇τᵀ, (b, N, E, 6, 6)
-    for i, j, val in (
-        (0, 0, Txx),
-        (0, 1, Tx_xd),
-        (0, 2, Tx_yd),
-        (0, 3, Tx_ax.expand_as(T)),
-        (0, 4, Tx_ay.expand_as(T)),
-        (1, 1, Txd_xd),
-        (1, 2, Txd_yd),
-        (2, 2, Tyd_yd),
-    ):
-        _sym(Hw, i, j, (alpha * val).sum(-1))
-    gvec = (gamma[..., None] * gT).sum(-2)  # (b, N, E, 6)
-    Hw[..., 5, :] += gvec
-    Hw[..., :, 5] += gvec
+    # gradients of tau in u, (b, N, 6, E·I): end state by the chain rule through step_exact,
+    # x1 = x + h ẋ + ½ h² a_x, ẋ1 = ẋ + h a_x, ẏ1 = ẏ + h a_y
+    zero = torch.zeros_like(h)
+    cE = torch.stack([zero, h], -1)[..., None]  # ∂ẋ1/∂a_x = ∂x1/∂ẋ = h at the end, 0 at start
+    h2E = 0.5 * cE * cE
+    xhE = torch.stack([zero, xd + h * ax], -1)[..., None]  # ∂x1/∂h
+    axE = torch.stack([zero, ax], -1)[..., None]
+    ayE = torch.stack([zero, ay], -1)[..., None]
+    GU = torch.stack(
+        [
+            Tx,
+            Txd + cE * Tx,
+            Tyd,
+            Tax + h2E * Tx + cE * Txd,
+            Tay + cE * Tyd,
+            xhE * Tx + axE * Txd + ayE * Tyd,
+        ],
+        2,
+    ).reshape(b, N, 6, 4)
+    cols = (IX, IXD, IYD, IAX, IAY, IH)
+    grad = (GU * alpha.reshape(b, N, 1, 4)).sum(-1)
+    gam = (GU * gamma.reshape(b, N, 1, 4)).sum(-1)
+    for a, ia in enumerate(cols):
+        acc.grad(ia, grad[..., a])
+        acc.hess(ia, IH, gam[..., a] * (2.0 if ia == IH else 1.0))
+    acc.grad(IH, (ce * T * T).sum((-1, -2)))
+    # Σ β ∇tau ∇tauᵀ over both ends and legs, upper triangle
+    GUb = GU * beta.reshape(b, N, 1, 4)
+    for a in range(6):
+        for c_ in range(a, 6):
+            acc.hess(cols[a], cols[c_], (GUb[:, :, a] * GU[:, :, c_]).sum(-1))
 
-    # chain rule to u: start w = u[0, 2, 3, 4, 5, 6]; end w = (x1, ẋ1, ẏ1, a_x, a_y, h)
-    Jw = Xk.new_zeros(b, N, 2, 6, 7)
-    for row, col in enumerate((IX, IXD, IYD, IAX, IAY, IH)):
-        Jw[:, :, 0, row, col] = 1.0
-    Jw[:, :, 1, 0, IX] = 1.0
-    Jw[:, :, 1, 0, IXD] = h
-    Jw[:, :, 1, 0, IAX] = 0.5 * h * h
-    Jw[:, :, 1, 0, IH] = xd + h * ax
-    Jw[:, :, 1, 1, IXD] = 1.0
-    Jw[:, :, 1, 1, IAX] = h
-    Jw[:, :, 1, 1, IH] = ax
-    Jw[:, :, 1, 2, IYD] = 1.0
-    Jw[:, :, 1, 2, IAY] = h
-    Jw[:, :, 1, 2, IH] = ay
-    Jw[:, :, 1, 3, IAX] = 1.0
-    Jw[:, :, 1, 4, IAY] = 1.0
-    Jw[:, :, 1, 5, IH] = 1.0
-    JwT = Jw.transpose(-1, -2)
-    G += (JwT @ gw[..., None])[..., 0].sum(2)
-    H += (JwT @ (Hw @ Jw)).sum(2)
-    # curvature of the end state: ∂²x1 = (ẋ,h): 1, (a_x,h): h, (h,h): a_x; ∂²ẋ1 = (a_x,h): 1; ...
-    ge = gw[:, :, 1]
-    _sym(H, IXD, IH, ge[..., 0])
-    _sym(H, IAX, IH, ge[..., 0] * h + ge[..., 1])
-    _sym(H, IH, IH, ge[..., 0] * ax)
-    _sym(H, IAY, IH, ge[..., 2])
+    # Σ α ∇²_w tau per end, then Tᵀ A T (T = identity at the start)
+    second = torch.stack(
+        [Txx, Tx_xd, Tx_yd, c_ax.d1.expand_as(T), c_ay.d1.expand_as(T), Txd_xd, Txd_yd, Tyd_yd],
+        -1,
+    )
+    A = (alpha[..., None] * second).sum(-2)  # (b, N, E, 8)
+    keys = ("xx", "xv", "xw", "xa", "xb", "vv", "vw", "ww")
+    var = {"x": IX, "v": IXD, "w": IYD, "a": IAX, "b": IAY, "h": IH}
+    A1: dict[tuple[str, str], Tensor] = {}
+    for n, key in enumerate(keys):
+        acc.hess(var[key[0]], var[key[1]], A[:, :, 0, n])
+        A1[key[0], key[1]] = A1[key[1], key[0]] = A[:, :, 1, n]
+    h2 = 0.5 * h * h
+    # columns of the end state's Jacobian T = ∂(x1, ẋ1, ẏ1, a_x, a_y)/∂u; None = 1
+    tcol: dict[str, dict[str, Tensor | None]] = {
+        "x": {"x": None},
+        "v": {"v": None, "x": h},
+        "w": {"w": None},
+        "a": {"a": None, "x": h2, "v": h},
+        "b": {"b": None, "w": h},
+        "h": {"x": xd + h * ax, "v": ax, "w": ay},
+    }
 
-    # --- kinetic energy and travel time ---------------------------------------------------
-    cv = tr.weights[1] / lim.v_max**2
-    for iv, ia, V, a in ((IXD, IAX, xd, ax), (IYD, IAY, yd, ay)):
+    def times(coef: Tensor | None, val: Tensor) -> Tensor:
+        return val if coef is None else coef * val
+
+    AT: dict[str, dict[str, Tensor]] = {}  # AT[q][i] = (A t_q)_i
+    for q_, tq in tcol.items():
+        AT[q_] = {}
+        for i in "xvwab":
+            terms = [times(cf, A1[(i, j)]) for j, cf in tq.items() if (i, j) in A1]
+            if terms:
+                AT[q_][i] = sum(terms[1:], terms[0])
+    names = list(tcol)
+    for n, p_ in enumerate(names):
+        for q_ in names[n:]:
+            terms = [times(cf, AT[q_][i]) for i, cf in tcol[p_].items() if i in AT[q_]]
+            if terms:
+                acc.hess(var[p_], var[q_], sum(terms[1:], terms[0]))
+    # curvature of the end state: ∂²x1/∂ẋ∂h = 1, ∂²x1/∂a_x∂h = h, ∂²x1/∂h² = a_x,
+    # ∂²ẋ1/∂a_x∂h = 1, ∂²ẏ1/∂a_y∂h = 1; weighted by Σ α ∂tau/∂(x1, ẋ1, ẏ1)
+    ge = (alpha[:, :, 1, None, :] * torch.stack([Tx, Txd, Tyd], -2)[:, :, 1]).sum(-1)
+    gx1, gxd1, gyd1 = ge.unbind(-1)
+    acc.hess(IXD, IH, gx1)
+    acc.hess(IAX, IH, gx1 * h + gxd1)
+    acc.hess(IH, IH, gx1 * ax)
+    acc.hess(IAY, IH, gyd1)
+    return value, P, Q
+
+
+def _kinetic_and_time(
+    acc: _Hessian, tr: Transcription, Xdk: Tensor, vk: Tensor, h: Tensor
+) -> Tensor:
+    """Kinetic-energy quadrature and travel-time cost; returns their value."""
+    cfg = tr.config
+    cv = tr.weights[1] / cfg.limits.v_max**2
+    value = tr.weights[2] * h.sum(-1)
+    acc.grad(IH, tr.weights[2])
+    h2 = h * h
+    for iv, ia, V, a in ((IXD, IAX, Xdk[..., 0], vk[..., 0]), (IYD, IAY, Xdk[..., 1], vk[..., 1])):
         if cfg.cost.quadrature == "left":
-            value = value + cv * (h * V * V).sum(-1)
-            G[..., iv] += 2.0 * cv * h * V
-            G[..., IH] += cv * V * V
-            _sym(H, iv, iv, 2.0 * cv * h)
-            _sym(H, iv, IH, 2.0 * cv * V)
+            cvh = cv * h
+            value = value + (cvh * V * V).sum(-1)
+            acc.grad(iv, 2.0 * cvh * V)
+            acc.grad(IH, cv * V * V)
+            acc.hess(iv, iv, 2.0 * cvh)
+            acc.hess(iv, IH, 2.0 * cv * V)
         else:
             # ∫_0^h (V + t a)² dt = h V² + h² V a + h³ a² / 3
-            h2 = h * h
+            Vha = V + h * a
             value = value + cv * (h * V * V + h2 * V * a + h2 * h * a * a / 3.0).sum(-1)
-            G[..., iv] += cv * (2.0 * h * V + h2 * a)
-            G[..., ia] += cv * (h2 * V + 2.0 * h2 * h * a / 3.0)
-            G[..., IH] += cv * (V * V + 2.0 * h * V * a + h2 * a * a)
-            _sym(H, iv, iv, 2.0 * cv * h)
-            _sym(H, iv, ia, cv * h2)
-            _sym(H, ia, ia, 2.0 * cv * h2 * h / 3.0)
-            _sym(H, iv, IH, 2.0 * cv * (V + h * a))
-            _sym(H, ia, IH, 2.0 * cv * h * (V + h * a))
-            _sym(H, IH, IH, 2.0 * cv * a * (V + h * a))
-    w_t = tr.weights[2]
-    value = value + w_t * h.sum(-1)
-    G[..., IH] += w_t
+            acc.grad(iv, cv * (2.0 * h * V + h2 * a))
+            acc.grad(ia, cv * h2 * (V + 2.0 * h * a / 3.0))
+            acc.grad(IH, cv * Vha * Vha)
+            acc.hess(iv, iv, 2.0 * cv * h)
+            acc.hess(iv, ia, cv * h2)
+            acc.hess(ia, ia, 2.0 * cv * h2 * h / 3.0)
+            acc.hess(iv, IH, 2.0 * cv * Vha)
+            acc.hess(ia, IH, 2.0 * cv * h * Vha)
+            acc.hess(IH, IH, 2.0 * cv * a * Vha)
+    return value
 
-    # --- rows at the start state of periods 1 … N-1 (sample k of period k) -------------------
+
+def _sample_rows(
+    acc: _Hessian,
+    tr: Transcription,
+    Xk: Tensor,
+    Xdk: Tensor,
+    P: _Jet,
+    Q: _Jet,
+    rho: Tensor,
+    w: Tensor,
+    mu: Tensor,
+) -> Tensor:
+    """Velocity, workspace and conditioning rows at samples ``1 … N-1``, each the start of its
+    period (``P, Q``: jets of ``p, q`` there, ``(b, N-1)``); returns their value."""
+    cfg = tr.config
+    lim, ws = cfg.limits, cfg.workspace
+    layout = tr.layout()
+    b, N = Xk.shape[:2]
+    mu2 = mu[:, None]
+    mu3 = mu[:, None, None]
+    inv2mu = 0.5 / mu
+
     def pad(t: Tensor) -> Tensor:
-        """``(b, N-1)`` -> ``(b, N)`` with zero at period 0 (which has no such row)."""
-        return torch.cat([t.new_zeros(t.shape[0], 1, *t.shape[2:]), t], 1)
+        """``(b, N-1, ...)`` -> ``(b, N, ...)`` with zero at period 0 (which has no such row)."""
+        return torch.cat([t.new_zeros(b, 1, *t.shape[2:]), t], 1)
 
-    v_max = lim.v_max
-    rho_v, w_v = rows("velocity", (2, N - 1, 2))  # blocks: ≤ v_max, ≥ -v_max
-    for i, iv, V in ((0, IXD, xd), (1, IYD, yd)):
-        Vi = V[:, 1:] / v_max
-        t1, a1 = _active(rho_v[:, 0, :, i], Vi - 1.0, mu2)
-        t2, a2 = _active(rho_v[:, 1, :, i], -Vi - 1.0, mu2)
-        w1, w2 = w_v[0, :, i], w_v[1, :, i]
-        value = value + (w1 * t1 * t1 + w2 * t2 * t2).sum(-1) * inv2mu
-        G[..., iv] += pad((w1 * t1 - w2 * t2) / v_max)
-        H[..., iv, iv] += pad(mu2 * (w1 * a1 + w2 * a2) / v_max**2)
-    rho_w, w_w = rows("workspace", (4, N - 1))  # x ≤ max, x ≥ min, y ≤ max, y ≥ min
-    for blk, iu, U, lo_, hi_ in ((0, IX, x, ws.x_min, ws.x_max), (2, IY, y, ws.y_min, ws.y_max)):
-        sc = 0.5 * (hi_ - lo_)
-        Ui = U[:, 1:]
-        t1, a1 = _active(rho_w[:, blk], (Ui - hi_) / sc, mu2)
-        t2, a2 = _active(rho_w[:, blk + 1], (lo_ - Ui) / sc, mu2)
-        w1, w2 = w_w[blk], w_w[blk + 1]
-        value = value + (w1 * t1 * t1 + w2 * t2 * t2).sum(-1) * inv2mu
-        G[..., iu] += pad((w1 * t1 - w2 * t2) / sc)
-        H[..., iu, iu] += pad(mu2 * (w1 * a1 + w2 * a2) / sc**2)
-    kap = _kappa(
-        _Jet(P.d0[..., 0], P.d1[..., 0], P.d2[..., 0]),
-        _Jet(Q.d0[..., 0], Q.d1[..., 0], Q.d2[..., 0]),
+    # boxes on (x, y, ẋ, ẏ): rows (u - hi)/scale <= 0 and (lo - u)/scale <= 0
+    sl_v, sl_w = layout.ineq["velocity"], layout.ineq["workspace"]
+    rho_v = rho[:, sl_v].reshape(b, 2, N - 1, 2)  # (<= v_max, >= -v_max), k, axis
+    rho_w = rho[:, sl_w].reshape(b, 2, 2, N - 1).transpose(2, 3)  # axis, (<= max, >= min), k
+    w_v = w[sl_v].reshape(2, N - 1, 2)
+    w_w = w[sl_w].reshape(2, 2, N - 1).transpose(1, 2)
+    r_up = torch.cat([rho_w[:, :, :, 0].transpose(1, 2), rho_v[:, 0]], -1)  # (b, N-1, 4)
+    r_lo = torch.cat([rho_w[:, :, :, 1].transpose(1, 2), rho_v[:, 1]], -1)
+    w_up = torch.cat([w_w[:, :, 0].T, w_v[0]], -1)  # (N-1, 4)
+    w_lo = torch.cat([w_w[:, :, 1].T, w_v[1]], -1)
+    vm = lim.v_max
+    lo = torch.tensor([ws.x_min, ws.y_min, -vm, -vm], dtype=DTYPE)
+    hi = torch.tensor([ws.x_max, ws.y_max, vm, vm], dtype=DTYPE)
+    scale = torch.tensor(
+        [0.5 * (ws.x_max - ws.x_min), 0.5 * (ws.y_max - ws.y_min), vm, vm], dtype=DTYPE
     )
-    rho_k, w_k = rows("conditioning", (2, N - 1))  # kappa ≤ max, kappa ≥ min
-    s_hi, s_lo = lim.kappa_max, max(lim.kappa_min, 1.0)
-    ki = kap.d0[:, 1:]
-    t1, a1 = _active(rho_k[:, 0], (ki - lim.kappa_max) / s_hi, mu2)
-    t2, a2 = _active(rho_k[:, 1], (lim.kappa_min - ki) / s_lo, mu2)
-    w1, w2 = w_k[0], w_k[1]
-    value = value + (w1 * t1 * t1 + w2 * t2 * t2).sum(-1) * inv2mu
-    dk = pad(w1 * t1 / s_hi - w2 * t2 / s_lo)  # ∂F/∂kappa
-    ddk = pad(mu2 * (w1 * a1 / s_hi**2 + w2 * a2 / s_lo**2))  # ∂²F/∂kappa²
-    G[..., IX] += dk * kap.d1
-    H[..., IX, IX] += ddk * kap.d1 * kap.d1 + dk * kap.d2
+    U = torch.cat([Xk[:, 1:], Xdk[:, 1:]], -1)  # (b, N-1, 4)
+    t1, a1 = _active(r_up, (U - hi) / scale, mu3)
+    t2, a2 = _active(r_lo, (lo - U) / scale, mu3)
+    w1t, w2t = w_up * t1, w_lo * t2
+    value = (w1t * t1 + w2t * t2).sum((1, 2)) * inv2mu
+    gb = pad((w1t - w2t) / scale).unbind(-1)
+    hb = pad(mu3 * (w_up * a1 + w_lo * a2) / scale**2).unbind(-1)
+    for n, i in enumerate((IX, IY, IXD, IYD)):
+        acc.grad(i, gb[n])
+        acc.hess(i, i, hb[n])
 
-    # --- passages at their samples k_l (start of period k_l) ---------------------------------
-    if tr.n_passages:
-        idx = list(tr.passage_indices)
-        diff = Xk[:, idx] - data.passages  # (b, P, 2)
-        Gp = Xk.new_zeros(b, len(idx), 2)
-        Hp = Xk.new_zeros(b, len(idx), 2, 2)
-        if tr.exact_passages:
-            sg = sigma.reshape(b, -1, 2)
-            value = value + (sg * diff + 0.5 * mu[:, None, None] * diff * diff).sum((1, 2))
-            Gp += sg + mu[:, None, None] * diff
-            Hp[..., 0, 0] += mu[:, None]
-            Hp[..., 1, 1] += mu[:, None]
-        else:
-            tol = lim.tol_pass
-            rho_p, w_p = rows("passage", (len(idx),))
-            gp = ((diff * diff).sum(-1) - tol * tol) / (2.0 * tol)
-            tp, ap = _active(rho_p, gp, mu2)
-            value = value + (w_p * tp * tp).sum(-1) * inv2mu
-            Gp += (w_p * tp)[..., None] * diff / tol
-            Hp += (w_p * ap * mu2 / (tol * tol))[..., None, None] * (
-                diff[..., :, None] * diff[..., None, :]
-            )
-            Hp[..., 0, 0] += w_p * tp / tol
-            Hp[..., 1, 1] += w_p * tp / tol
-        G[:, idx, IX : IY + 1] += Gp
-        H[:, idx, IX : IY + 1, IX : IY + 1] += Hp
-    H = 0.5 * (H + H.transpose(-1, -2))
-    return value, G, H
+    kap = _kappa(P, Q)
+    sl = layout.ineq["conditioning"]
+    rho_k, w_k = rho[:, sl].reshape(b, 2, N - 1), w[sl].reshape(2, N - 1)  # <= max, >= min
+    s_hi, s_lo = lim.kappa_max, max(lim.kappa_min, 1.0)
+    t1, a1 = _active(rho_k[:, 0], (kap.d0 - lim.kappa_max) / s_hi, mu2)
+    t2, a2 = _active(rho_k[:, 1], (lim.kappa_min - kap.d0) / s_lo, mu2)
+    w1t, w2t = w_k[0] * t1, w_k[1] * t2
+    value = value + (w1t * t1 + w2t * t2).sum(-1) * inv2mu
+    dk = w1t / s_hi - w2t / s_lo  # ∂F/∂kappa
+    ddk = mu2 * (w_k[0] * a1 / s_hi**2 + w_k[1] * a2 / s_lo**2)  # ∂²F/∂kappa²
+    acc.grad(IX, pad(dk * kap.d1))
+    acc.hess(IX, IX, pad(ddk * kap.d1 * kap.d1 + dk * kap.d2))
+    return value
+
+
+def _passages(
+    acc: _Hessian,
+    tr: Transcription,
+    Xk: Tensor,
+    data: BatchData,
+    rho: Tensor,
+    sigma: Tensor,
+    w: Tensor,
+    mu: Tensor,
+) -> Tensor:
+    """Passage rows at their samples ``k_l`` (the start of period ``k_l``); returns their value."""
+    b, N = Xk.shape[:2]
+    idx = list(tr.passage_indices)
+    diff = Xk[:, idx] - data.passages  # (b, P, 2)
+    mu2 = mu[:, None]
+
+    def scatter(vals: Tensor) -> Tensor:
+        out = Xk.new_zeros(b, N)
+        out[:, idx] = vals
+        return out
+
+    if tr.exact_passages:
+        sg = sigma.reshape(b, -1, 2)
+        value = (sg * diff + 0.5 * mu[:, None, None] * diff * diff).sum((1, 2))
+        gp = sg + mu[:, None, None] * diff
+        acc.grad(IX, scatter(gp[..., 0]))
+        acc.grad(IY, scatter(gp[..., 1]))
+        mu_at = scatter(mu2.expand(b, len(idx)))
+        acc.hess(IX, IX, mu_at)
+        acc.hess(IY, IY, mu_at)
+        return value
+    # (|d|² - tol²) / (2 tol) <= 0: gradient d / tol, Hessian I / tol
+    tol = tr.config.limits.tol_pass
+    sl = tr.layout().ineq["passage"]
+    rho_p, w_p = rho[:, sl], w[sl]
+    tp, ap = _active(rho_p, ((diff * diff).sum(-1) - tol * tol) / (2.0 * tol), mu2)
+    wt = w_p * tp
+    value = (wt * tp).sum(-1) * (0.5 / mu)
+    dx, dy = (diff / tol).unbind(-1)
+    acc.grad(IX, scatter(wt * dx))
+    acc.grad(IY, scatter(wt * dy))
+    c2 = w_p * ap * mu2
+    diag = wt / tol
+    acc.hess(IX, IX, scatter(c2 * dx * dx + diag))
+    acc.hess(IX, IY, scatter(c2 * dx * dy))
+    acc.hess(IY, IY, scatter(c2 * dy * dy + diag))
+    return value
