@@ -251,7 +251,7 @@ def period_al_derivatives(
     value = -(w * rho * rho).sum(-1) * (0.5 / mu)
     val_f, P, Q = _forces(acc, tr, Xk, Xdk, vk, hk, rho, w, mu)
     value = value + val_f + _kinetic_and_time(acc, tr, Xdk, vk, hk)
-    value = value + _sample_rows(acc, tr, Xk, Xdk, P[:, 1:, 0], Q[:, 1:, 0], rho, w, mu)
+    value = value + _sample_rows(acc, tr, Xk, Xdk, P[0, :, 1:], Q[0, :, 1:], rho, w, mu)
     if tr.n_passages:
         value = value + _passages(acc, tr, Xk, data, rho, sigma, w, mu)
     G, H = acc.result()
@@ -270,16 +270,19 @@ def _forces(
     mu: Tensor,
 ) -> tuple[Tensor, _Jet, _Jet]:
     """Energy quadrature and force rows at both ends of every period; returns their value
-    and the jets of ``p, q`` at both ends, ``(b, N, E)``."""
+    and the jets of ``p, q`` at both ends, ``(E, b, N)``.
+
+    Layout: the small axes lead, ``(K, E, I, b, N)`` (kind of term of ``F``; start/end of the
+    period; leg), so that every operation runs on contiguous ``(b, N)`` blocks.
+    """
     cfg = tr.config
     m, lim = cfg.machine, cfg.limits
     b, N = h.shape
     xd, ax, ay = Xdk[..., 0], vk[..., 0], vk[..., 1]
     X1, Xd1 = step_exact(Xk, Xdk, vk, h)
-    # axis E: start, end of the period; then axis I: leg 1, leg 2; then K: kinds of F's terms
-    xs = torch.stack([Xk[..., 0], X1[..., 0]], -1)  # (b, N, E)
-    XD = torch.stack([xd, Xd1[..., 0]], -1)[..., None]  # (b, N, E, 1)
-    YD = torch.stack([Xdk[..., 1], Xd1[..., 1]], -1)[..., None]
+    xs = torch.stack([Xk[..., 0], X1[..., 0]])  # (E, b, N)
+    XD = torch.stack([xd, Xd1[..., 0]])[:, None]  # (E, 1, b, N)
+    YD = torch.stack([Xdk[..., 1], Xd1[..., 1]])[:, None]
     P, Q, Pd, Qd = _slopes(xs, m.R - m.r, m.L)
     k11, k12 = m.m_s + m.m_leg / 3.0, m.m_s + m.m_leg / 2.0
     m22 = m.m_ee + 2.0 * m.m_s + 2.0 * m.m_leg
@@ -291,41 +294,39 @@ def _forces(
     def const(c: float) -> _Jet:
         return _Jet.const(c, xs)
 
-    one = torch.ones_like(XD)
-    AX = ax[..., None, None].expand_as(XD)
-    AY = ay[..., None, None].expand_as(XD)
+    AX = ax.expand_as(XD)
+    AY = ay.expand_as(XD)
     # F = Σ_K (Fx_K, Fy_K) phi_K: M a + (½ d11 ẋ², d12 ẋ²) + G + f_c
     Fx, Fy, phi = [m11, m12, half_d11], [m12, const(m22), d12], [AX, AY, XD * XD]
     fx = fy = None
     if m.g_y != 0.0:
         # G = -g_y (k12 (p + q), m_ee + m_leg + 2 k12)
-        Fx.append((P + Q) * (-m.g_y * k12))
+        Fx.append(m12 * -m.g_y)
         Fy.append(const(-m.g_y * (m.m_ee + m.m_leg + 2.0 * k12)))
-        phi.append(one)
+        phi.append(torch.ones_like(XD))
     if m.has_contact:
         fx = _smooth(XD, m.C_v[0], m.C_d[0], m.eps_f)
         fy = _smooth(YD, m.C_v[1], m.C_d[1], m.eps_f)
         Fx += [const(1.0), const(0.0)]
         Fy += [const(0.0), const(1.0)]
         phi += [fx[0], fy[0]]
-    Fxs, Fys = _Jet.stack(Fx, -1), _Jet.stack(Fy, -1)  # (b, N, E, K)
-    Pk, Qk = P.unsqueeze(-1), Q.unsqueeze(-1)
-    # tau = J^{-T} F with J^{-T} = [[1, -q], [-1, p]] / (p - q): coefficients (b, N, E, I, K)
-    c = _Jet.stack([Fxs - Qk * Fys, Pk * Fys - Fxs], -2) * (P - Q).reciprocal()[..., None, None]
-    PHI = torch.cat(phi, -1)[..., None, :]  # (b, N, E, 1, K)
-    c_ax, c_ay, c_xx = c[..., 0], c[..., 1], c[..., 2]
-    r = _Jet.stack([P, Q], -1)  # q̇_i = r_i ẋ + ẏ, (b, N, E, I)
+    Fxs, Fys = _Jet.stack(Fx, 0), _Jet.stack(Fy, 0)  # (K, E, b, N)
+    # tau = J^{-T} F with J^{-T} = [[1, -q], [-1, p]] / (p - q): coefficients (K, E, I, b, N)
+    c = _Jet.stack([Fxs - Q * Fys, P * Fys - Fxs], 2) * (P - Q).reciprocal().unsqueeze(1)
+    PHI = torch.stack(phi)  # (K, E, 1, b, N)
+    c_ax, c_ay, c_xx = c[0], c[1], c[2]
+    r = _Jet.stack([P, Q], 1)  # q̇_i = r_i ẋ + ẏ, (E, I, b, N)
 
-    # derivatives of tau in w = (x, ẋ, ẏ, a_x, a_y), each (b, N, E, I)
-    T = (c.d0 * PHI).sum(-1)
-    Tx = (c.d1 * PHI).sum(-1)
-    Txx = (c.d2 * PHI).sum(-1)
+    # derivatives of tau in w = (x, ẋ, ẏ, a_x, a_y), each (E, I, b, N)
+    T = (c.d0 * PHI).sum(0)
+    Tx = (c.d1 * PHI).sum(0)
+    Txx = (c.d2 * PHI).sum(0)
     Txd = 2.0 * c_xx.d0 * XD
     Tx_xd = 2.0 * c_xx.d1 * XD
     Txd_xd = 2.0 * c_xx.d0
     Tyd = Tx_yd = Tyd_yd = None
     if fx is not None and fy is not None:
-        c_fx, c_fy = c[..., -2], c[..., -1]
+        c_fx, c_fy = c[-2], c[-1]
         Txd = Txd + c_fx.d0 * fx[1]
         Tx_xd = Tx_xd + c_fx.d1 * fx[1]
         Txd_xd = Txd_xd + c_fx.d0 * fx[2]
@@ -349,41 +350,35 @@ def _forces(
     Tax, Tay = c_ax.d0, c_ay.d0
 
     # outer function of (tau, h): energy quadrature and force rows
-    tmax = torch.tensor(lim.tau_max, dtype=DTYPE)
-    tmin = torch.tensor(lim.tau_min, dtype=DTYPE)
+    tmax = torch.tensor(lim.tau_max, dtype=DTYPE)[:, None, None]  # (I, 1, 1)
+    tmin = torch.tensor(lim.tau_min, dtype=DTYPE)[:, None, None]
     if cfg.cost.quadrature == "left":
-        ce = torch.stack([tr.weights[0] / tmax**2, torch.zeros(2, dtype=DTYPE)])  # (E, I)
+        ce = torch.stack([tr.weights[0] / tmax**2, torch.zeros_like(tmax)])  # (E, I, 1, 1)
     else:
-        ce = (0.5 * tr.weights[0] / tmax**2).expand(2, 2)
+        ce = (0.5 * tr.weights[0] / tmax**2).expand(2, 2, 1, 1)
     sl = tr.layout().ineq["force"]
-    # blocks: start <= max, start >= min, end <= max, end >= min; each (N, I)
-    rho_f, w_f = rho[:, sl].reshape(b, 4, N, 2), w[sl].reshape(4, N, 2)
-    # (b, N, E, I), contiguous: elementwise operations on strided views are much slower
-    rho_up = rho_f[:, 0::2].transpose(1, 2).contiguous()
-    rho_lo = rho_f[:, 1::2].transpose(1, 2).contiguous()
-    w_up = w_f[0::2].transpose(0, 1).contiguous()  # (N, E, I)
-    w_lo = w_f[1::2].transpose(0, 1).contiguous()
-    mu4 = mu[:, None, None, None]
-    t_up, a_up = _active(rho_up, (T - tmax) / tmax, mu4)
-    t_lo, a_lo = _active(rho_lo, (tmin - T) / -tmin, mu4)
-    hE = h[..., None, None]
+    # blocks (start <= max, start >= min, end <= max, end >= min) -> (E, up/lo, I, b, N)
+    rho_f = rho[:, sl].reshape(b, 2, 2, N, 2).permute(1, 2, 4, 0, 3).contiguous()
+    w_f = w[sl].reshape(2, 2, N, 2).permute(0, 1, 3, 2)[..., None, :].contiguous()
+    mu_ = mu[:, None]
+    t_up, a_up = _active(rho_f[:, 0], (T - tmax) / tmax, mu_)
+    t_lo, a_lo = _active(rho_f[:, 1], (tmin - T) / -tmin, mu_)
     ceT = ce * T
-    wt_up, wt_lo = w_up * t_up, w_lo * t_lo
-    alpha = wt_up / tmax + wt_lo / tmin + 2.0 * hE * ceT  # ∂F/∂tau
-    beta = mu4 * (w_up * a_up / tmax**2 + w_lo * a_lo / tmin**2) + 2.0 * hE * ce  # ∂²F/∂tau²
+    wt_up, wt_lo = w_f[:, 0] * t_up, w_f[:, 1] * t_lo
+    alpha = wt_up / tmax + wt_lo / tmin + 2.0 * h * ceT  # ∂F/∂tau
+    beta = mu_ * (w_f[:, 0] * a_up / tmax**2 + w_f[:, 1] * a_lo / tmin**2) + 2.0 * h * ce
     gamma = 2.0 * ceT  # ∂²F/∂tau∂h
-    value = (hE * ceT * T).sum((1, 2, 3)) + (wt_up * t_up + wt_lo * t_lo).sum((1, 2, 3)) * (
-        0.5 / mu
-    )
+    value = (h * (ceT * T).sum((0, 1))).sum(-1)
+    value = value + (wt_up * t_up + wt_lo * t_lo).sum((0, 1, 3)) * (0.5 / mu)
 
-    # gradients of tau in u, (b, N, 6, E·I): end state by the chain rule through step_exact,
+    # gradients of tau in u, (6, E·I, b, N): end state by the chain rule through step_exact,
     # x1 = x + h ẋ + ½ h² a_x, ẋ1 = ẋ + h a_x, ẏ1 = ẏ + h a_y
     zero = torch.zeros_like(h)
-    cE = torch.stack([zero, h], -1)[..., None]  # ∂ẋ1/∂a_x = ∂x1/∂ẋ = h at the end, 0 at start
+    cE = torch.stack([zero, h])[:, None]  # ∂ẋ1/∂a_x = ∂x1/∂ẋ = h at the end, 0 at start
     h2E = 0.5 * cE * cE
-    xhE = torch.stack([zero, xd + h * ax], -1)[..., None]  # ∂x1/∂h
-    axE = torch.stack([zero, ax], -1)[..., None]
-    ayE = torch.stack([zero, ay], -1)[..., None]
+    xhE = torch.stack([zero, xd + h * ax])[:, None]  # ∂x1/∂h
+    axE = torch.stack([zero, ax])[:, None]
+    ayE = torch.stack([zero, ay])[:, None]
     GU = torch.stack(
         [
             Tx,
@@ -392,34 +387,32 @@ def _forces(
             Tax + h2E * Tx + cE * Txd,
             Tay + cE * Tyd,
             xhE * Tx + axE * Txd + ayE * Tyd,
-        ],
-        2,
-    ).reshape(b, N, 6, 4)
+        ]
+    ).reshape(6, 4, b, N)
     cols = (IX, IXD, IYD, IAX, IAY, IH)
-    grad = (GU * alpha.reshape(b, N, 1, 4)).sum(-1)
-    gam = (GU * gamma.reshape(b, N, 1, 4)).sum(-1)
+    grad = (GU * alpha.reshape(4, b, N)).sum(1)
+    gam = (GU * gamma.reshape(4, b, N)).sum(1)
     for a, ia in enumerate(cols):
-        acc.grad(ia, grad[..., a])
-        acc.hess(ia, IH, gam[..., a] * (2.0 if ia == IH else 1.0))
-    acc.grad(IH, (ce * T * T).sum((-1, -2)))
+        acc.grad(ia, grad[a])
+        acc.hess(ia, IH, gam[a] * (2.0 if ia == IH else 1.0))
+    acc.grad(IH, (ceT * T).sum((0, 1)))
     # Σ β ∇tau ∇tauᵀ over both ends and legs, upper triangle
-    GUb = GU * beta.reshape(b, N, 1, 4)
+    GUb = GU * beta.reshape(4, b, N)
     for a in range(6):
         for c_ in range(a, 6):
-            acc.hess(cols[a], cols[c_], (GUb[:, :, a] * GU[:, :, c_]).sum(-1))
+            acc.hess(cols[a], cols[c_], (GUb[a] * GU[c_]).sum(0))
 
     # Σ α ∇²_w tau per end, then Tᵀ A T (T = identity at the start)
     second = torch.stack(
-        [Txx, Tx_xd, Tx_yd, c_ax.d1.expand_as(T), c_ay.d1.expand_as(T), Txd_xd, Txd_yd, Tyd_yd],
-        -1,
+        [Txx, Tx_xd, Tx_yd, c_ax.d1.expand_as(T), c_ay.d1.expand_as(T), Txd_xd, Txd_yd, Tyd_yd]
     )
-    A = (alpha[..., None] * second).sum(-2)  # (b, N, E, 8)
+    A = (alpha * second).sum(2)  # (8, E, b, N)
     keys = ("xx", "xv", "xw", "xa", "xb", "vv", "vw", "ww")
     var = {"x": IX, "v": IXD, "w": IYD, "a": IAX, "b": IAY, "h": IH}
     A1: dict[tuple[str, str], Tensor] = {}
     for n, key in enumerate(keys):
-        acc.hess(var[key[0]], var[key[1]], A[:, :, 0, n])
-        A1[key[0], key[1]] = A1[key[1], key[0]] = A[:, :, 1, n]
+        acc.hess(var[key[0]], var[key[1]], A[n, 0])
+        A1[key[0], key[1]] = A1[key[1], key[0]] = A[n, 1]
     h2 = 0.5 * h * h
     # columns of the end state's Jacobian T = ∂(x1, ẋ1, ẏ1, a_x, a_y)/∂u; None = 1
     tcol: dict[str, dict[str, Tensor | None]] = {
@@ -449,8 +442,7 @@ def _forces(
                 acc.hess(var[p_], var[q_], sum(terms[1:], terms[0]))
     # curvature of the end state: ∂²x1/∂ẋ∂h = 1, ∂²x1/∂a_x∂h = h, ∂²x1/∂h² = a_x,
     # ∂²ẋ1/∂a_x∂h = 1, ∂²ẏ1/∂a_y∂h = 1; weighted by Σ α ∂tau/∂(x1, ẋ1, ẏ1)
-    ge = (alpha[:, :, 1, None, :] * torch.stack([Tx, Txd, Tyd], -2)[:, :, 1]).sum(-1)
-    gx1, gxd1, gyd1 = ge.unbind(-1)
+    gx1, gxd1, gyd1 = ((alpha[1] * torch.stack([Tx[1], Txd[1], Tyd[1]])).sum(1)).unbind(0)
     acc.hess(IXD, IH, gx1)
     acc.hess(IAX, IH, gx1 * h + gxd1)
     acc.hess(IH, IH, gx1 * ax)
@@ -509,36 +501,41 @@ def _sample_rows(
     layout = tr.layout()
     b, N = Xk.shape[:2]
     mu2 = mu[:, None]
-    mu3 = mu[:, None, None]
     inv2mu = 0.5 / mu
 
     def pad(t: Tensor) -> Tensor:
-        """``(b, N-1, ...)`` -> ``(b, N, ...)`` with zero at period 0 (which has no such row)."""
-        return torch.cat([t.new_zeros(b, 1, *t.shape[2:]), t], 1)
+        """``(..., b, N-1)`` -> ``(..., b, N)`` with zero at period 0 (which has no such row)."""
+        return torch.cat([t.new_zeros(*t.shape[:-1], 1), t], -1)
 
-    # boxes on (x, y, ẋ, ẏ): rows (u - hi)/scale <= 0 and (lo - u)/scale <= 0
+    # boxes on u = (x, y, ẋ, ẏ), layout (up/lo, u, b, N-1): rows (u - hi)/s, (lo - u)/s <= 0
     sl_v, sl_w = layout.ineq["velocity"], layout.ineq["workspace"]
-    rho_v = rho[:, sl_v].reshape(b, 2, N - 1, 2)  # (<= v_max, >= -v_max), k, axis
-    rho_w = rho[:, sl_w].reshape(b, 2, 2, N - 1).transpose(2, 3)  # axis, (<= max, >= min), k
-    w_v = w[sl_v].reshape(2, N - 1, 2)
-    w_w = w[sl_w].reshape(2, 2, N - 1).transpose(1, 2)
-    r_up = torch.cat([rho_w[:, :, :, 0].transpose(1, 2), rho_v[:, 0]], -1)  # (b, N-1, 4)
-    r_lo = torch.cat([rho_w[:, :, :, 1].transpose(1, 2), rho_v[:, 1]], -1)
-    w_up = torch.cat([w_w[:, :, 0].T, w_v[0]], -1)  # (N-1, 4)
-    w_lo = torch.cat([w_w[:, :, 1].T, w_v[1]], -1)
+    r_box = torch.cat(
+        [
+            rho[:, sl_w].reshape(b, 2, 2, N - 1).permute(2, 1, 0, 3),  # (b, axis, up/lo, k)
+            rho[:, sl_v].reshape(b, 2, N - 1, 2).permute(1, 3, 0, 2),  # (b, up/lo, k, axis)
+        ],
+        1,
+    )
+    w_box = torch.cat(
+        [
+            w[sl_w].reshape(2, 2, N - 1).transpose(0, 1),
+            w[sl_v].reshape(2, N - 1, 2).transpose(1, 2),
+        ],
+        1,
+    )[:, :, None]  # (up/lo, u, 1, N-1)
     vm = lim.v_max
-    lo = torch.tensor([ws.x_min, ws.y_min, -vm, -vm], dtype=DTYPE)
-    hi = torch.tensor([ws.x_max, ws.y_max, vm, vm], dtype=DTYPE)
+    lo = torch.tensor([ws.x_min, ws.y_min, -vm, -vm], dtype=DTYPE)[:, None, None]
+    hi = torch.tensor([ws.x_max, ws.y_max, vm, vm], dtype=DTYPE)[:, None, None]
     scale = torch.tensor(
         [0.5 * (ws.x_max - ws.x_min), 0.5 * (ws.y_max - ws.y_min), vm, vm], dtype=DTYPE
-    )
-    U = torch.cat([Xk[:, 1:], Xdk[:, 1:]], -1)  # (b, N-1, 4)
-    t1, a1 = _active(r_up, (U - hi) / scale, mu3)
-    t2, a2 = _active(r_lo, (lo - U) / scale, mu3)
-    w1t, w2t = w_up * t1, w_lo * t2
-    value = (w1t * t1 + w2t * t2).sum((1, 2)) * inv2mu
-    gb = pad((w1t - w2t) / scale).unbind(-1)
-    hb = pad(mu3 * (w_up * a1 + w_lo * a2) / scale**2).unbind(-1)
+    )[:, None, None]
+    U = torch.cat([Xk[:, 1:], Xdk[:, 1:]], -1).permute(2, 0, 1)  # (u, b, N-1)
+    t1, a1 = _active(r_box[0], (U - hi) / scale, mu2)
+    t2, a2 = _active(r_box[1], (lo - U) / scale, mu2)
+    w1t, w2t = w_box[0] * t1, w_box[1] * t2
+    value = (w1t * t1 + w2t * t2).sum((0, 2)) * inv2mu
+    gb = pad((w1t - w2t) / scale)
+    hb = pad(mu2 * (w_box[0] * a1 + w_box[1] * a2) / scale**2)
     for n, i in enumerate((IX, IY, IXD, IYD)):
         acc.grad(i, gb[n])
         acc.hess(i, i, hb[n])
