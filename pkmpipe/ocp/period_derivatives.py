@@ -31,13 +31,16 @@ from typing import Any
 
 import torch
 
-from pkmpipe.ocp.integrators import step_exact
 from pkmpipe.ocp.transcription import DTYPE, BatchData, Transcription
 
 Tensor = torch.Tensor
 
-#: Index of each local variable in ``u_k``.
-IX, IY, IXD, IYD, IAX, IAY, IH = range(7)
+#: Internal index of each local variable: the forces depend on the first six, so their
+#: Hessian is the leading 6×6 block; ``_PERM`` maps to the order of ``u_k``.
+IX, IXD, IYD, IAX, IAY, IH, IY = range(7)
+_PERM = torch.tensor([IX, IY, IXD, IYD, IAX, IAY, IH])
+_STRICT_UPPER = torch.triu(torch.ones(7, 7, dtype=DTYPE), 1)[..., None, None]
+_UPPER6 = torch.triu(torch.ones(6, 6, dtype=DTYPE))[..., None, None]
 
 
 class _Jet:
@@ -109,37 +112,24 @@ class _Jet:
 
 
 class _Hessian:
-    """Gradient and symmetric Hessian in ``u`` accumulated entry by entry, each ``(b, N)``."""
+    """Gradient ``(7, b, N)`` and upper triangle of the Hessian ``(7, 7, b, N)`` in the internal
+    order, accumulated in place: every entry is a contiguous ``(b, N)`` block."""
 
     def __init__(self, b: int, N: int, like: Tensor) -> None:
-        self.shape = (b, N)
-        self.zero = like.new_zeros(b, N)
-        self.g: dict[int, Tensor] = {}
-        self.h: dict[tuple[int, int], Tensor] = {}
-
-    def _add(self, old: Tensor | None, val: Tensor | float) -> Tensor:
-        if old is not None:
-            return old + val
-        if isinstance(val, Tensor) and val.shape == self.shape:
-            return val
-        return self.zero + val
+        self.G = like.new_zeros(7, b, N)
+        self.H = like.new_zeros(7, 7, b, N)
 
     def grad(self, i: int, val: Tensor | float) -> None:
-        self.g[i] = self._add(self.g.get(i), val)
+        self.G[i] += val
 
     def hess(self, i: int, j: int, val: Tensor | float) -> None:
-        key = (i, j) if i <= j else (j, i)
-        self.h[key] = self._add(self.h.get(key), val)
+        self.H[min(i, j), max(i, j)] += val
 
     def result(self) -> tuple[Tensor, Tensor]:
-        b, N = self.shape
-        G = torch.stack([self.g.get(i, self.zero).expand(b, N) for i in range(7)], -1)
-        entries = [
-            self.h.get((min(i, j), max(i, j)), self.zero).expand(b, N)
-            for i in range(7)
-            for j in range(7)
-        ]
-        return G, torch.stack(entries, -1).reshape(b, N, 7, 7)
+        """Gradient ``(b, N, 7)`` and symmetric Hessian ``(b, N, 7, 7)`` in the order of ``u_k``."""
+        H = self.H + (self.H * _STRICT_UPPER).transpose(0, 1)
+        H = H[_PERM][:, _PERM]
+        return self.G[_PERM].permute(1, 2, 0).contiguous(), H.permute(2, 3, 0, 1).contiguous()
 
 
 def _slopes(x: Tensor, d: float, L: float) -> tuple[_Jet, _Jet, _Jet, _Jet]:
@@ -181,7 +171,7 @@ def _kappa(P: _Jet, Q: _Jet) -> _Jet:
 def _active(rho: Tensor, g: Tensor, mu: Tensor) -> tuple[Tensor, Tensor]:
     """``t = max(0, rho + mu g)`` and the indicator of ``t > 0``."""
     t = torch.clamp(rho + mu * g, min=0.0)
-    return t, (t > 0).to(DTYPE)
+    return t, torch.sign(t)  # t >= 0: sign is the 0/1 indicator, without a dtype conversion
 
 
 def period_al_derivatives(
@@ -249,9 +239,12 @@ def period_al_derivatives(
     b, N = hk.shape
     acc = _Hessian(b, N, hk)
     value = -(w * rho * rho).sum(-1) * (0.5 / mu)
-    val_f, P, Q = _forces(acc, tr, Xk, Xdk, vk, hk, rho, w, mu)
-    value = value + val_f + _kinetic_and_time(acc, tr, Xdk, vk, hk)
-    value = value + _sample_rows(acc, tr, Xk, Xdk, P[0, :, 1:], Q[0, :, 1:], rho, w, mu)
+    # (x, y, ẋ, ẏ, v_x, v_y), each a contiguous (b, N) block: strided views slow every operation
+    u6 = torch.cat([Xk, Xdk, vk], -1).permute(2, 0, 1).contiguous()
+    h = hk.contiguous()
+    val_f, P, Q = _forces(acc, tr, u6, h, rho, w, mu)
+    value = value + val_f + _kinetic_and_time(acc, tr, u6, h)
+    value = value + _sample_rows(acc, tr, u6, P[0], Q[0], rho, w, mu)
     if tr.n_passages:
         value = value + _passages(acc, tr, Xk, data, rho, sigma, w, mu)
     G, H = acc.result()
@@ -261,9 +254,7 @@ def period_al_derivatives(
 def _forces(
     acc: _Hessian,
     tr: Transcription,
-    Xk: Tensor,
-    Xdk: Tensor,
-    vk: Tensor,
+    u6: Tensor,
     h: Tensor,
     rho: Tensor,
     w: Tensor,
@@ -278,11 +269,11 @@ def _forces(
     cfg = tr.config
     m, lim = cfg.machine, cfg.limits
     b, N = h.shape
-    xd, ax, ay = Xdk[..., 0], vk[..., 0], vk[..., 1]
-    X1, Xd1 = step_exact(Xk, Xdk, vk, h)
-    xs = torch.stack([Xk[..., 0], X1[..., 0]])  # (E, b, N)
-    XD = torch.stack([xd, Xd1[..., 0]])[:, None]  # (E, 1, b, N)
-    YD = torch.stack([Xdk[..., 1], Xd1[..., 1]])[:, None]
+    x, _, xd, yd, ax, ay = u6
+    # end state by step_exact: x1 = x + h ẋ + ½ h² a_x, ẋ1 = ẋ + h a_x, ẏ1 = ẏ + h a_y
+    xs = torch.stack([x, x + h * xd + 0.5 * h * h * ax])  # (E, b, N)
+    XD = torch.stack([xd, xd + h * ax])[:, None]  # (E, 1, b, N)
+    YD = torch.stack([yd, yd + h * ay])[:, None]
     P, Q, Pd, Qd = _slopes(xs, m.R - m.r, m.L)
     k11, k12 = m.m_s + m.m_leg / 3.0, m.m_s + m.m_leg / 2.0
     m22 = m.m_ee + 2.0 * m.m_s + 2.0 * m.m_leg
@@ -389,57 +380,50 @@ def _forces(
             xhE * Tx + axE * Txd + ayE * Tyd,
         ]
     ).reshape(6, 4, b, N)
-    cols = (IX, IXD, IYD, IAX, IAY, IH)
-    grad = (GU * alpha.reshape(4, b, N)).sum(1)
+    # rows of GU: u = (x, ẋ, ẏ, a_x, a_y, h), the internal indices 0 … 5
+    acc.G[:6] += (GU * alpha.reshape(4, b, N)).sum(1)
     gam = (GU * gamma.reshape(4, b, N)).sum(1)
-    for a, ia in enumerate(cols):
-        acc.grad(ia, grad[a])
-        acc.hess(ia, IH, gam[a] * (2.0 if ia == IH else 1.0))
-    acc.grad(IH, (ceT * T).sum((0, 1)))
-    # Σ β ∇tau ∇tauᵀ over both ends and legs, upper triangle
+    acc.H[:6, IH] += gam
+    acc.H[IH, IH] += gam[IH]
+    acc.G[IH] += (ceT * T).sum((0, 1))
+    # Σ β ∇tau ∇tauᵀ over both ends and legs, upper triangle row by row
     GUb = GU * beta.reshape(4, b, N)
     for a in range(6):
-        for c_ in range(a, 6):
-            acc.hess(cols[a], cols[c_], (GUb[a] * GU[c_]).sum(0))
+        acc.H[a, a:6] += (GUb[a] * GU[a:]).sum(1)
 
     # Σ α ∇²_w tau per end, then Tᵀ A T (T = identity at the start)
     second = torch.stack(
         [Txx, Tx_xd, Tx_yd, c_ax.d1.expand_as(T), c_ay.d1.expand_as(T), Txd_xd, Txd_yd, Tyd_yd]
     )
     A = (alpha * second).sum(2)  # (8, E, b, N)
-    keys = ("xx", "xv", "xw", "xa", "xb", "vv", "vw", "ww")
-    var = {"x": IX, "v": IXD, "w": IYD, "a": IAX, "b": IAY, "h": IH}
-    A1: dict[tuple[str, str], Tensor] = {}
-    for n, key in enumerate(keys):
-        acc.hess(var[key[0]], var[key[1]], A[n, 0])
-        A1[key[0], key[1]] = A1[key[1], key[0]] = A[n, 1]
+    # entries xx, xẋ, xẏ, xa_x, xa_y, ẋẋ, ẋẏ, ẏẏ of A, internal indices
+    acc.H[IX, IX : IAY + 1] += A[0:5, 0]
+    acc.H[IXD, IXD : IYD + 1] += A[5:7, 0]
+    acc.H[IYD, IYD] += A[7, 0]
+    M = torch.zeros_like(acc.H[:6, :6])
+    M[IX, IX : IAY + 1] = A[0:5, 1]
+    M[IXD : IAY + 1, IX] = A[1:5, 1]
+    M[IXD, IXD : IYD + 1] = A[5:7, 1]
+    M[IYD, IXD] = A[6, 1]
+    M[IYD, IYD] = A[7, 1]
+    # T = ∂(x1, ẋ1, ẏ1, a_x, a_y, h)/∂u is the identity but for these entries (source row
+    # i, target column j): ∂x1/∂(ẋ, a_x, h) = (h, h²/2, ẋ + h a_x), ∂ẋ1/∂(a_x, h) = (h, a_x),
+    # ∂ẏ1/∂(a_y, h) = (h, a_y). Tᵀ M T by column then row operations, each target updated
+    # from sources not yet changed (ẋ, both source and target, last).
     h2 = 0.5 * h * h
-    # columns of the end state's Jacobian T = ∂(x1, ẋ1, ẏ1, a_x, a_y)/∂u; None = 1
-    tcol: dict[str, dict[str, Tensor | None]] = {
-        "x": {"x": None},
-        "v": {"v": None, "x": h},
-        "w": {"w": None},
-        "a": {"a": None, "x": h2, "v": h},
-        "b": {"b": None, "w": h},
-        "h": {"x": xd + h * ax, "v": ax, "w": ay},
-    }
-
-    def times(coef: Tensor | None, val: Tensor) -> Tensor:
-        return val if coef is None else coef * val
-
-    AT: dict[str, dict[str, Tensor]] = {}  # AT[q][i] = (A t_q)_i
-    for q_, tq in tcol.items():
-        AT[q_] = {}
-        for i in "xvwab":
-            terms = [times(cf, A1[(i, j)]) for j, cf in tq.items() if (i, j) in A1]
-            if terms:
-                AT[q_][i] = sum(terms[1:], terms[0])
-    names = list(tcol)
-    for n, p_ in enumerate(names):
-        for q_ in names[n:]:
-            terms = [times(cf, AT[q_][i]) for i, cf in tcol[p_].items() if i in AT[q_]]
-            if terms:
-                acc.hess(var[p_], var[q_], sum(terms[1:], terms[0]))
+    steps = (
+        (IAX, ((IX, h2), (IXD, h))),
+        (IH, ((IX, xd + h * ax), (IXD, ax), (IYD, ay))),
+        (IAY, ((IYD, h),)),
+        (IXD, ((IX, h),)),
+    )
+    for j, srcs in steps:
+        for i, cf in srcs:
+            M[:, j] += cf * M[:, i]
+    for j, srcs in steps:
+        for i, cf in srcs:
+            M[j] += cf * M[i]
+    acc.H[:6, :6] += M * _UPPER6
     # curvature of the end state: ∂²x1/∂ẋ∂h = 1, ∂²x1/∂a_x∂h = h, ∂²x1/∂h² = a_x,
     # ∂²ẋ1/∂a_x∂h = 1, ∂²ẏ1/∂a_y∂h = 1; weighted by Σ α ∂tau/∂(x1, ẋ1, ẏ1)
     gx1, gxd1, gyd1 = ((alpha[1] * torch.stack([Tx[1], Txd[1], Tyd[1]])).sum(1)).unbind(0)
@@ -450,16 +434,14 @@ def _forces(
     return value, P, Q
 
 
-def _kinetic_and_time(
-    acc: _Hessian, tr: Transcription, Xdk: Tensor, vk: Tensor, h: Tensor
-) -> Tensor:
+def _kinetic_and_time(acc: _Hessian, tr: Transcription, u6: Tensor, h: Tensor) -> Tensor:
     """Kinetic-energy quadrature and travel-time cost; returns their value."""
     cfg = tr.config
     cv = tr.weights[1] / cfg.limits.v_max**2
     value = tr.weights[2] * h.sum(-1)
     acc.grad(IH, tr.weights[2])
     h2 = h * h
-    for iv, ia, V, a in ((IXD, IAX, Xdk[..., 0], vk[..., 0]), (IYD, IAY, Xdk[..., 1], vk[..., 1])):
+    for iv, ia, V, a in ((IXD, IAX, u6[2], u6[4]), (IYD, IAY, u6[3], u6[5])):
         if cfg.cost.quadrature == "left":
             cvh = cv * h
             value = value + (cvh * V * V).sum(-1)
@@ -486,8 +468,7 @@ def _kinetic_and_time(
 def _sample_rows(
     acc: _Hessian,
     tr: Transcription,
-    Xk: Tensor,
-    Xdk: Tensor,
+    u6: Tensor,
     P: _Jet,
     Q: _Jet,
     rho: Tensor,
@@ -495,63 +476,69 @@ def _sample_rows(
     mu: Tensor,
 ) -> Tensor:
     """Velocity, workspace and conditioning rows at samples ``1 … N-1``, each the start of its
-    period (``P, Q``: jets of ``p, q`` there, ``(b, N-1)``); returns their value."""
+    period (``P, Q``: jets of ``p, q`` there, ``(b, N)``); returns their value.
+
+    Period 0 has no such rows: its multipliers and weights are padded with zeros, so every
+    operation runs on whole ``(b, N)`` blocks.
+    """
     cfg = tr.config
     lim, ws = cfg.limits, cfg.workspace
     layout = tr.layout()
-    b, N = Xk.shape[:2]
+    b, N = u6.shape[1:]
     mu2 = mu[:, None]
     inv2mu = 0.5 / mu
 
     def pad(t: Tensor) -> Tensor:
-        """``(..., b, N-1)`` -> ``(..., b, N)`` with zero at period 0 (which has no such row)."""
+        """``(..., N-1)`` -> ``(..., N)`` with a zero for period 0."""
         return torch.cat([t.new_zeros(*t.shape[:-1], 1), t], -1)
 
-    # boxes on u = (x, y, ẋ, ẏ), layout (up/lo, u, b, N-1): rows (u - hi)/s, (lo - u)/s <= 0
+    # boxes on u = (x, y, ẋ, ẏ), layout (up/lo, u, b, N): rows (u - hi)/s, (lo - u)/s <= 0
     sl_v, sl_w = layout.ineq["velocity"], layout.ineq["workspace"]
-    r_box = torch.cat(
-        [
-            rho[:, sl_w].reshape(b, 2, 2, N - 1).permute(2, 1, 0, 3),  # (b, axis, up/lo, k)
-            rho[:, sl_v].reshape(b, 2, N - 1, 2).permute(1, 3, 0, 2),  # (b, up/lo, k, axis)
-        ],
-        1,
+    r_box = pad(
+        torch.cat(
+            [
+                rho[:, sl_w].reshape(b, 2, 2, N - 1).permute(2, 1, 0, 3),  # (b, axis, up/lo, k)
+                rho[:, sl_v].reshape(b, 2, N - 1, 2).permute(1, 3, 0, 2),  # (b, up/lo, k, axis)
+            ],
+            1,
+        )
     )
-    w_box = torch.cat(
-        [
-            w[sl_w].reshape(2, 2, N - 1).transpose(0, 1),
-            w[sl_v].reshape(2, N - 1, 2).transpose(1, 2),
-        ],
-        1,
-    )[:, :, None]  # (up/lo, u, 1, N-1)
+    w_box = pad(
+        torch.cat(
+            [
+                w[sl_w].reshape(2, 2, N - 1).transpose(0, 1),
+                w[sl_v].reshape(2, N - 1, 2).transpose(1, 2),
+            ],
+            1,
+        )
+    )[:, :, None]  # (up/lo, u, 1, N)
     vm = lim.v_max
     lo = torch.tensor([ws.x_min, ws.y_min, -vm, -vm], dtype=DTYPE)[:, None, None]
     hi = torch.tensor([ws.x_max, ws.y_max, vm, vm], dtype=DTYPE)[:, None, None]
     scale = torch.tensor(
         [0.5 * (ws.x_max - ws.x_min), 0.5 * (ws.y_max - ws.y_min), vm, vm], dtype=DTYPE
     )[:, None, None]
-    U = torch.cat([Xk[:, 1:], Xdk[:, 1:]], -1).permute(2, 0, 1)  # (u, b, N-1)
+    U = u6[:4]  # (u, b, N)
     t1, a1 = _active(r_box[0], (U - hi) / scale, mu2)
     t2, a2 = _active(r_box[1], (lo - U) / scale, mu2)
     w1t, w2t = w_box[0] * t1, w_box[1] * t2
     value = (w1t * t1 + w2t * t2).sum((0, 2)) * inv2mu
-    gb = pad((w1t - w2t) / scale)
-    hb = pad(mu2 * (w_box[0] * a1 + w_box[1] * a2) / scale**2)
-    for n, i in enumerate((IX, IY, IXD, IYD)):
-        acc.grad(i, gb[n])
-        acc.hess(i, i, hb[n])
+    idx = torch.tensor([IX, IY, IXD, IYD])
+    acc.G.index_add_(0, idx, (w1t - w2t) / scale)
+    acc.H.view(49, b, N).index_add_(0, idx * 8, mu2 * (w_box[0] * a1 + w_box[1] * a2) / scale**2)
 
     kap = _kappa(P, Q)
     sl = layout.ineq["conditioning"]
-    rho_k, w_k = rho[:, sl].reshape(b, 2, N - 1), w[sl].reshape(2, N - 1)  # <= max, >= min
-    s_hi, s_lo = lim.kappa_max, max(lim.kappa_min, 1.0)
+    rho_k, w_k = pad(rho[:, sl].reshape(b, 2, N - 1)), pad(w[sl].reshape(2, N - 1))
+    s_hi, s_lo = lim.kappa_max, max(lim.kappa_min, 1.0)  # rows kappa <= max, kappa >= min
     t1, a1 = _active(rho_k[:, 0], (kap.d0 - lim.kappa_max) / s_hi, mu2)
     t2, a2 = _active(rho_k[:, 1], (lim.kappa_min - kap.d0) / s_lo, mu2)
     w1t, w2t = w_k[0] * t1, w_k[1] * t2
     value = value + (w1t * t1 + w2t * t2).sum(-1) * inv2mu
     dk = w1t / s_hi - w2t / s_lo  # ∂F/∂kappa
     ddk = mu2 * (w_k[0] * a1 / s_hi**2 + w_k[1] * a2 / s_lo**2)  # ∂²F/∂kappa²
-    acc.grad(IX, pad(dk * kap.d1))
-    acc.hess(IX, IX, pad(ddk * kap.d1 * kap.d1 + dk * kap.d2))
+    acc.grad(IX, dk * kap.d1)
+    acc.hess(IX, IX, ddk * kap.d1 * kap.d1 + dk * kap.d2)
     return value
 
 
