@@ -38,8 +38,9 @@ Tensor = torch.Tensor
 #: Internal index of each local variable: the forces depend on the first six, so their
 #: Hessian is the leading 6×6 block; ``_PERM`` maps to the order of ``u_k``.
 IX, IXD, IYD, IAX, IAY, IH, IY = range(7)
-_PERM = torch.tensor([IX, IY, IXD, IYD, IAX, IAY, IH])
-_STRICT_UPPER = torch.triu(torch.ones(7, 7, dtype=DTYPE), 1)[..., None, None]
+_PERM = (IX, IY, IXD, IYD, IAX, IAY, IH)
+#: Flat internal index of the stored upper-triangle entry behind each public ``(i, j)``.
+_GATHER = torch.tensor([7 * min(i, j) + max(i, j) for i in _PERM for j in _PERM])
 _UPPER6 = torch.triu(torch.ones(6, 6, dtype=DTYPE))[..., None, None]
 
 
@@ -127,9 +128,9 @@ class _Hessian:
 
     def result(self) -> tuple[Tensor, Tensor]:
         """Gradient ``(b, N, 7)`` and symmetric Hessian ``(b, N, 7, 7)`` in the order of ``u_k``."""
-        H = self.H + (self.H * _STRICT_UPPER).transpose(0, 1)
-        H = H[_PERM][:, _PERM]
-        return self.G[_PERM].permute(1, 2, 0).contiguous(), H.permute(2, 3, 0, 1).contiguous()
+        b, N = self.G.shape[1:]
+        H = self.H.view(49, b, N)[_GATHER].permute(1, 2, 0).reshape(b, N, 7, 7)
+        return self.G[list(_PERM)].permute(1, 2, 0).contiguous(), H
 
 
 def _slopes(x: Tensor, d: float, L: float) -> tuple[_Jet, _Jet, _Jet, _Jet]:
