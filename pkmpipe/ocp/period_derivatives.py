@@ -15,10 +15,13 @@ atoms per period:
 - polynomials: kinetic-energy quadrature, velocity, workspace and passage rows.
 
 Each AL term is ``F(atoms, h)``, and the chain rule gives
-``∇²L = Σ (∂F/∂atom) ∇²atom + J_atomᵀ ∇²F J_atom``; the end state's Jacobian ``T`` is sparse,
-so ``Tᵀ A T`` is written out entry by entry. The Hessian is kept as its 28 distinct entries,
-each a ``(b, N)`` tensor, and stacked once at the end: on tensors this small the number of
-operations, not their size, sets the run time.
+``∇²L = Σ (∂F/∂atom) ∇²atom + J_atomᵀ ∇²F J_atom``; the end state's Jacobian ``T`` is the
+identity but for seven entries, so ``Tᵀ A T`` is a few row and column operations.
+
+Speed: on tensors this small the number of operations sets the run time, and so does their
+layout. The small axes lead (``(K, E, I, b, N)``; the Hessian's upper triangle accumulates
+in a ``(7, 7, b, N)`` tensor) so that every operation runs on contiguous ``(b, N)`` blocks;
+trailing axes of size 2–4 would defeat vectorization.
 
 The rows of ``g`` and ``s`` are those of :func:`pkmpipe.ocp.transcription.evaluate_periods`,
 in its layout.
