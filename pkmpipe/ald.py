@@ -25,11 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch.func import vjp, vmap
 
 from pkmpipe.exceptions import warn_convergence
 from pkmpipe.ocp.initial import initial_guess
-from pkmpipe.ocp.integrators import step_exact
+from pkmpipe.ocp.period_derivatives import period_al_derivatives
 from pkmpipe.ocp.problem import PlanningProblem
 from pkmpipe.ocp.transcription import (
     DTYPE,
@@ -37,7 +36,6 @@ from pkmpipe.ocp.transcription import (
     Evaluation,
     Transcription,
     evaluate,
-    evaluate_periods,
     final_state,
     rollout,
 )
@@ -207,8 +205,8 @@ class _BatchSolver:
         """AL value ``(b,)``, exact gradient ``(b, n)`` and exact Hessian ``(b, n, n)``.
 
         Every AL term but the travel time depends on one period's local variables
-        ``u_k = (X_k, Ẋ_k, v_k, h_k)``, so the Hessian in ``u`` is block-diagonal: seven
-        Hessian-vector products (autodiff) give all the 7×7 blocks at once. The chain rule
+        ``u_k = (X_k, Ẋ_k, v_k, h_k)``, so the Hessian in ``u`` is block-diagonal; its 7×7
+        blocks come in closed form (:mod:`pkmpipe.ocp.period_derivatives`). The chain rule
         through the exact rollout (``Ẋ_k = Ẋ_0 + Σ_{j<k} h_j v_j``,
         ``X_k = X_0 + t_k Ẋ_0 + Σ_{j<k} v_j (h_j (t_k - t_j) - h_j²/2)``) adds its first- and
         second-order terms in closed form; the travel-time penalty is added analytically.
@@ -218,41 +216,19 @@ class _BatchSolver:
         h, v = self.split(z)
         b = z.shape[0]
         X, Xd = rollout(tr, h, v, data)
-        # u_k as seven (b, N) tensors: x, y, ẋ, ẏ, v_x, v_y, h (slicing one tensor would make
-        # every backward pass allocate and fill full-size gradients)
-        U = (*X[:, :-1].unbind(-1), *Xd[:, :-1].unbind(-1), *v.unbind(-1), h)
         time_col = self.layout.ineq["travel_time"].start
         weights = torch.ones(self.layout.n_ineq, dtype=DTYPE)
         weights[time_col] = 0.0
-
-        def local(*u: Tensor) -> Tensor:
-            Xk = torch.stack(u[0:2], -1)
-            Xdk = torch.stack(u[2:4], -1)
-            vk = torch.stack(u[4:6], -1)
-            hk = u[6]
-            X1, Xd1 = step_exact(Xk, Xdk, vk, hk)
-            ev = evaluate_periods(tr, Xk, Xdk, X1, Xd1, hk, vk, data)
-            return self.al_of(ev, prm, weights).sum()
-
-        # reverse-over-reverse: seven backward passes through the gradient's graph
-        with torch.enable_grad():
-            Ur = tuple(u.detach().requires_grad_(True) for u in U)
-            grads = torch.autograd.grad(local(*Ur), Ur, create_graph=True)
-            eye = torch.eye(7, dtype=DTYPE)[:, :, None, None].expand(7, 7, b, N)
-            Hc = torch.autograd.grad(
-                grads, Ur, grad_outputs=tuple(eye[:, c] for c in range(7)), is_grads_batched=True
-            )
-        # Hc[c_in][c_out] = ∂²L/∂u_out ∂u_in  ->  Hu (b, N, 7, 7)
-        Hu = torch.stack(Hc, 0).permute(2, 3, 1, 0)
-        Hu = 0.5 * (Hu + Hu.transpose(-1, -2))
-        Gu = torch.stack([gr.detach() for gr in grads], -1)
+        f, Gu, Hu = period_al_derivatives(
+            tr, X[:, :-1], Xd[:, :-1], v, h, data, prm.rho, prm.sigma, prm.mu, weights
+        )
         with torch.no_grad():
             # travel-time penalty: Phi(rho_T, (Σh - T_max) / T_max)
             T_max = tr.config.limits.T_max
             gT = (h.sum(-1) - T_max) / T_max
             rhoT = prm.rho[:, time_col]
             tT = torch.clamp(rhoT + prm.mu * gT, min=0.0)
-            f = self.al_value(z, prm)
+            f = f + (tT * tT - rhoT * rhoT) / (2.0 * prm.mu)
 
             # Jacobian of u_k with respect to z = (h, v)
             t = torch.cat([h.new_zeros(b, 1), torch.cumsum(h, 1)], 1)[:, :N]  # t_k, (b, N)
@@ -324,6 +300,8 @@ class _BatchSolver:
             A[:, 2, N::2] = h
             A[:, 3, N + 1 :: 2] = h
             return c, A
+
+        from torch.func import vjp, vmap  # the nonlinear rollouts only (imports torch._dynamo)
 
         def fs(z: Tensor) -> Tensor:
             h, v = self.split(z)
