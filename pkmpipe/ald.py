@@ -252,9 +252,9 @@ class _BatchSolver:
             J[:, idx, 5, N + 2 * idx + 1] = 1.0
             J[:, idx, 6, idx] = 1.0
             Jf = J.reshape(b, N * 7, n)
-            g = (Jf * Gu.reshape(b, N * 7, 1)).sum(1)
+            g = (Gu.reshape(b, 1, N * 7) @ Jf)[:, 0]
             g[:, :N] += (tT / T_max)[:, None]
-            H = Jf.transpose(1, 2) @ (Hu @ J).reshape(b, N * 7, n)
+            H = Jf.transpose(1, 2) @ torch.einsum("bkij,bkjn->bkin", Hu, J).reshape(b, N * 7, n)
             # second-order terms of the rollout, weighted by ∂L/∂X_k and ∂L/∂Ẋ_k
             lX, lXd = Gu[..., 0:2], Gu[..., 2:4]
             Lam = _after(lX)  # Σ_{k>j} λX_k
