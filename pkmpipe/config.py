@@ -235,9 +235,15 @@ class TrainConfig:
     ``premise_step``: ``varpro`` (LM on the premises with the consequents eliminated by the
     least squares, Kaufman's projected Jacobian) or ``alternating`` (LM with the epoch's
     consequents held).
+
+    ``goal_frame`` (``state+goal`` only): ``offset`` (default) feeds the premises the goal
+    relative to the current position, ``xT - x, yT - y``; ``absolute`` the goal itself. Same
+    information (a fixed linear map, kept in the model: the planner still takes
+    ``x, y, xd, yd, xT, yT``); clustering works in the same features.
     """
 
     inputs: str = "state"
+    goal_frame: str = "offset"
     consequent: str = "tsukamoto"
     epochs: int = 50
     ridge: float = 1e-8
@@ -247,6 +253,7 @@ class TrainConfig:
 
     def validate(self) -> None:
         _choice(self, "train", "inputs", ("state", "state+goal"))
+        _choice(self, "train", "goal_frame", ("offset", "absolute"))
         _choice(self, "train", "consequent", ("tsukamoto", "sugeno"))
         _choice(self, "train", "premise_step", ("varpro", "alternating"))
         if self.epochs < 1:

@@ -192,7 +192,9 @@ def test_rms_recomputed_from_the_saved_model(run: tuple[Path, Config, EvaluateRe
         for si, split in enumerate(("test", "check")):
             X, Y = data[split]
             rng = np.random.default_rng(np.random.SeedSequence(cfg.evaluate.seed, spawn_key=(vi, si)))
-            ispan = planner.input_bounds[1] - planner.input_bounds[0]
+            # each raw input's training range (the offset-frame planner's input_bounds are
+            # those of its features)
+            ispan = data["train"][0].max(axis=0) - data["train"][0].min(axis=0)
             Xp = X + cfg.evaluate.perturbation * ispan * rng.uniform(-1.0, 1.0, size=X.shape)
             err = (planner.predict(Xp) - Y) / span
             assert m["rms"][variant][f"{split}_perturbed"]["normalized"]["all"] == pytest.approx(

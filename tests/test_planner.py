@@ -17,7 +17,7 @@ import pytest
 
 from pkmpipe.exceptions import ArtifactError, DataError, NotFittedError
 from pkmpipe.fuzzy.nefumop import NeFuMOP, Normalizer
-from pkmpipe.fuzzy.planner import OnlinePlanner
+from pkmpipe.fuzzy.planner import OFFSET_GOAL_FEATURES, OnlinePlanner, goal_frame_transform
 from pkmpipe.fuzzy.subclust import SubtractiveClustering
 
 LO = np.array([-0.8, -1.72, -0.2, -0.2, -0.8, -1.72])
@@ -117,6 +117,87 @@ def test_state_goal_planner_takes_six_inputs(tmp_path: Path) -> None:
         planner.predict(X[:, :4])
     loaded = OnlinePlanner.load(planner.save(tmp_path / "m6"))
     np.testing.assert_array_equal(loaded.predict(X), planner.predict(X))
+
+
+def test_goal_frame_transform_is_the_offset_of_the_goal() -> None:
+    T, names = goal_frame_transform(("x", "y", "xd", "yd", "xT", "yT"), "offset")
+    assert names == OFFSET_GOAL_FEATURES == ("x", "y", "xd", "yd", "xT-x", "yT-y")
+    assert T is not None
+    X = np.random.default_rng(0).normal(size=(7, 6))
+    expected = np.column_stack([X[:, :4], X[:, 4] - X[:, 0], X[:, 5] - X[:, 1]])
+    np.testing.assert_array_equal(X @ T, expected)
+    assert goal_frame_transform(("x", "y", "xd", "yd", "xT", "yT"), "absolute") == (
+        None, ("x", "y", "xd", "yd", "xT", "yT"))
+    assert goal_frame_transform(("x", "y", "xd", "yd"), "offset") == (None, ("x", "y", "xd", "yd"))
+    with pytest.raises(DataError, match="goal_frame = 'polar' is not allowed"):
+        goal_frame_transform(("x", "y"), "polar")
+
+
+@pytest.mark.parametrize("kind", ["tsukamoto", "sugeno"])
+def test_offset_frame_planner_on_raw_inputs_equals_model_on_features(
+    kind: str, tmp_path: Path
+) -> None:
+    T, names = goal_frame_transform(("x", "y", "xd", "yd", "xT", "yT"), "offset")
+    assert T is not None
+    rng = np.random.default_rng(5)
+    X, Y = physical_data(rng, 300, 6)
+    F = X @ T
+    xn, yn = Normalizer().fit(F), Normalizer().fit(Y)
+    Fn, Yn = xn.transform(F), yn.transform(Y)
+    sc = SubtractiveClustering(radius=0.6).fit(np.hstack([Fn, Yn]))
+    model = NeFuMOP(consequent=kind, epochs=3).fit(Fn, Yn, sc.centers_, sc.sigmas_)
+    planner = OnlinePlanner.from_estimator(model, xn, yn, transform=T, feature_names=names)
+    assert planner.input_names == ("x", "y", "xd", "yd", "xT", "yT")
+    assert planner.feature_names == names
+    assert (planner.n_inputs, planner.n_features) == (6, 6)
+
+    Xq, _ = physical_data(np.random.default_rng(6), 100, 6)
+    Xq[0] = [40.0, 40.0, 9.0, -9.0, -40.0, 40.0]  # every strength underflows: the fallback
+    expected = yn.inverse_transform(model.predict(xn.transform(Xq @ T)))
+    got = planner.predict(Xq)
+    np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+    for i in (0, 3):  # the lean one-query path applies the transform too
+        np.testing.assert_allclose(planner.predict(Xq[i]), got[i:i + 1], rtol=1e-9, atol=1e-9)
+
+    directory = planner.save(tmp_path / "offset")
+    loaded = OnlinePlanner.load(directory)
+    np.testing.assert_array_equal(loaded.predict(Xq), got)
+    np.testing.assert_array_equal(loaded.predict(Xq[5]), planner.predict(Xq[5]))
+    assert loaded.feature_names == names
+    meta = json.loads((directory / "model.json").read_text())
+    assert meta["version"] == 2
+    assert meta["inputs"] == ["x", "y", "xd", "yd", "xT", "yT"]
+    assert meta["features"] == list(names)
+    assert meta["units"]["xT-x"] == "m"
+
+
+def test_version_1_files_without_transform_still_load(trained: Trained, tmp_path: Path) -> None:
+    planner = trained[0]
+    directory = planner.save(tmp_path / "v1")
+    meta = json.loads((directory / "model.json").read_text())
+    del meta["features"], meta["n_features"]
+    (directory / "model.json").write_text(json.dumps({**meta, "version": 1}))
+    loaded = OnlinePlanner.load(directory)
+    assert loaded.transform is None
+    assert loaded.feature_names == loaded.input_names == planner.input_names
+    X, _ = physical_data(np.random.default_rng(4), 20, 4)
+    np.testing.assert_array_equal(loaded.predict(X), planner.predict(X))
+    (directory / "model.json").write_text(json.dumps({**meta, "version": 3}))
+    with pytest.raises(ArtifactError, match="format version 3"):
+        OnlinePlanner.load(directory)
+
+
+def test_transform_of_the_wrong_shape_is_rejected(trained: Trained) -> None:
+    p = trained[0]
+    args = dict(input_bounds=p.input_bounds, output_bounds=p.output_bounds, a=p.a, b=p.b,
+                consequent=p.consequent, p=p.p, s=p.s, coef=p.coef)
+    with pytest.raises(DataError, match=r"transform has shape \(4, 3\)"):
+        OnlinePlanner(**args, transform=np.ones((4, 3)))
+    with pytest.raises(DataError, match="3 feature names for 4 features"):
+        OnlinePlanner(**args, transform=np.eye(4), feature_names=("a", "b", "c"))
+    wide = OnlinePlanner(**args, transform=np.ones((5, 4)))  # 5 raw inputs, 4 features
+    assert (wide.n_inputs, wide.n_features) == (5, 4)
+    assert wide.predict(np.zeros(5)).shape == (1, 3)
 
 
 def test_damaged_artifacts_raise_artifact_error(trained: Trained, tmp_path: Path) -> None:

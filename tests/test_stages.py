@@ -225,11 +225,34 @@ def test_cluster_cli_prints_rules_and_centres(run_dir: Path) -> None:
     assert "sigma" in out
 
 
-def test_cluster_state_goal_clusters_nine_dimensions(run_dir: Path) -> None:
-    res = run_cluster(run_dir, cfg("train.inputs=state+goal"))
-    assert res.columns == ("x", "y", "xd", "yd", "xT", "yT", "tau1", "tau2", "h")
+@pytest.mark.parametrize("frame", ["offset", "absolute"])
+def test_cluster_state_goal_clusters_nine_dimensions(run_dir: Path, frame: str) -> None:
+    res = run_cluster(run_dir, cfg("train.inputs=state+goal", f"train.goal_frame={frame}"))
+    goal = ("xT-x", "yT-y") if frame == "offset" else ("xT", "yT")
+    assert res.columns == ("x", "y", "xd", "yd", *goal, "tau1", "tau2", "h")
     assert res.centers.shape[1] == 9
     assert res.n_inputs == 6
+    # clustered in the model's features: the bounds are those of the goal offset (absolute)
+    X = independent_data(run_dir, goal=True)["train"][0]
+    F = X.copy()
+    if frame == "offset":
+        F[:, 4:] -= X[:, :2]
+    np.testing.assert_allclose(res.bounds[:, :6], [F.min(0), F.max(0)], rtol=1e-12)
+    rules = SubtractiveClustering(bounds=np.stack([np.zeros(9), np.ones(9)])).fit(
+        (np.hstack([F, independent_data(run_dir, goal=True)["train"][1]]) - res.bounds[0])
+        / (res.bounds[1] - res.bounds[0])
+    )
+    assert res.n_rules == rules.n_clusters_
+    assert json.loads((run_dir / "clusters" / "clusters.json").read_text())["goal_frame"] == frame
+
+
+def test_goal_frame_change_refuses_train_and_does_not_touch_state_clusters(run_dir: Path) -> None:
+    run_cluster(run_dir, cfg("train.inputs=state+goal"))
+    with pytest.raises(ArtifactError, match=r"goal_frame.*pkm cluster"):
+        run_train(run_dir, cfg("train.inputs=state+goal", "train.goal_frame=absolute"))
+    run_cluster(run_dir, cfg())
+    # the frame has no meaning without a goal: state clusters stay up to date
+    assert run_cluster(run_dir, cfg("train.goal_frame=absolute")).skipped
 
 
 # --- train ------------------------------------------------------------------------------------

@@ -103,7 +103,7 @@ VARIANT_INPUTS = {"state": STATE_INPUTS, "state+goal": STATE_GOAL_INPUTS}
 #: The paper's planner, the one the anchors of SPEC §8 are compared with.
 PAPER_VARIANT = "state"
 UNITS = {"x": "m", "y": "m", "xd": "m/s", "yd": "m/s", "xT": "m", "yT": "m",
-         "tau1": "N", "tau2": "N", "h": "s"}
+         "xT-x": "m", "yT-y": "m", "tau1": "N", "tau2": "N", "h": "s"}
 
 #: ``progress(description, done, total)``: called as the stage advances.
 ProgressCallback = Callable[[str, int, int], None]
@@ -297,6 +297,12 @@ def _check_upstream(run_dir: Path, config: Config) -> dict[str, dict[str, Any]]:
                                {s: current[s] for s in sections})
         if name == CLUSTERS and old.get("train", {}).get("inputs") != config.train.inputs:
             d.append(f"train.inputs: {old.get('train', {}).get('inputs')} -> {config.train.inputs}")
+        # clusters made before train.goal_frame existed are in the absolute frame
+        old_frame = old.get("train", {}).get("goal_frame", "absolute")
+        if name == CLUSTERS and config.train.inputs == "state+goal" and not d and (
+            old_frame != config.train.goal_frame
+        ):
+            d.append(f"train.goal_frame: {old_frame} -> {config.train.goal_frame}")
         if d:
             raise ArtifactError(
                 f"{run_dir / name} was made with other settings ({'; '.join(d)}): run `{cmd}` "
@@ -670,12 +676,14 @@ def _learning_metrics(
             "history": {"train_rms": hist[:, 0].tolist(), "check_rms": hist[:, 1].tolist()},
         }
         entry: dict[str, Any] = {}
+        # 5% of the training range of each raw input (p.input_bounds are the premise features')
+        raw_bounds = np.stack([d.train.X.min(axis=0), d.train.X.max(axis=0)])
         for split in ("train", "test", "check"):
             part = d.splits[split]
             entry[split] = mx.rms_errors(p.predict, part.X, part.Y, p.output_bounds, p.output_names)
         for si, split in enumerate(("test", "check")):
             part = d.splits[split]
-            Xp = mx.perturbed_inputs(part.X, p.input_bounds, ev.perturbation, ev.seed, (vi, si))
+            Xp = mx.perturbed_inputs(part.X, raw_bounds, ev.perturbation, ev.seed, (vi, si))
             entry[f"{split}_perturbed"] = mx.rms_errors(
                 p.predict, Xp, part.Y, p.output_bounds, p.output_names
             )
@@ -685,15 +693,15 @@ def _learning_metrics(
         if v.run_dir is not None:
             try:
                 cl = load_clusters(v.run_dir)
-                k = len(p.input_names)
+                k = p.n_features
                 initial = (cl.centers[:, :k], math.sqrt(2.0) * np.broadcast_to(
                     cl.sigmas[:k], cl.centers[:, :k].shape))
             except ArtifactError:
                 initial = None
         tag = VARIANT_TAG[name]
         figures[f"fig11_memberships_{tag}.png"] = (
-            plot_memberships(p.input_bounds, p.a, p.b, p.input_names,
-                             [UNITS[n] for n in p.input_names], initial,
+            plot_memberships(p.input_bounds, p.a, p.b, p.feature_names,
+                             [UNITS[n] for n in p.feature_names], initial,
                              f"Fig. 11 analogue: memberships after training, {v.label}"),
             f"Fig. 11 analogue: Gaussian membership functions of the {p.n_rules} rules of "
             f"{v.label} after training, per input (physical units).",

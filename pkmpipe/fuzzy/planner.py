@@ -1,11 +1,14 @@
 """The online planner: a trained NeFuMOP in physical units, pure numpy, saved without pickle.
 
 ``OnlinePlanner.load(DIR / "model").predict(inputs)`` maps states (``x, y, xd, yd`` or
-``x, y, xd, yd, xT, yT``; m, m/s) to ``tau1, tau2`` (N) and ``h`` (s). The input and output
-normalizations are folded into the model's arrays once, so a query is a handful of numpy
-operations on ``(n, k)`` arrays:
+``x, y, xd, yd, xT, yT``; m, m/s) to ``tau1, tau2`` (N) and ``h`` (s). The premises may see
+fixed linear *features* of the inputs, ``f = inputs @ transform`` (the goal in the machine's
+frame, ``xT - x, yT - y``: :func:`goal_frame_transform`); the transform is part of the saved
+model, so callers always pass the raw inputs. The input and output normalizations are folded
+into the model's arrays once, so a query is a handful of numpy operations on ``(n, k)``
+arrays:
 
-    log w = [x'^2, x'] @ W + c            (x' = x - mid, Gaussian premises, expanded)
+    log w = [x'^2, x'] @ W + c            (x' = f - mid, Gaussian premises, expanded)
     wbar  = softmax(log w)
     Tsukamoto:  out = wbar @ P + (wbar * logit(clip(w))) @ S
     Sugeno:     out = (wbar (x) [1, x']) @ Cs
@@ -14,7 +17,8 @@ with ``W``, ``c``, ``P``, ``S``, ``Cs`` in physical units (the output scaling an
 included, since the ``wbar`` sum to one).
 
 Artifact: ``params.npz`` (plain float arrays, loaded with ``allow_pickle=False``) and
-``model.json`` (inputs, outputs, consequent kind, rule count, bounds).
+``model.json`` (inputs, features, outputs, consequent kind, rule count, bounds); format version
+2 adds the optional ``transform`` array (version 1 files, without it, still load).
 """
 
 from __future__ import annotations
@@ -37,18 +41,25 @@ if TYPE_CHECKING:  # the planner never imports torch
 __all__ = [
     "DEFAULT_OUTPUTS",
     "FORMAT",
+    "GOAL_FRAMES",
+    "OFFSET_GOAL_FEATURES",
     "STATE_GOAL_INPUTS",
     "STATE_INPUTS",
     "OnlinePlanner",
+    "goal_frame_transform",
 ]
 
 FORMAT = "pkmpipe.online_planner"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+_READABLE_VERSIONS = (1, 2)
 STATE_INPUTS = ("x", "y", "xd", "yd")
 STATE_GOAL_INPUTS = ("x", "y", "xd", "yd", "xT", "yT")
+#: The premise features of ``state+goal`` in the machine's frame (``train.goal_frame = offset``).
+OFFSET_GOAL_FEATURES = ("x", "y", "xd", "yd", "xT-x", "yT-y")
+GOAL_FRAMES = ("offset", "absolute")
 DEFAULT_OUTPUTS = ("tau1", "tau2", "h")
 _UNITS = {"x": "m", "y": "m", "xd": "m/s", "yd": "m/s", "xT": "m", "yT": "m",
-          "tau1": "N", "tau2": "N", "h": "s"}
+          "xT-x": "m", "yT-y": "m", "tau1": "N", "tau2": "N", "h": "s"}
 _KINDS = ("tsukamoto", "sugeno")
 _TINY = 1e-280
 # Rows per block of a batch: cache-sized, and small enough that OpenBLAS stays on one thread
@@ -57,17 +68,40 @@ _BLOCK = 1024
 _ONE = np.ones(1)
 
 
+def goal_frame_transform(
+    input_names: Sequence[str], goal_frame: str
+) -> tuple[np.ndarray | None, tuple[str, ...]]:
+    """The fixed linear features the premises see, ``f = inputs @ T``, and their names.
+
+    ``goal_frame = "offset"`` with the ``state+goal`` inputs: the goal relative to the current
+    position, ``f = (x, y, xd, yd, xT - x, yT - y)`` (the same information; Gaussian product
+    premises on absolute ``x, xT`` cannot express ``xT - x`` cheaply). Otherwise (``absolute``,
+    or inputs without a goal) no transform: ``(None, input_names)``.
+    """
+    names = tuple(input_names)
+    if goal_frame not in GOAL_FRAMES:
+        raise DataError(
+            f"goal_frame = {goal_frame!r} is not allowed; allowed: {', '.join(GOAL_FRAMES)}"
+        )
+    if goal_frame == "absolute" or names != STATE_GOAL_INPUTS:
+        return None, names
+    T = np.eye(len(names))
+    T[0, 4] = T[1, 5] = -1.0  # column j holds feature j: xT - x, yT - y
+    return T, OFFSET_GOAL_FEATURES
+
+
 class OnlinePlanner:
     """A trained NeFuMOP in physical units (pure numpy inference).
 
     Parameters
     ----------
     input_bounds : array_like of shape (2, d)
-        Training-split minima (row 0) and maxima (row 1) of the inputs, physical units.
+        Training-split minima (row 0) and maxima (row 1) of the premise features (the inputs
+        without a ``transform``), physical units.
     output_bounds : array_like of shape (2, m)
         Same for the outputs.
     a, b : array_like of shape (k, d)
-        Premise centres and widths, normalized input units.
+        Premise centres and widths, normalized feature units.
     consequent : {"tsukamoto", "sugeno"}
     p, s : array_like of shape (k, m), optional
         Tsukamoto consequents (normalized output units).
@@ -75,6 +109,11 @@ class OnlinePlanner:
         Sugeno consequents ``[c_j0, c_j1 .. c_jd]`` (normalized units).
     input_names, output_names : sequence of str
         Column names (defaults: ``x, y, xd, yd[, xT, yT]`` and ``tau1, tau2, h``).
+    transform : array_like of shape (d_in, d), optional
+        Features ``f = inputs @ transform`` seen by the premises (and the Sugeno consequents);
+        ``None``: the inputs themselves (``d_in = d``). See :func:`goal_frame_transform`.
+    feature_names : sequence of str, optional
+        Names of the ``d`` features (default: the input names without a transform).
     eps : float
         Strength clipping of the Tsukamoto inversion (as trained).
     metadata : mapping, optional
@@ -95,6 +134,8 @@ class OnlinePlanner:
         output_names: Sequence[str] | None = None,
         eps: float = 1e-6,
         metadata: Mapping[str, Any] | None = None,
+        transform: Any = None,
+        feature_names: Sequence[str] | None = None,
     ) -> None:
         if consequent not in _KINDS:
             raise DataError(
@@ -106,6 +147,16 @@ class OnlinePlanner:
         if self.b.shape != (k, d) or not np.all(self.b > 0.0):
             raise DataError(f"b must have the shape of a, {(k, d)}, and be > 0; got {self.b.shape}")
         self.input_bounds = _bounds("input_bounds", input_bounds, d)
+        self.transform: np.ndarray | None = None
+        d_in = d
+        if transform is not None:
+            self.transform = _array("transform", transform, 2)
+            if self.transform.shape[1] != d:
+                raise DataError(
+                    f"transform has shape {self.transform.shape}; expected (d_in, {d}) for "
+                    f"premises on {d} features"
+                )
+            d_in = self.transform.shape[0]
         if consequent == "tsukamoto":
             if p is None or s is None:
                 raise DataError("a tsukamoto planner needs p and s")
@@ -129,20 +180,36 @@ class OnlinePlanner:
             raise DataError(f"eps = {eps} is not allowed: it must lie in (0, 0.5)")
         self.consequent = consequent
         self.eps = float(eps)
-        self.input_names = tuple(input_names) if input_names is not None else _default_inputs(d)
+        self.input_names = (
+            tuple(input_names) if input_names is not None else _default_inputs(d_in)
+        )
         self.output_names = (
             tuple(output_names) if output_names is not None else _default_outputs(m)
         )
-        if len(self.input_names) != d or len(self.output_names) != m:
+        if feature_names is not None:
+            self.feature_names = tuple(feature_names)
+        elif self.transform is None:
+            self.feature_names = self.input_names
+        else:
+            self.feature_names = tuple(f"f{i}" for i in range(d))
+        if len(self.input_names) != d_in or len(self.output_names) != m:
             raise DataError(
                 f"{len(self.input_names)} input names and {len(self.output_names)} output names "
-                f"for a model of {d} inputs and {m} outputs"
+                f"for a model of {d_in} inputs and {m} outputs"
             )
+        if len(self.feature_names) != d:
+            raise DataError(f"{len(self.feature_names)} feature names for {d} features")
         self.metadata = dict(metadata or {})
         self._prepare()
 
     @property
     def n_inputs(self) -> int:
+        """Columns of ``predict``'s inputs."""
+        return len(self.input_names)
+
+    @property
+    def n_features(self) -> int:
+        """Columns the premises see (``n_inputs`` without a transform)."""
         return int(self.a.shape[1])
 
     @property
@@ -162,8 +229,14 @@ class OnlinePlanner:
         input_names: Sequence[str] | None = None,
         output_names: Sequence[str] | None = None,
         metadata: Mapping[str, Any] | None = None,
+        transform: Any = None,
+        feature_names: Sequence[str] | None = None,
     ) -> OnlinePlanner:
-        """The planner of a fitted :class:`NeFuMOP` and the normalizers of its training data."""
+        """The planner of a fitted :class:`NeFuMOP` and the normalizers of its training data.
+
+        With a ``transform``, the model was trained on the features ``inputs @ transform`` and
+        ``x_norm`` normalizes those features.
+        """
         if not hasattr(model, "a_"):
             from pkmpipe.exceptions import NotFittedError
 
@@ -189,6 +262,8 @@ class OnlinePlanner:
             output_names=output_names,
             eps=model.eps,
             metadata=meta,
+            transform=transform,
+            feature_names=feature_names,
         )
 
     # --- inference ---------------------------------------------------------------------------
@@ -198,8 +273,9 @@ class OnlinePlanner:
 
         Parameters
         ----------
-        inputs : array_like of shape (n, d) or (d,)
-            Inputs in physical units, in the order of ``input_names``.
+        inputs : array_like of shape (n, d_in) or (d_in,)
+            Inputs in physical units, in the order of ``input_names`` (raw: the model applies
+            its own ``transform``).
 
         Returns
         -------
@@ -209,14 +285,17 @@ class OnlinePlanner:
         """
         x = np.asarray(inputs, dtype=np.float64)
         if x.shape == self._shape1:
-            return self._predict_one(x)
-        if x.ndim != 2 or x.shape[1] != self._d:
+            return self._predict_one(x if self._T is None else x @ self._T)
+        d_in = self._shape1[0]
+        if x.ndim != 2 or x.shape[1] != d_in:
             raise DataError(
-                f"inputs have shape {x.shape}; this planner takes (n, {self._d}) or "
-                f"({self._d},): columns {', '.join(self.input_names)}"
+                f"inputs have shape {x.shape}; this planner takes (n, {d_in}) or "
+                f"({d_in},): columns {', '.join(self.input_names)}"
             )
         if not np.isfinite(x).all():
             raise DataError("inputs hold NaN or infinite values")
+        if self._T is not None:
+            x = x @ self._T
         n = x.shape[0]
         if n <= _BLOCK:
             return self._predict_block(x)
@@ -226,7 +305,8 @@ class OnlinePlanner:
         return out
 
     def _predict_block(self, x: np.ndarray) -> np.ndarray:
-        """Rows of a block small enough for the cache (and for single-threaded BLAS calls)."""
+        """Rows of a block small enough for the cache (and for single-threaded BLAS calls);
+        ``x`` holds the features."""
         n, d = x.shape
         f = np.empty((n, 2 * d))
         np.subtract(x, self._mid, out=f[:, d:])
@@ -259,7 +339,7 @@ class OnlinePlanner:
         return np.asarray(out)
 
     def _predict_one(self, x: np.ndarray) -> np.ndarray:
-        """The lean path for one input of shape ``(d,)``: 1-D arrays, few numpy calls.
+        """The lean path for one feature vector of shape ``(d,)``: 1-D arrays, few numpy calls.
 
         ``u = x alpha + beta`` directly in physical units (no expansion); the sum of the
         strengths comes out of the last matmul as an extra column.
@@ -281,7 +361,7 @@ class OnlinePlanner:
             out = np.append(out, M[-1])
         tot = out[-1]
         if not tot >= _TINY:  # far out of the box: every strength underflows
-            return self.predict(x.reshape(1, -1))
+            return self._predict_block(x.reshape(1, -1))
         return (out[:-1] / tot).reshape(1, -1)
 
     # --- persistence -------------------------------------------------------------------------
@@ -300,16 +380,20 @@ class OnlinePlanner:
             arrays.update(p=self.p, s=self.s)
         if self.coef is not None:
             arrays["coef"] = self.coef
+        if self.transform is not None:
+            arrays["transform"] = self.transform
         meta = {
             "format": FORMAT,
             "version": FORMAT_VERSION,
             "consequent": self.consequent,
             "inputs": list(self.input_names),
+            "features": list(self.feature_names),
             "outputs": list(self.output_names),
             "units": {name: _UNITS.get(name, "") for name in
-                      (*self.input_names, *self.output_names)},
+                      dict.fromkeys((*self.input_names, *self.feature_names, *self.output_names))},
             "n_rules": self.n_rules,
             "n_inputs": self.n_inputs,
+            "n_features": self.n_features,
             "n_outputs": self.n_outputs,
             "eps": self.eps,
             "input_bounds": self.input_bounds.tolist(),
@@ -338,10 +422,10 @@ class OnlinePlanner:
             raise ArtifactError(f"{meta_path} is not valid JSON: {e}") from e
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             raise ArtifactError(f"{meta_path} is not a {FORMAT} description")
-        if meta.get("version") != FORMAT_VERSION:
+        if meta.get("version") not in _READABLE_VERSIONS:
             raise ArtifactError(
                 f"{meta_path} has format version {meta.get('version')!r}; this pkmpipe reads "
-                f"version {FORMAT_VERSION}"
+                f"versions {', '.join(map(str, _READABLE_VERSIONS))}"
             )
         try:
             with np.load(params_path, allow_pickle=False) as data:
@@ -362,6 +446,8 @@ class OnlinePlanner:
                 output_names=meta["outputs"],
                 eps=float(meta["eps"]),
                 metadata=meta.get("metadata") or {},
+                transform=arrays.get("transform"),
+                feature_names=meta.get("features"),
             )
         except KeyError as e:
             raise ArtifactError(f"{src}: saved planner lacks {e.args[0]!r}") from e
@@ -391,7 +477,8 @@ class OnlinePlanner:
         ylo, yhi = self.output_bounds
         yr = yhi - ylo
         self._tsukamoto = self.consequent == "tsukamoto"
-        self._shape1 = (self._d,)
+        self._T = None if self.transform is None else np.ascontiguousarray(self.transform)
+        self._shape1 = (self._d if self._T is None else self._T.shape[0],)
         # the lean single-input path: u = x alpha1 + beta1 in physical units
         self._alpha1 = np.ascontiguousarray(alpha * np.ones_like(self.a))
         self._beta1 = np.ascontiguousarray(beta - self._mid * alpha)

@@ -2,15 +2,16 @@
 
 ``run_cluster(run_dir, config)`` reads ``DIR/dataset/`` (training split, converged trajectories
 only), normalizes the joint input–output training data with the training split's bounds,
-clusters it (subtractive clustering, the configuration's parameters) and writes
-``DIR/clusters/``:
+clusters it (subtractive clustering, the configuration's parameters) in the model's features
+(:func:`model_features`: for ``state+goal`` the goal relative to the position, unless
+``train.goal_frame = absolute``) and writes ``DIR/clusters/``:
 
 - ``clusters.npz``: ``centers`` (k, D) and ``sigmas`` (D,) in normalized units, ``bounds``
   (2, D) the training split's minima and maxima (physical units), ``centers_physical``,
   ``sigmas_physical``, ``potentials`` (k,) and ``center_indices`` (k,); plain arrays, no pickle,
   written with fixed zip timestamps so that equal arrays give equal bytes;
-- ``clusters.json``: column names and units, ``train.inputs``, the clustering parameters and the
-  rule count;
+- ``clusters.json``: column (feature) names and units, ``train.inputs`` and the goal frame, the
+  clustering parameters and the rule count;
 - ``manifest.json``: the stage's parameters, the hashes of the dataset files it read and of its
   outputs.
 
@@ -58,7 +59,13 @@ from pkmpipe.artifacts import (
 )
 from pkmpipe.config import Config
 from pkmpipe.exceptions import ArtifactError, DataError
-from pkmpipe.fuzzy.planner import DEFAULT_OUTPUTS, STATE_GOAL_INPUTS, STATE_INPUTS, OnlinePlanner
+from pkmpipe.fuzzy.planner import (
+    DEFAULT_OUTPUTS,
+    STATE_GOAL_INPUTS,
+    STATE_INPUTS,
+    OnlinePlanner,
+    goal_frame_transform,
+)
 
 __all__ = [
     "CLUSTERS",
@@ -74,6 +81,7 @@ __all__ = [
     "input_names",
     "load_clusters",
     "load_training_data",
+    "model_features",
     "rms_table",
     "run_cluster",
     "run_train",
@@ -91,7 +99,7 @@ SPLITS = ("train", "test", "check")
 OUTPUTS = DEFAULT_OUTPUTS
 INPUTS = {"state": STATE_INPUTS, "state+goal": STATE_GOAL_INPUTS}
 UNITS = {"x": "m", "y": "m", "xd": "m/s", "yd": "m/s", "xT": "m", "yT": "m",
-         "tau1": "N", "tau2": "N", "h": "s"}
+         "xT-x": "m", "yT-y": "m", "tau1": "N", "tau2": "N", "h": "s"}
 CONVERGED = "converged"
 PARAMS = "params"
 
@@ -102,6 +110,19 @@ EpochCallback = Callable[[int, float, float, float], object]
 def input_names(config: Config) -> tuple[str, ...]:
     """The model's input columns for ``train.inputs``: ``x, y, xd, yd`` [``, xT, yT``]."""
     return INPUTS[config.train.inputs]
+
+
+def model_features(config: Config) -> tuple[np.ndarray | None, tuple[str, ...]]:
+    """The features the premises see, ``X @ T`` (``T`` ``None``: the inputs), and their names.
+
+    ``state+goal`` with ``train.goal_frame = offset``: ``x, y, xd, yd, xT-x, yT-y``; see
+    :func:`~pkmpipe.fuzzy.planner.goal_frame_transform`. Clustering and training both use it.
+    """
+    return goal_frame_transform(input_names(config), config.train.goal_frame)
+
+
+def _features(X: np.ndarray, T: np.ndarray | None) -> np.ndarray:
+    return X if T is None else X @ T
 
 
 # --- the data ---------------------------------------------------------------------------------
@@ -272,8 +293,12 @@ def _read_columns(pq: Any, path: Path, columns: list[str]) -> dict[str, Any]:
 
 
 def _cluster_params(config: Config) -> dict[str, Any]:
-    """The configuration keys that shape ``DIR/clusters`` (besides the data set)."""
-    return {"cluster": dataclasses.asdict(config.cluster), "train": {"inputs": config.train.inputs}}
+    """The configuration keys that shape ``DIR/clusters`` (besides the data set); the goal frame
+    only where there is a goal, so that ``state`` clusters do not depend on it."""
+    train: dict[str, Any] = {"inputs": config.train.inputs}
+    if config.train.inputs == "state+goal":
+        train["goal_frame"] = config.train.goal_frame
+    return {"cluster": dataclasses.asdict(config.cluster), "train": train}
 
 
 def _train_params(config: Config) -> dict[str, Any]:
@@ -342,8 +367,10 @@ class ClusterResult:
     reasons : tuple of str
         Why it was (re)built (empty if skipped).
     columns : tuple of str
-        The clustered dimensions: the inputs, then ``tau1, tau2, h``.
+        The clustered dimensions: the model's features (the inputs, or with
+        ``train.goal_frame = offset`` the goal relative to the position), then ``tau1, tau2, h``.
     n_inputs : int
+        Number of features (the premise dimensions).
     centers : ndarray of shape (k, D)
         Rule centres, normalized units (the training split's bounds map into [0, 1]).
     sigmas : ndarray of shape (D,)
@@ -386,8 +413,8 @@ def run_cluster(run_dir: Path | str, config: Config, force: bool = False) -> Clu
     """The ``pkm cluster`` stage: subtractive clustering of the joint training data.
 
     Reads ``run_dir/dataset``, writes ``run_dir/clusters`` (see the module docstring); skipped
-    if up to date (same dataset files, same ``cluster`` section and ``train.inputs``, outputs
-    intact) unless ``force``.
+    if up to date (same dataset files, same ``cluster`` section, ``train.inputs`` and goal
+    frame, outputs intact) unless ``force``.
     """
     from pkmpipe.fuzzy.subclust import SubtractiveClustering
 
@@ -402,8 +429,9 @@ def run_cluster(run_dir: Path | str, config: Config, force: bool = False) -> Clu
         return load_clusters(run_dir, skipped=True)
 
     data = load_training_data(run_dir, config)
-    Z = np.hstack([data.train.X, data.train.Y])
-    columns = (*data.input_names, *data.output_names)
+    T, features = model_features(config)
+    Z = np.hstack([_features(data.train.X, T), data.train.Y])
+    columns = (*features, *data.output_names)
     bounds = _bounds(Z, columns, "training split")
     span = bounds[1] - bounds[0]
     Zn = (Z - bounds[0]) / span
@@ -427,9 +455,11 @@ def run_cluster(run_dir: Path | str, config: Config, force: bool = False) -> Clu
         "version": 1,
         "columns": list(columns),
         "inputs": list(data.input_names),
+        "features": list(features),
         "outputs": list(data.output_names),
         "units": {c: UNITS[c] for c in columns},
         "train_inputs": config.train.inputs,
+        "goal_frame": config.train.goal_frame if T is not None else "absolute",
         "parameters": dataclasses.asdict(config.cluster),
         "n_rules": int(sc.n_clusters_),
         "n_rows": int(Z.shape[0]),
@@ -458,7 +488,7 @@ def run_cluster(run_dir: Path | str, config: Config, force: bool = False) -> Clu
         skipped=False,
         reasons=tuple(reasons or ["--force"]),
         columns=columns,
-        n_inputs=len(data.input_names),
+        n_inputs=len(features),
         centers=sc.centers_,
         sigmas=sc.sigmas_,
         bounds=bounds,
@@ -478,7 +508,7 @@ def load_clusters(run_dir: Path | str, skipped: bool = True) -> ClusterResult:
         with np.load(directory / CLUSTERS_NPZ, allow_pickle=False) as f:
             arrays = {name: np.array(f[name]) for name in f.files}
         columns = tuple(description["columns"])
-        n_inputs = len(description["inputs"])
+        n_inputs = len(description.get("features", description["inputs"]))
         centers, sigmas, bounds = arrays["centers"], arrays["sigmas"], arrays["bounds"]
     except (OSError, ValueError, KeyError) as e:
         raise ArtifactError(
@@ -594,13 +624,20 @@ def run_train(
 
     data = load_training_data(run_dir, config)
     clusters = load_clusters(run_dir)
-    d = len(data.input_names)
+    T, features = model_features(config)
+    if clusters.columns[: len(features)] != features:  # pragma: no cover - the hash covers it
+        raise ArtifactError(
+            f"{run_dir / CLUSTERS} clusters {', '.join(clusters.columns)}; this model needs "
+            f"{', '.join(features)}: run `{CLUSTER_CMD} --force`"
+        )
+    d = len(features)
     x_norm = Normalizer.from_bounds(clusters.bounds[0, :d], clusters.bounds[1, :d])
     y_norm = Normalizer.from_bounds(clusters.bounds[0, d:], clusters.bounds[1, d:])
-    Xt, Yt = x_norm.transform(data.train.X), y_norm.transform(data.train.Y)
+    Xt = x_norm.transform(_features(data.train.X, T))
+    Yt = y_norm.transform(data.train.Y)
     Xc = Yc = None
     if data.check.n:
-        Xc, Yc = x_norm.transform(data.check.X), y_norm.transform(data.check.Y)
+        Xc, Yc = x_norm.transform(_features(data.check.X, T)), y_norm.transform(data.check.Y)
 
     start = time.perf_counter()
     model = fit_nefumop(
@@ -611,6 +648,7 @@ def run_train(
     planner = OnlinePlanner.from_estimator(
         model, x_norm, y_norm, data.input_names, data.output_names,
         metadata={"train": dataclasses.asdict(config.train), "seconds": round(seconds, 6)},
+        transform=T, feature_names=features,
     )
     metrics = rms_table(planner, data)
     history = np.asarray(model.history_, dtype=np.float64)
