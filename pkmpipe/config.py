@@ -246,7 +246,9 @@ class TrainConfig:
     goal_frame: str = "offset"
     consequent: str = "tsukamoto"
     epochs: int = 50
-    ridge: float = 1e-8
+    #: Tikhonov weight on the consequents (absolute, beside the residual sum of squares); see
+    #: :class:`~pkmpipe.fuzzy.nefumop.NeFuMOP`.
+    ridge: float = 1e-4
     lm_damping: float = 1e-2
     premise_step: str = "varpro"
     seed: int = 0

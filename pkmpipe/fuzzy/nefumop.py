@@ -415,7 +415,10 @@ class NeFuMOP:
         Hybrid epochs (one LSE + one LM step each); training stops earlier if no LM step can
         lower the training objective (a stationary point).
     ridge : float
-        Tikhonov weight of the consequent least squares (>= 0).
+        Tikhonov weight of the consequent least squares (>= 0), on the residual sum of
+        squares (not its mean). The default 1e-4 is a safety net against rules that drift off
+        the data with huge consequents (measured on the 200-trajectory data set: the largest
+        consequent 440 -> 43, checking RMS no worse at the paper's settings).
     lm_damping : float
         Initial Levenberg–Marquardt damping (Marquardt scaling by ``diag(J^T J)``).
     premise_step : {"varpro", "alternating"}
@@ -455,7 +458,7 @@ class NeFuMOP:
         self,
         consequent: str = "tsukamoto",
         epochs: int = 50,
-        ridge: float = 1e-8,
+        ridge: float = 1e-4,
         lm_damping: float = 1e-2,
         premise_step: str = "varpro",
         seed: int = 0,
