@@ -12,9 +12,10 @@ into a temporary folder with ``pkm generate`` (``--n-trajectories``). Measured:
   (Tsukamoto, the paper's), its first-order Sugeno variant, an MLP with about as many
   parameters (10 000 full-batch Adam steps, the step kept chosen on the checking split, as
   NeFuMOP's epoch), k-NN and ridge, for ``state`` and ``state+goal`` inputs, with the paper's
-  clustering parameters and 50 epochs (the defaults); then NeFuMOP again with the settings
-  of ``TUNED``, chosen on the checking split only (never the testing split), beside an MLP of
-  its size;
+  clustering parameters and 50 epochs (the defaults); ``state+goal`` in both goal frames
+  (``train.goal_frame``: ``offset``, the default, and ``absolute``), every model given the
+  same features; then NeFuMOP again with the settings of ``TUNED``, chosen on the checking
+  split only (never the testing split), beside an MLP of its size;
 - the online planner: one query of shape ``(d,)`` and a batch of 10^5.
 
 Run as ``python -m bench.fuzzy [--run-dir DIR] [--big-rows N] [--epochs E]``; prints rich tables
@@ -47,7 +48,14 @@ from rich.table import Table
 from pkmpipe.artifacts import package_versions, read_manifest
 from pkmpipe.config import Config
 from pkmpipe.fuzzy.planner import OnlinePlanner
-from pkmpipe.fuzzy.stages import OUTPUTS, SPLITS, UNITS, TrainingData, load_training_data
+from pkmpipe.fuzzy.stages import (
+    OUTPUTS,
+    SPLITS,
+    UNITS,
+    TrainingData,
+    load_training_data,
+    model_features,
+)
 from pkmpipe.fuzzy.subclust import SubtractiveClustering
 
 RESULTS = Path(__file__).parent / "results"
@@ -56,14 +64,28 @@ TARGET_TEST_RMS = {"state": 0.105, "state+goal": 0.05}
 TARGET_ONE_QUERY_US = 20.0
 TARGET_BATCH_QPS = 1e6
 INPUT_SETS = ("state", "state+goal")
+#: Rows of the accuracy tables: label -> (train.inputs, train.goal_frame); the labels of
+#: INPUT_SETS are the defaults the targets are checked on.
+VARIANTS: dict[str, tuple[str, str]] = {
+    "state": ("state", "offset"),  # no goal: the frame does not apply
+    "state+goal": ("state+goal", "offset"),
+    "state+goal (absolute goal)": ("state+goal", "absolute"),
+}
 BATCH = 100_000
 MLP_STEPS = 10_000
 
 # Settings chosen by the lowest *checking* RMS in a sweep of cluster radius (and the subclust
-# ratios), ridge and epochs (variable-projection LM); the testing split played no part.
+# ratios), ridge and epochs (variable-projection LM); the testing split played no part. Keys
+# are labels of VARIANTS (state+goal: the offset goal frame, the default; the absolute frame's
+# settings are those selected before train.goal_frame existed).
 TUNED: dict[str, dict[str, dict[str, Any]]] = {
     "state": {"cluster": {"radius": 0.45}, "train": {"epochs": 100, "ridge": 1e-5}},
     "state+goal": {
+        "cluster": {"radius": 0.6, "squash_factor": 1.25, "accept_ratio": 0.5,
+                    "reject_ratio": 0.15},
+        "train": {"epochs": 100, "ridge": 1e-3},
+    },
+    "state+goal (absolute goal)": {
         "cluster": {"radius": 0.7, "squash_factor": 1.25, "accept_ratio": 0.5,
                     "reject_ratio": 0.15},
         "train": {"epochs": 150, "ridge": 1e-5},
@@ -166,22 +188,26 @@ def run(run_dir: Path, source: str, epochs: int, big_rows: int, console: Console
         results["clustering"].append(_time_clustering(label, Zn, base, repeat))
 
     # --- models ---------------------------------------------------------------------------
-    for inputs in INPUT_SETS:
-        config = base.replace(train=dataclasses.replace(base.train, inputs=inputs))
-        console.print(f"training the models on {inputs} inputs …")
+    for variant, (inputs, frame) in VARIANTS.items():
+        config = base.replace(
+            train=dataclasses.replace(base.train, inputs=inputs, goal_frame=frame)
+        )
+        console.print(f"training the models on {variant} inputs …")
         entry, planner = _models(datasets[inputs], config)
-        results["models"][inputs] = entry
-        console.print(_rms_table(inputs, entry))
-        results["inference"][inputs] = _inference(planner, datasets[inputs])
+        results["models"][variant] = entry
+        console.print(_rms_table(variant, entry))
+        if variant in INPUT_SETS:
+            results["inference"][variant] = _inference(planner, datasets[inputs])
     results["tuned"] = {}
-    for inputs in INPUT_SETS:
-        config = _tuned_config(base, inputs)
-        label = _tuned_label(inputs)
-        console.print(f"training NeFuMOP {label} …")
-        entry, _ = _models(datasets[inputs], config, kinds=("tsukamoto",), baselines=("MLP",))
-        entry["settings"] = TUNED[inputs]
-        results["tuned"][inputs] = entry
-        console.print(_rms_table(inputs, entry, note=label))
+    for variant in TUNED:
+        config = _tuned_config(base, variant)
+        label = _tuned_label(variant)
+        console.print(f"training NeFuMOP ({variant}) {label} …")
+        entry, _ = _models(datasets[VARIANTS[variant][0]], config, kinds=("tsukamoto",),
+                           baselines=("MLP",))
+        entry["settings"] = TUNED[variant]
+        results["tuned"][variant] = entry
+        console.print(_rms_table(variant, entry, note=label))
     console.print(_inference_table(results["inference"]))
 
     # --- clustering at scale, last (minutes: the potentials are O(n^2)) ----------------------
@@ -238,11 +264,12 @@ def _time_clustering(label: str, Zn: np.ndarray, config: Config, repeat: bool) -
     }
 
 
-def _tuned_config(base: Config, inputs: str) -> Config:
-    t = TUNED[inputs]
+def _tuned_config(base: Config, variant: str) -> Config:
+    t = TUNED[variant]
+    inputs, frame = VARIANTS[variant]
     return base.replace(
         cluster=dataclasses.replace(base.cluster, **t["cluster"]),
-        train=dataclasses.replace(base.train, inputs=inputs, **t["train"]),
+        train=dataclasses.replace(base.train, inputs=inputs, goal_frame=frame, **t["train"]),
     )
 
 
@@ -261,19 +288,26 @@ def _models(
     from pkmpipe.fuzzy.baselines import KNNRegressor, MLPRegressor, RidgeRegressor
     from pkmpipe.fuzzy.nefumop import Normalizer, fit_nefumop
 
-    d = len(data.input_names)
+    # every model sees the same features (the goal offset under train.goal_frame = offset)
+    T, features = model_features(config)
+
+    def feat(X: np.ndarray) -> np.ndarray:
+        return X if T is None else X @ T
+
+    d = len(features)
     m = len(OUTPUTS)
-    Z = np.hstack([data.train.X, data.train.Y])
+    Z = np.hstack([feat(data.train.X), data.train.Y])
     lo, hi = Z.min(axis=0), Z.max(axis=0)
     xn = Normalizer.from_bounds(lo[:d], hi[:d])
     yn = Normalizer.from_bounds(lo[d:], hi[d:])
     unit = np.stack([np.zeros(d + m), np.ones(d + m)])
     sc = SubtractiveClustering.from_config(config.cluster, bounds=unit).fit((Z - lo) / (hi - lo))
     k = int(sc.n_clusters_)
-    Xt, Yt = xn.transform(data.train.X), yn.transform(data.train.Y)
-    Xc, Yc = xn.transform(data.check.X), yn.transform(data.check.Y)
+    Xt, Yt = xn.transform(feat(data.train.X)), yn.transform(data.train.Y)
+    Xc, Yc = xn.transform(feat(data.check.X)), yn.transform(data.check.Y)
 
-    out: dict[str, Any] = {"rules": k, "rows": {s: data.splits[s].n for s in SPLITS}}
+    out: dict[str, Any] = {"rules": k, "features": list(features),
+                           "rows": {s: data.splits[s].n for s in SPLITS}}
     planner: OnlinePlanner | None = None
     tsuk_params = 0
     for kind in kinds:
@@ -281,7 +315,8 @@ def _models(
         t0, c0 = time.perf_counter(), time.process_time()
         model = fit_nefumop(Xt, Yt, Xc, Yc, sc.centers_, sc.sigmas_, cfg)
         seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-        p = OnlinePlanner.from_estimator(model, xn, yn, data.input_names, data.output_names)
+        p = OnlinePlanner.from_estimator(model, xn, yn, data.input_names, data.output_names,
+                                         transform=T, feature_names=features)
         n_params = 2 * k * d + (2 * k * m if kind == "tsukamoto" else k * (d + 1) * m)
         out[f"NeFuMOP ({kind})"] = {
             "train_seconds": seconds, "train_cpu_seconds": cpu, "epochs": int(model.n_epochs_),
@@ -293,7 +328,7 @@ def _models(
             tsuk_params = n_params
 
     def via_norm(model: Any) -> Predict:
-        return lambda X: yn.inverse_transform(model.predict(xn.transform(X)))
+        return lambda X: yn.inverse_transform(model.predict(xn.transform(feat(X))))
 
     hidden = max(2, round((tsuk_params - m) / (d + 1 + m)))
     candidates: list[tuple[str, str, Any, int]] = [
