@@ -667,6 +667,7 @@ def _learning_metrics(
         models[name] = {
             "source": v.source,
             "inputs": list(p.input_names),
+            "features": list(p.feature_names),
             "consequent": p.consequent,
             "n_rules": p.n_rules,
             "n_epochs": n_ep,
@@ -1099,14 +1100,17 @@ def render_markdown(m: Mapping[str, Any]) -> str:
 
     L += ["## NeFuMOP: the two planner variants", "",
           "`state` is the paper's planner (inputs x, y, xd, yd); `state+goal` also sees the "
-          "goal (xT, yT). `DIR/model` holds the variant of `train.inputs`; the other one comes "
+          "goal (xT, yT), its premises in the machine's frame (xT-x, yT-y) unless "
+          "`train.goal_frame = absolute` (features column). `DIR/model` holds the variant of "
+          "`train.inputs`; the other one comes "
           "from `DIR/model-goal` (`DIR/model-state`) if present, else the evaluate stage trains "
           "it with the same settings into `report/variant-goal/` (`variant-state/`) by the "
           "ordinary cluster and train stages (source column).", ""]
     L += _table(
-        ["variant", "inputs", "rules", "consequent", "epochs (kept)", "training rows",
-         "training s", "source"],
-        [[k, ", ".join(v["inputs"]), str(v["n_rules"]), v["consequent"],
+        ["variant", "inputs", "features", "rules", "consequent", "epochs (kept)",
+         "training rows", "training s", "source"],
+        [[k, ", ".join(v["inputs"]), ", ".join(v.get("features", v["inputs"])),
+          str(v["n_rules"]), v["consequent"],
           f"{v['n_epochs']} ({v['best_epoch']})", str(v["training_rows"]),
           _f(v["training_seconds"], ".3g"), v["source"]] for k, v in m["models"].items()],
     )
