@@ -491,7 +491,8 @@ def _assemble(
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    parts = [pq.read_table(out / PARTS_DIR / f"{c.name}.parquet") for c in chunks]
+    # ParquetFile, not read_table: the latter imports pyarrow.dataset (a quarter second)
+    parts = [pq.ParquetFile(out / PARTS_DIR / f"{c.name}.parquet").read() for c in chunks]
     samples = pa.concat_tables(parts).cast(SAMPLES_SCHEMA)
     samples = samples.sort_by([("traj_id", "ascending"), ("k", "ascending")])
     trajectories = trajectories_table([r["row"] for r in records])
@@ -569,8 +570,14 @@ def _run_loky(
 ) -> Iterator[ChunkResult]:
     from joblib import Parallel, delayed
 
+    from joblib.externals.loky import get_reusable_executor
+
     parallel = Parallel(n_jobs=jobs, backend="loky", return_as="generator_unordered")
-    yield from parallel(delayed(plan_chunk)(config, c, solver) for c in chunks)
+    try:
+        yield from parallel(delayed(plan_chunk)(config, c, solver) for c in chunks)
+    finally:
+        # idle workers would otherwise linger until the interpreter exits, and it waits for them
+        get_reusable_executor().shutdown(wait=False, kill_workers=True)
 
 
 @contextlib.contextmanager
