@@ -359,6 +359,18 @@ def test_a_different_configuration_is_refused_naming_the_keys(copy: Path) -> Non
     assert read_manifest(copy / "dataset")["config"]["problem"]["N"] == N  # untouched
 
 
+def test_later_stages_settings_leave_the_data_set_up_to_date(copy: Path) -> None:
+    files = sorted((copy / "dataset").rglob("*"))
+    before = stats(files)
+    late = ["cluster.radius=0.45", "train.epochs=7", "train.inputs=state+goal",
+            "evaluate.perturbation=0.1"]
+    result = runner.invoke(app, ["generate", "--run-dir", str(copy), "--jobs", "1",
+                                 *[a for s in (*FAST, *late) for a in ("--set", s)]])
+    assert result.exit_code == 0, result.output
+    assert "up to date" in result.stdout
+    assert stats(files) == before
+
+
 def test_force_replaces_a_different_data_set(copy: Path, tmp_path: Path) -> None:
     pairs = tmp_path / "pairs.csv"
     pairs.write_text("x0,y0,xT,yT\n-0.5,-1.2,0.5,-1.5\n0.1,-0.8,-0.3,-1.6\n")

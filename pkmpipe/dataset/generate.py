@@ -337,7 +337,8 @@ def generate_dataset(
     ----------
     config : Config
         Everything that shapes the data: ``dataset`` (count, seed, min distance, split
-        fractions), the problem, the solver. Its hash and content go into every artifact.
+        fractions), the problem, the solver. Its hash and content go into every artifact; the
+        sections of later stages (:data:`LATER_SECTIONS`) are ignored (recorded as defaults).
     run_dir : path
         The pipeline's run directory.
     pairs : (n, 4) array, optional
@@ -374,6 +375,7 @@ def generate_dataset(
     if jobs < 1:
         raise ConfigError(f"--jobs {jobs} is not allowed: it must be at least 1")
     started = time.perf_counter()
+    config = data_config(config)
     ds = config.dataset
     if pairs is None:
         pairs = draw_pairs(ds.n_trajectories, ds.seed, config.workspace, ds.min_distance)
@@ -446,6 +448,18 @@ def generate_dataset(
     _assemble(out, chunks, done, records, config, inputs)
     write_manifest(out, STAGE, config, inputs, OUTPUTS, summary, seed=ds.seed)
     return GenerateReport(out, False, summary, planned, reused, tuple(replaced))
+
+
+#: Sections of the configuration that belong to later stages: they do not shape the data set.
+LATER_SECTIONS = ("cluster", "train", "evaluate")
+
+
+def data_config(config: Config) -> Config:
+    """``config`` with the later stages' sections at their defaults: what the data stage
+    hashes and records, so that tuning clustering, training or evaluation never invalidates
+    a data set."""
+    defaults = Config()
+    return config.replace(**{s: getattr(defaults, s) for s in LATER_SECTIONS})
 
 
 def default_jobs() -> int:
@@ -569,7 +583,6 @@ def _run_loky(
     jobs: int, config: Config, chunks: Sequence[Chunk], solver: str
 ) -> Iterator[ChunkResult]:
     from joblib import Parallel, delayed
-
     from joblib.externals.loky import get_reusable_executor
 
     parallel = Parallel(n_jobs=jobs, backend="loky", return_as="generator_unordered")
