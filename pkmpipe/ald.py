@@ -433,11 +433,21 @@ class _BatchSolver:
         if bool(fresh.any()):
             model.put(fresh, ReducedModel.of(gs[fresh], Hs[fresh], As[fresh], fr[fresh]))
         d = model.step(Rs)
-        # variables on a bound that the step pushes out join the fixed set
-        blocked = ((zs <= self.lo + BOUND_TOL) & (d < 0)) | ((zs >= self.hi - BOUND_TOL) & (d > 0))
-        if bool(blocked.any()):
-            fr = fr * (~blocked).to(DTYPE)
-            d = trust_region_step(gs, Hs, As, fr, Rs)
+        # variables the step pushes out of the box are pinned where it leaves the box (on the
+        # bound) and the step re-solved on the others: a variable approaching its bound lands on
+        # it, instead of being clamped there (which breaks the model) or creeping towards it
+        pin = torch.zeros_like(d)
+        for _ in range(PIN_ROUNDS):
+            out = ((zs + d < self.lo) | (zs + d > self.hi)) & (fr > 0)
+            cut = out.any(-1)
+            if not bool(cut.any()):
+                break
+            c = torch.nonzero(cut)[:, 0]
+            pin[c] = torch.where(
+                out[c], torch.clamp(zs[c] + d[c], self.lo, self.hi) - zs[c], pin[c]
+            )
+            fr = fr * (~out).to(DTYPE)
+            d[c] = pinned_step(gs[c], Hs[c], As[c], fr[c], Rs[c], pin[c])
         zc = torch.clamp(zs + d, self.lo, self.hi)
         ps = pr.index(sel)
         zt = self.restore(zc, ps.data, fr)
@@ -847,8 +857,8 @@ def _after(x: Tensor) -> Tensor:
     return torch.flip(torch.cumsum(torch.flip(x, [1]), 1), [1]) - x
 
 
-#: A variable this close to a bound (s or m/s²) counts as on it.
-BOUND_TOL = 1e-10
+#: Rounds of pinning the variables a trust-region step pushes out of the box.
+PIN_ROUNDS = 3
 #: Largest trust radius (2-norm of a step in s and m/s²).
 MAX_RADIUS = 1.0
 #: Smallest trust radius a subproblem starts from.
@@ -859,6 +869,21 @@ def trust_region_step(g: Tensor, H: Tensor, A: Tensor, free: Tensor, radius: Ten
     """Exact trust-region step ``argmin gᵀd + ½ dᵀHd`` s.t. ``A d = 0``, ``d_fixed = 0``,
     ``|d|_2 <= radius`` per row (Moré–Sorensen in the eigenbasis of the reduced Hessian)."""
     return ReducedModel.of(g, H, A, free).step(radius)
+
+
+def pinned_step(
+    g: Tensor, H: Tensor, A: Tensor, free: Tensor, radius: Tensor, pin: Tensor
+) -> Tensor:
+    """Trust-region step with the fixed variables moved by ``pin`` (zero where free):
+    ``argmin gᵀd + ½ dᵀHd`` s.t. ``A d = 0``, ``d_fixed = pin_fixed``, ``|d|_2 <= radius``, up to
+    the radius left by ``d0``, the minimum-norm displacement of the free variables that keeps
+    ``A d0 = 0`` (``d0`` is orthogonal to the null space the rest of the step lives in)."""
+    Af = A * free[:, None, :]
+    S = Af @ Af.transpose(1, 2) + 1e-14 * torch.eye(A.shape[1], dtype=g.dtype)
+    d0 = pin - (Af.transpose(1, 2) @ torch.linalg.solve(S, A @ pin[..., None]))[..., 0]
+    left = torch.sqrt(torch.clamp(radius**2 - (d0 * d0).sum(-1), min=0.0)).clamp(min=1e-300)
+    g0 = g + (H @ d0[..., None])[..., 0]
+    return d0 + ReducedModel.of(g0, H, A, free).step(left)
 
 
 @dataclass
