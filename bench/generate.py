@@ -1,7 +1,11 @@
 """Data-generation benchmark (issue #3): wall time of `pkm generate` for 200 trajectories with
 1 and 2 workers (parallel efficiency), and a larger run for linear growth of time and memory.
 
-Run as ``python -m bench.generate [--large N]``; results in ``bench/results/generate.json``.
+Each 200-trajectory case runs ``--repeat`` times (default 3) and reports the median wall time
+with its range: wall-clock time on a shared virtual machine varies by ±20% from run to run.
+
+Run as ``python -m bench.generate [--large N] [--repeat R]``; results in
+``bench/results/generate.json``.
 """
 
 from __future__ import annotations
@@ -54,31 +58,40 @@ def _run(n: int, jobs: int, run_dir: Path) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> None:
     args = argv if argv is not None else sys.argv[1:]
     large = int(args[args.index("--large") + 1]) if "--large" in args else 0
-    console = Console()
+    repeat = int(args[args.index("--repeat") + 1]) if "--repeat" in args else 3
+    console = Console() if sys.stdout.isatty() else Console(width=120)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for n, jobs in [(200, 1), (200, 2)] + ([(large, 2)] if large else []):
-            console.print(f"generate n={n} jobs={jobs} …")
-            rows.append(_run(n, jobs, Path(tmp) / f"run-{n}-{jobs}"))
+        cases = [(200, 1, repeat), (200, 2, repeat)] + ([(large, 2, 1)] if large else [])
+        for n, jobs, times in cases:
+            console.print(f"generate n={n} jobs={jobs} ({times}×) …")
+            runs = [_run(n, jobs, Path(tmp) / f"run-{n}-{jobs}") for _ in range(times)]
+            walls = sorted(r["wall_s"] for r in runs)
+            median = runs[[r["wall_s"] for r in runs].index(walls[len(walls) // 2])]
+            rows.append({**median, "runs": len(runs), "wall_min_s": walls[0],
+                         "wall_max_s": walls[-1], "wall_all_s": walls})
     one = next(r for r in rows if r["jobs"] == 1 and r["n"] == 200)
     two = next(r for r in rows if r["jobs"] == 2 and r["n"] == 200)
     table = Table(title=f"pkm generate ({os.cpu_count()} cores)")
-    for col in ("trajectories", "jobs", "wall (s)", "CPU (s)", "traj/s", "peak RSS (MB)"):
+    for col in ("trajectories", "jobs", "runs", "wall (s), median [min, max]", "CPU (s)",
+                "traj/s", "peak RSS (MB)"):
         table.add_column(col, justify="right")
     for r in rows:
         table.add_row(
             str(r["n"]),
             str(r["jobs"]),
-            f"{r['wall_s']:.1f}",
+            str(r["runs"]),
+            f"{r['wall_s']:.1f} [{r['wall_min_s']:.1f}, {r['wall_max_s']:.1f}]",
             f"{r['cpu_s']:.1f}",
             f"{r['trajectories_per_s']:.2f}",
             f"{r['peak_rss_mb']:.0f}",
         )
     console.print(table)
     eff = one["wall_s"] / (2 * two["wall_s"])
+    met = "met" if two["wall_s"] <= 5.0 else "NOT met"
     console.print(
         f"parallel efficiency on 2 workers: {eff:.0%}; target: 200 trajectories in <= 5 s "
-        f"wall on 2 cores (measured {two['wall_s']:.1f} s)"
+        f"wall on 2 cores: median {two['wall_s']:.1f} s over {two['runs']} runs ({met})"
     )
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "generate.json").write_text(
