@@ -8,12 +8,17 @@ equalities (penalty ``sigmaᵀ s + mu/2 |s|²``) and ``rho >= 0`` for the inequa
 space of its linearization (``P = I - Sᵀ(S Sᵀ)^{-1} S``, eqs. 25–26) and every trial point is
 re-adjusted by the exact minimum-norm correction of ``v``.
 
-The inner (primal) loop is a projected Newton method (Bertsekas 1982) on the augmented
-Lagrangian, with exact gradients and Hessians from automatic differentiation (torch), the
-Hessian made positive definite by an absolute-eigenvalue modification, and a projected
-Armijo search. Everything is vectorized over a batch of trajectories of equal structure; each
-trajectory keeps its own multipliers, penalty, tolerances and status, so a trajectory's result
-does not depend on the batch it is solved in.
+The inner (primal) loop is a projected trust-region Newton method on the augmented
+Lagrangian with exact Hessians: closed-form 7×7 blocks per sampling period
+(:mod:`pkmpipe.ocp.period_derivatives`) chained through the exact rollout, plus the final
+state's curvature; the subproblem is solved exactly (Moré–Sorensen) in the eigenbasis of the
+projected Hessian, and a variable the step would push out of the box is pinned on its bound
+and the step re-solved on the others. (A BFGS inner loop with a projected Armijo search is the
+fallback for the nonlinear rollouts: rk4/abm4 with task contact.) Everything is vectorized over
+a batch of trajectories of equal structure, and each row runs at its own pace: every pass
+takes one inner step on every live row, and a row whose subproblem is finished gets its outer
+update at once. Each trajectory keeps its own multipliers, penalty, tolerances and status, so
+its result depends on the batch it is solved in only through round-off (about 1e-13).
 """
 
 from __future__ import annotations
