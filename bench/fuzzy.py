@@ -74,19 +74,26 @@ VARIANTS: dict[str, tuple[str, str]] = {
 BATCH = 100_000
 MLP_STEPS = 10_000
 
-# Settings chosen by the lowest *checking* RMS, among those training in <= ~10 s, in a sweep of
-# cluster radius (paper subclust ratios, and MATLAB's squash 1.25 / accept 0.5 / reject 0.15),
-# ridge (1e-6 .. 1e-3) and epochs (50, 100) (variable-projection LM), on the checking split of
-# the data set of `make reproduce` at this commit; the testing split played no part. Keys are
-# labels of VARIANTS (state+goal: the offset goal frame, the default; the absolute frame's
-# settings are those selected before train.goal_frame existed, on an earlier data set). The
-# checking split is 400 rows: the best dozen settings' checking RMS lie within ~0.003 (state)
-# and ~0.004 (state+goal), while one setting's checking RMS moves by up to ~0.02 on data sets
-# of other seeds (and the paper ratios' rule count at radius 0.35 by 3x), so these are one
-# good setting on this draw, not a robust best.
+# Settings chosen on *checking* RMS only (the testing split played no part), training in
+# <= ~10 s: a sweep of cluster radius (paper subclust ratios, and MATLAB's squash 1.25 /
+# accept 0.5 / reject 0.15), ridge (1e-6 .. 1e-3) and epochs (50, 100) (variable-projection
+# LM) on the checking split of the data set of `make reproduce` at this commit gave the
+# candidates (the best dozen lie within ~0.004 of each other there: the split is 400 rows);
+# of those, the one with the lowest checking RMS averaged over that data set and two more,
+# `pkm generate --seed 2025` and `--seed 2026`. The best on the reproduce data alone (paper
+# ratios, radius 0.35) lost on both other seeds, its rule count swinging 3x with the draw.
+# Keys are labels of VARIANTS (state+goal: the offset goal frame, the default; the absolute
+# frame's settings are those selected before train.goal_frame existed, on an earlier data set).
 TUNED: dict[str, dict[str, dict[str, Any]]] = {
-    "state": {"cluster": {"radius": 0.35}, "train": {"epochs": 100, "ridge": 1e-4}},
-    "state+goal": {"cluster": {"radius": 0.35}, "train": {"epochs": 100, "ridge": 1e-3}},
+    # the paper's clustering; mean checking RMS 0.1096 (reproduce 0.1087, 2025 0.1145,
+    # 2026 0.1057)
+    "state": {"cluster": {}, "train": {"epochs": 100, "ridge": 1e-3}},
+    # mean checking RMS 0.0566 (reproduce 0.0591, 2025 0.0589, 2026 0.0517)
+    "state+goal": {
+        "cluster": {"radius": 0.6, "squash_factor": 1.25, "accept_ratio": 0.5,
+                    "reject_ratio": 0.15},
+        "train": {"epochs": 100, "ridge": 1e-4},
+    },
     "state+goal (absolute goal)": {
         "cluster": {"radius": 0.7, "squash_factor": 1.25, "accept_ratio": 0.5,
                     "reject_ratio": 0.15},
