@@ -413,3 +413,23 @@ def test_mlp_checking_data_select_the_step_and_never_alter_training(
     # the kept weights are those of the kept step: retrain for exactly that many steps
     again = MLPRegressor(**{**kw, "epochs": checked.best_step_}).fit(P["X"], Yn)
     np.testing.assert_allclose(again.predict(P["Xc"]), checked.predict(P["Xc"]), rtol=1e-12)
+
+
+def test_damping_scale_floors_premises_without_curvature() -> None:
+    """A premise of a rule that fires on almost no sample has ~0 curvature; Marquardt's
+    ``diag(J^T J)`` scaling must still damp it, or every trial step flings it (its width
+    below the floor: all steps rejected, the damping runs to ~1e6 and training stalls, as
+    measured on the seed-2025 data set)."""
+    import torch
+
+    from pkmpipe.fuzzy import nefumop as nf
+
+    A = torch.diag(torch.tensor([5.6e3, 1.0, 1.7e-9], dtype=torch.float64))
+    scale = nf._damping_scale(A)
+    assert float(scale[0]) == 5.6e3
+    assert float(scale[1]) == 1.0
+    assert float(scale[2]) >= 1e-4 * 5.6e3
+    # the damped step on the flat coordinate stays bounded at a modest damping
+    grad = torch.tensor([0.0, 0.0, 1e-3], dtype=torch.float64)
+    step = torch.linalg.solve(A + 1e-2 * torch.diag(scale), grad)
+    assert abs(float(step[2])) < 1.0  # unfloored (1e-12): ~6e5

@@ -76,6 +76,12 @@ _Best = tuple[float, int, "torch.Tensor", "torch.Tensor", "torch.Tensor"]
 # Levenberg–Marquardt damping schedule (MATLAB trainlm's factors) and a floor on the widths.
 _LAM_DEC, _LAM_INC, _LAM_MIN, _LAM_MAX = 0.1, 10.0, 1e-15, 1e10
 _B_MIN = 1e-4
+# Marquardt's scaling diag(J^T J) is floored at this fraction of its largest entry: a premise
+# of a rule that fires on no sample (centre pushed off the data) has almost no curvature, so
+# unfloored (1e-12) its damping vanishes, every trial step flings its width below _B_MIN and
+# is rejected, and the damping climbs to ~1e6 where the whole step stalls (measured on the
+# seed-2025 data set, state+goal: training RMS 0.108 from epoch 6 on; floored: 0.056).
+_SCALE_REL = 1e-4
 _CHUNK = 8192
 
 
@@ -807,8 +813,7 @@ def _vp_step(
     J, r = _projected_jacobian(core, Y, a, b, sol, ridge)
     A = J.T @ J
     grad = J.T @ r
-    dg = torch.diagonal(A)
-    scale = dg.clamp_min(max(float(dg.max()) * 1e-12, 1e-300))
+    scale = _damping_scale(A)
     theta = torch.cat([a.reshape(-1), b.reshape(-1)])
     half = a.numel()
     while True:
@@ -843,8 +848,7 @@ def _lm_step(
     r = (O - Y).reshape(-1)
     A = J.T @ J
     grad = J.T @ r
-    dg = torch.diagonal(A)
-    scale = dg.clamp_min(max(float(dg.max()) * 1e-12, 1e-300))
+    scale = _damping_scale(A)
     theta = torch.cat([a.reshape(-1), b.reshape(-1)])
     half = a.numel()
     while True:
@@ -859,6 +863,12 @@ def _lm_step(
         if lam * _LAM_INC > _LAM_MAX:
             return a, b, sse0, lam, lam, False
         lam *= _LAM_INC
+
+
+def _damping_scale(A: torch.Tensor) -> torch.Tensor:
+    """Marquardt's damping scale: ``diag(A)``, floored at ``_SCALE_REL`` of its maximum."""
+    dg = torch.diagonal(A)
+    return dg.clamp_min(max(float(dg.max()) * _SCALE_REL, 1e-300))
 
 
 @contextlib.contextmanager
