@@ -74,6 +74,9 @@ VARIANTS: dict[str, tuple[str, str]] = {
 BATCH = 100_000
 MLP_STEPS = 10_000
 
+# NOTE: selected before the floor on the LM damping scale (nefumop._SCALE_REL) was added; with
+# it, these settings no longer beat the defaults (make reproduce data: state 0.103 vs 0.103,
+# state+goal 0.070 vs 0.060 test RMS) and want selecting again.
 # Settings chosen on *checking* RMS only (the testing split played no part), training in
 # <= ~10 s: a sweep of cluster radius (paper subclust ratios, and MATLAB's squash 1.25 /
 # accept 0.5 / reject 0.15), ridge (1e-6 .. 1e-3) and epochs (50, 100) (variable-projection
