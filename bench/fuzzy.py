@@ -74,28 +74,28 @@ VARIANTS: dict[str, tuple[str, str]] = {
 BATCH = 100_000
 MLP_STEPS = 10_000
 
-# NOTE: selected before the floor on the LM damping scale (nefumop._SCALE_REL) was added; with
-# it, these settings no longer beat the defaults (make reproduce data: state 0.103 vs 0.103,
-# state+goal 0.070 vs 0.060 test RMS) and want selecting again.
 # Settings chosen on *checking* RMS only (the testing split played no part), training in
-# <= ~10 s: a sweep of cluster radius (paper subclust ratios, and MATLAB's squash 1.25 /
-# accept 0.5 / reject 0.15), ridge (1e-6 .. 1e-3) and epochs (50, 100) (variable-projection
-# LM) on the checking split of the data set of `make reproduce` at this commit gave the
-# candidates (the best dozen lie within ~0.004 of each other there: the split is 400 rows);
-# of those, the one with the lowest checking RMS averaged over that data set and two more,
-# `pkm generate --seed 2025` and `--seed 2026`. The best on the reproduce data alone (paper
-# ratios, radius 0.35) lost on both other seeds, its rule count swinging 3x with the draw.
+# <= ~10 s, with the current training code (after the floor on the LM damping scale,
+# nefumop._SCALE_REL): a sweep of cluster radius (paper subclust ratios squash 0.5 / accept 1.0
+# / reject 0.7, and MATLAB's 1.25 / 0.5 / 0.15), ridge (1e-6 .. 1e-3) and epochs (50, 100)
+# (variable-projection LM), 104 settings per input set, on the checking split of the data set
+# of `make reproduce` (seed 2024) gave the ten best as candidates, plus the defaults; of those,
+# the one with the lowest checking RMS averaged over that data set and two more,
+# `pkm generate --seed 2025` and `--seed 2026`, is kept. The best on the reproduce data alone
+# lost on the other seeds (state: MATLAB ratios, radius 0.65, mean 0.1113; state+goal: paper
+# ratios, radius 0.35, mean 0.0565, its rule count swinging 4x with the draw).
 # Keys are labels of VARIANTS (state+goal: the offset goal frame, the default; the absolute
 # frame's settings are those selected before train.goal_frame existed, on an earlier data set).
 TUNED: dict[str, dict[str, dict[str, Any]]] = {
-    # the paper's clustering; mean checking RMS 0.1096 (reproduce 0.1087, 2025 0.1145,
-    # 2026 0.1057)
-    "state": {"cluster": {}, "train": {"epochs": 100, "ridge": 1e-3}},
-    # mean checking RMS 0.0566 (reproduce 0.0591, 2025 0.0589, 2026 0.0517)
+    # the paper's clustering; mean checking RMS 0.1102 (reproduce 0.1079, 2025 0.1203,
+    # 2026 0.1025) vs the defaults' 0.1135 (0.1124, 0.1252, 0.1028)
+    "state": {"cluster": {}, "train": {"epochs": 100, "ridge": 1e-6}},
+    # mean checking RMS 0.0511 (reproduce 0.0579, 2025 0.0505, 2026 0.0449) vs the
+    # defaults' 0.0564 (0.0617, 0.0544, 0.0531)
     "state+goal": {
-        "cluster": {"radius": 0.6, "squash_factor": 1.25, "accept_ratio": 0.5,
+        "cluster": {"radius": 0.55, "squash_factor": 1.25, "accept_ratio": 0.5,
                     "reject_ratio": 0.15},
-        "train": {"epochs": 100, "ridge": 1e-4},
+        "train": {"epochs": 50, "ridge": 1e-6},
     },
     "state+goal (absolute goal)": {
         "cluster": {"radius": 0.7, "squash_factor": 1.25, "accept_ratio": 0.5,
