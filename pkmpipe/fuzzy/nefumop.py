@@ -39,7 +39,7 @@ import contextlib
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any, Self
+from typing import Any, Self, TypeVar
 
 import numpy as np
 import torch
@@ -811,23 +811,13 @@ def _vp_step(
     this step and whether a step was accepted (if not, everything is unchanged).
     """
     J, r = _projected_jacobian(core, Y, a, b, sol, ridge)
-    A = J.T @ J
-    grad = J.T @ r
-    scale = _damping_scale(A)
-    theta = torch.cat([a.reshape(-1), b.reshape(-1)])
-    half = a.numel()
-    while True:
-        L, info = torch.linalg.cholesky_ex(A + torch.diag(lam * scale))
-        if int(info) == 0:
-            t = theta - torch.cholesky_solve(grad[:, None], L)[:, 0]
-            a1, b1 = t[:half].reshape(a.shape), t[half:].reshape(b.shape)
-            if float(b1.min()) > _B_MIN:
-                new = core.solve(a1, b1, Y, ridge)
-                if math.isfinite(new.obj) and new.obj < sol.obj:
-                    return a1, b1, new, max(lam * _LAM_DEC, _LAM_MIN), lam, True
-        if lam * _LAM_INC > _LAM_MAX:
-            return a, b, sol, lam, lam, False
-        lam *= _LAM_INC
+
+    def trial(a1: torch.Tensor, b1: torch.Tensor) -> tuple[float, _Solved]:
+        new = core.solve(a1, b1, Y, ridge)
+        return new.obj, new
+
+    a1, b1, new, lam_next, lam_used, ok = _damped_search(J, r, a, b, lam, sol.obj, trial)
+    return a1, b1, new if new is not None else sol, lam_next, lam_used, ok
 
 
 def _lm_step(
@@ -846,6 +836,35 @@ def _lm_step(
     """
     O, J = core.jacobian(a, b, C)
     r = (O - Y).reshape(-1)
+
+    def trial(a1: torch.Tensor, b1: torch.Tensor) -> tuple[float, float]:
+        sse = core.sse(a1, b1, C, Y)
+        return sse, sse
+
+    a1, b1, sse, lam_next, lam_used, ok = _damped_search(J, r, a, b, lam, sse0, trial)
+    return a1, b1, sse if sse is not None else sse0, lam_next, lam_used, ok
+
+
+_T = TypeVar("_T")
+
+
+def _damped_search(
+    J: torch.Tensor,
+    r: torch.Tensor,
+    a: torch.Tensor,
+    b: torch.Tensor,
+    lam: float,
+    current: float,
+    trial: Callable[[torch.Tensor, torch.Tensor], tuple[float, _T]],
+) -> tuple[torch.Tensor, torch.Tensor, _T | None, float, float, bool]:
+    """Marquardt's damped Gauss–Newton step on the premises ``(a, b)`` for residuals ``r``
+    with Jacobian ``J``: the damping is raised (x10) until ``trial(a1, b1)`` returns an
+    objective below ``current`` with every width above ``_B_MIN``.
+
+    Returns the premises, what ``trial`` returned with them (``None`` if no step was
+    accepted), the damping for the next step, the damping of this one and whether a step
+    was accepted (if not, the premises are unchanged).
+    """
     A = J.T @ J
     grad = J.T @ r
     scale = _damping_scale(A)
@@ -857,11 +876,11 @@ def _lm_step(
             t = theta - torch.cholesky_solve(grad[:, None], L)[:, 0]
             a1, b1 = t[:half].reshape(a.shape), t[half:].reshape(b.shape)
             if float(b1.min()) > _B_MIN:
-                sse = core.sse(a1, b1, C, Y)
-                if math.isfinite(sse) and sse < sse0:
-                    return a1, b1, sse, max(lam * _LAM_DEC, _LAM_MIN), lam, True
+                value, out = trial(a1, b1)
+                if math.isfinite(value) and value < current:
+                    return a1, b1, out, max(lam * _LAM_DEC, _LAM_MIN), lam, True
         if lam * _LAM_INC > _LAM_MAX:
-            return a, b, sse0, lam, lam, False
+            return a, b, None, lam, lam, False
         lam *= _LAM_INC
 
 
