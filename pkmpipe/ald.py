@@ -179,6 +179,10 @@ class _BatchSolver:
         self.structured = self.linear_final and not (
             cfg.machine.has_contact and any(c != 0.0 for c in cfg.machine.C_dec)
         )
+        # the travel-time row couples all periods: the Newton loop adds it analytically
+        self.time_col = self.layout.ineq["travel_time"].start
+        self.period_weights = torch.ones(self.layout.n_ineq, dtype=DTYPE)
+        self.period_weights[self.time_col] = 0.0
 
     # --- variables ---------------------------------------------------------------------------
 
@@ -221,17 +225,14 @@ class _BatchSolver:
         h, v = self.split(z)
         b = z.shape[0]
         X, Xd = rollout(tr, h, v, data)
-        time_col = self.layout.ineq["travel_time"].start
-        weights = torch.ones(self.layout.n_ineq, dtype=DTYPE)
-        weights[time_col] = 0.0
         f, Gu, Hu = period_al_derivatives(
-            tr, X[:, :-1], Xd[:, :-1], v, h, data, prm.rho, prm.sigma, prm.mu, weights
+            tr, X[:, :-1], Xd[:, :-1], v, h, data, prm.rho, prm.sigma, prm.mu, self.period_weights
         )
         with torch.no_grad():
             # travel-time penalty: Phi(rho_T, (Σh - T_max) / T_max)
             T_max = tr.config.limits.T_max
             gT = (h.sum(-1) - T_max) / T_max
-            rhoT = prm.rho[:, time_col]
+            rhoT = prm.rho[:, self.time_col]
             tT = torch.clamp(rhoT + prm.mu * gT, min=0.0)
             f = f + (tT * tT - rhoT * rhoT) / (2.0 * prm.mu)
 
@@ -918,6 +919,10 @@ class ReducedModel:
         gam = (Q.transpose(1, 2) @ (P @ g[..., None]))[..., 0]
         return cls(P, lam, Q, gam)
 
+    def index(self, rows: Tensor) -> ReducedModel:
+        """The models of ``rows`` (a mask or indices), as copies."""
+        return ReducedModel(self.P[rows], self.lam[rows], self.Q[rows], self.gam[rows])
+
     def put(self, rows: Tensor, other: ReducedModel) -> None:
         """Overwrite ``rows`` (a mask or indices) with ``other``'s rows."""
         self.P[rows], self.lam[rows], self.Q[rows], self.gam[rows] = (
@@ -993,8 +998,7 @@ class _NewtonCache:
 
     def model(self, rows: Tensor) -> ReducedModel:
         """Copies of the cached reduced models of ``rows``."""
-        m = self.reduced
-        return ReducedModel(m.P[rows], m.lam[rows], m.Q[rows], m.gam[rows])
+        return self.reduced.index(rows)
 
     def store(
         self,
@@ -1013,9 +1017,7 @@ class _NewtonCache:
         r = rows[keep]
         self.f[r], self.g[r], self.H[r], self.A[r] = f[keep], g[keep], H[keep], A[keep]
         self.free[r], self.chi[r] = free[keep], chi[keep]
-        self.reduced.put(
-            r, ReducedModel(model.P[keep], model.lam[keep], model.Q[keep], model.gam[keep])
-        )
+        self.reduced.put(r, model.index(keep))
 
 
 def _rollout_curvature(h: Tensor, v: Tensor, Lam: Tensor, Gam: Tensor, Psi: Tensor) -> Tensor:
