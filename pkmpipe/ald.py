@@ -519,8 +519,7 @@ class _BatchSolver:
         """Least-squares multipliers of the final state on the free variables, ``(b, 4)``."""
         if free is None:
             free, _ = self.free_mask(z, g, A)
-        Af = A * free[:, None, :]
-        S = Af @ Af.transpose(1, 2) + 1e-14 * torch.eye(4, dtype=DTYPE)
+        Af, S = _free_gram(A, free)
         return -torch.linalg.solve(S, (Af @ (g * free)[..., None]))[..., 0]
 
     def direction(
@@ -871,6 +870,13 @@ MAX_RADIUS = 1.0
 MIN_START_RADIUS = 1e-2
 
 
+def _free_gram(A: Tensor, free: Tensor) -> tuple[Tensor, Tensor]:
+    """The final-state Jacobian on the free variables, ``Af`` ``(b, m, n)``, and its Gram
+    matrix ``Af Afᵀ + 1e-14 I`` ``(b, m, m)`` (regularized: a row may have no free variable)."""
+    Af = A * free[:, None, :]
+    return Af, Af @ Af.transpose(1, 2) + 1e-14 * torch.eye(A.shape[1], dtype=A.dtype)
+
+
 def trust_region_step(g: Tensor, H: Tensor, A: Tensor, free: Tensor, radius: Tensor) -> Tensor:
     """Exact trust-region step ``argmin gᵀd + ½ dᵀHd`` s.t. ``A d = 0``, ``d_fixed = 0``,
     ``|d|_2 <= radius`` per row (Moré–Sorensen in the eigenbasis of the reduced Hessian)."""
@@ -884,8 +890,7 @@ def pinned_step(
     ``argmin gᵀd + ½ dᵀHd`` s.t. ``A d = 0``, ``d_fixed = pin_fixed``, ``|d|_2 <= radius``, up to
     the radius left by ``d0``, the minimum-norm displacement of the free variables that keeps
     ``A d0 = 0`` (``d0`` is orthogonal to the null space the rest of the step lives in)."""
-    Af = A * free[:, None, :]
-    S = Af @ Af.transpose(1, 2) + 1e-14 * torch.eye(A.shape[1], dtype=g.dtype)
+    Af, S = _free_gram(A, free)
     d0 = pin - (Af.transpose(1, 2) @ torch.linalg.solve(S, A @ pin[..., None]))[..., 0]
     left = torch.sqrt(torch.clamp(radius**2 - (d0 * d0).sum(-1), min=0.0)).clamp(min=1e-300)
     g0 = g + (H @ d0[..., None])[..., 0]
@@ -908,8 +913,7 @@ class ReducedModel:
     @classmethod
     def of(cls, g: Tensor, H: Tensor, A: Tensor, free: Tensor) -> ReducedModel:
         n = g.shape[1]
-        Af = A * free[:, None, :]
-        S = Af @ Af.transpose(1, 2) + 1e-14 * torch.eye(A.shape[1], dtype=g.dtype)
+        Af, S = _free_gram(A, free)
         P = torch.diag_embed(free) - Af.transpose(1, 2) @ torch.linalg.solve(S, Af)
         Hr = P @ H @ P
         big = 10.0 * (Hr.abs().amax((-1, -2)) + 1.0)
