@@ -16,7 +16,13 @@ into a temporary folder with ``pkm generate`` (``--n-trajectories``). Measured:
   (``train.goal_frame``: ``offset``, the default, and ``absolute``), every model given the
   same features; then NeFuMOP again with the settings of ``TUNED``, chosen on the checking
   split only (never the testing split), beside an MLP of its size;
-- the online planner: one query of shape ``(d,)`` and a batch of 10^5.
+- the online planner: one query of shape ``(d,)`` and a batch of 10^5;
+- how well the labels themselves are defined: every converged pair planned again by an
+  independent optimal planner (CasADi + IPOPT, the same problem), and the RMS between the two
+  planners' ``tau1, tau2, h`` per split, in the same normalized units as the models' errors
+  (the variable-period problem has near-equal local optima that shift its periods by one
+  slot, so a learned map cannot be asked to be much closer to either than they are to each
+  other).
 
 Run as ``python -m bench.fuzzy [--run-dir DIR] [--big-rows N] [--epochs E]``; prints rich tables
 and writes ``bench/results/fuzzy.json``.
@@ -222,6 +228,11 @@ def run(run_dir: Path, source: str, epochs: int, big_rows: int, console: Console
         console.print(_rms_table(variant, entry, note=label))
     console.print(_inference_table(results["inference"]))
 
+    # --- how well the labels are defined: a second optimal planner on the same pairs ---------
+    console.print("planning every converged pair again with CasADi + IPOPT …")
+    results["label_ambiguity"] = _label_ambiguity(run_dir, state, manifest)
+    console.print(_ambiguity_table(results["label_ambiguity"]))
+
     # --- clustering at scale, last (minutes: the potentials are O(n^2)) ----------------------
     if big_rows:
         rng = np.random.default_rng(0)
@@ -274,6 +285,60 @@ def _time_clustering(label: str, Zn: np.ndarray, config: Config, repeat: bool) -
         "process_max_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "block_size": config.cluster.block_size,
     }
+
+
+def _label_ambiguity(
+    run_dir: Path, data: TrainingData, manifest: dict[str, Any]
+) -> dict[str, Any]:
+    """RMS between the data set's labels (ALD) and those of IPOPT on the same pairs, per split.
+
+    Normalized by the training split's output range, as the models' errors. Also: how many
+    trajectories' periods differ by more than 0.01 s somewhere, and which planner found the
+    lower cost (relative difference beyond 1e-6) where they differ.
+    """
+    import pyarrow.parquet as pq
+
+    from pkmpipe.reference.ipopt import IpoptPlanner
+
+    config = Config.from_dict(manifest["config"])
+    table = pq.read_table(run_dir / "dataset" / "trajectories.parquet",
+                          columns=["traj_id", "x0", "y0", "xT", "yT", "cost"]).to_pydict()
+    pairs = {int(i): (x0, y0, xT, yT, c) for i, x0, y0, xT, yT, c in zip(
+        table["traj_id"], table["x0"], table["y0"], table["xT"], table["yT"], table["cost"],
+        strict=True)}
+    span = data.train.Y.max(axis=0) - data.train.Y.min(axis=0)
+    planner = IpoptPlanner(config)
+    out: dict[str, Any] = {"reference": "CasADi + IPOPT", "per_split": {}}
+    t0 = time.perf_counter()
+    for split in SPLITS:
+        part = data.splits[split]
+        diffs, shifted, ald_lower, ipopt_lower, failed = [], 0, 0, 0, 0
+        for tid in np.unique(part.traj_id):
+            rows = np.flatnonzero(part.traj_id == tid)
+            rows = rows[np.argsort(part.k[rows])]
+            x0, y0, xT, yT, cost = pairs[int(tid)]
+            res = planner.solve((x0, y0), (xT, yT))
+            if not res.success:
+                failed += 1
+                continue
+            other = np.column_stack([res.tau_start, res.h])
+            diff = other - part.Y[rows]
+            diffs.append(diff / span)
+            shifted += int(np.max(np.abs(diff[:, 2])) > 0.01)
+            gap = (cost - res.cost) / abs(res.cost)
+            ald_lower += int(gap < -1e-6)
+            ipopt_lower += int(gap > 1e-6)
+        D = np.vstack(diffs) if diffs else np.zeros((0, len(OUTPUTS)))
+        out["per_split"][split] = {
+            "trajectories": len(diffs), "ipopt_failed": failed,
+            "rms_normalized": {**dict(zip(OUTPUTS, np.sqrt(np.mean(D**2, 0)).tolist(),
+                                          strict=True)),
+                               "all": float(np.sqrt(np.mean(D**2)))} if D.size else None,
+            "periods_differ": shifted, "ald_lower_cost": ald_lower,
+            "ipopt_lower_cost": ipopt_lower,
+        }
+    out["seconds"] = time.perf_counter() - t0
+    return out
 
 
 def _tuned_config(base: Config, variant: str) -> Config:
@@ -414,6 +479,9 @@ def _inference(planner: OnlinePlanner, data: TrainingData) -> dict[str, Any]:
 
 def _targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
+    test_labels = (results.get("label_ambiguity", {}).get("per_split", {}).get("test") or {})
+    labels = (test_labels.get("rms_normalized") or {}).get("all")
+    beside = "" if labels is None else f" (the two optimal planners differ by {labels:.4f})"
     st = results["models"]["state"]["NeFuMOP (tsukamoto)"]
     rows.append({"what": f"training, {st['epochs']} epochs (state, Tsukamoto)",
                  "target": f"<= {TARGET_TRAIN_S} s",
@@ -429,7 +497,7 @@ def _targets(results: dict[str, Any]) -> list[dict[str, Any]]:
             ref = _test_all(mlp)
             rows.append({"what": f"test RMS, normalized ({inputs}), {name}",
                          "target": f"<= {limit} and <= MLP {ref:.4f}",
-                         "measured": f"{rms:.4f}",
+                         "measured": f"{rms:.4f}{beside}",
                          "met": rms <= limit and rms <= ref})
         tuned = results.get("tuned", {}).get(inputs)
         if tuned is not None:
@@ -438,7 +506,7 @@ def _targets(results: dict[str, Any]) -> list[dict[str, Any]]:
             rows.append({"what": f"test RMS, normalized ({inputs}), NeFuMOP (tsukamoto), "
                                  f"{_tuned_label(inputs)}",
                          "target": f"<= {limit} and <= MLP of its size {ref:.4f}",
-                         "measured": f"{rms:.4f}",
+                         "measured": f"{rms:.4f}{beside}",
                          "met": rms <= limit and rms <= ref})
     for inputs in INPUT_SETS:
         inf = results["inference"][inputs]
@@ -512,6 +580,22 @@ def _inference_table(inference: dict[str, Any]) -> Table:
         table.add_row(inputs, str(r["rules"]), f"{r['one_query_us']:.1f}",
                       f"{r['one_query_cpu_us']:.1f}", f"{r['batch_seconds'] * 1e3:.1f}",
                       f"{r['batch_cpu_seconds'] * 1e3:.1f}", f"{r['batch_queries_per_s']:.3g}")
+    return table
+
+
+def _ambiguity_table(amb: dict[str, Any]) -> Table:
+    table = Table(title="How well the labels are defined: RMS between the data set's optimal "
+                        f"plans (ALD) and {amb['reference']}'s on the same pairs (normalized "
+                        "as the models' errors)")
+    for col in ("split", "trajectories", "all (norm.)", *(f"{o} (norm.)" for o in OUTPUTS),
+                "periods differ > 0.01 s", "lower cost: ALD / IPOPT"):
+        table.add_column(col, justify="right" if col != "split" else "left")
+    for split, r in amb["per_split"].items():
+        rms = r["rms_normalized"]
+        cells = ([f"{rms['all']:.4f}", *(f"{rms[o]:.4f}" for o in OUTPUTS)] if rms
+                 else ["–"] * 4)
+        table.add_row(split, str(r["trajectories"]), *cells, str(r["periods_differ"]),
+                      f"{r['ald_lower_cost']} / {r['ipopt_lower_cost']}")
     return table
 
 
