@@ -433,3 +433,47 @@ def test_damping_scale_floors_premises_without_curvature() -> None:
     grad = torch.tensor([0.0, 0.0, 1e-3], dtype=torch.float64)
     step = torch.linalg.solve(A + 1e-2 * torch.diag(scale), grad)
     assert abs(float(step[2])) < 1.0  # unfloored (1e-12): ~6e5
+
+
+@pytest.mark.parametrize("kind", ["tsukamoto", "sugeno"])
+@pytest.mark.parametrize("ridge", [0.0, 1e-3])
+@pytest.mark.parametrize("collinear", [False, True])
+def test_structured_gauss_newton_matches_the_dense_projected_jacobian(
+    kind: str, ridge: float, collinear: bool
+) -> None:
+    """Training never forms Kaufman's Jacobian: its Gauss–Newton matrix and gradient are
+    ``sum_q (J_q^T J_q - T_q^T T_q)`` and ``sum_q J_q^T R_q`` from the held-consequents
+    Jacobian. They must equal ``J_K^T J_K`` and ``J_K^T r`` of :func:`varpro_jacobian`
+    (ridge rows included), and, unprojected, ``J^T J`` and ``J^T r`` of
+    :func:`premise_jacobian`; ``collinear`` duplicates a rule (without ridge: the SVD
+    basis)."""
+    import torch
+
+    from pkmpipe.fuzzy import nefumop as nf
+
+    rng = np.random.default_rng(11)
+    k, d, m, n = 4, 3, 3, 60
+    a, b, C = random_model(rng, k, d, m, kind)
+    if collinear:
+        a[1], b[1] = a[0], b[0]
+    X = rng.uniform(0, 1, size=(n, d))
+    Y = direct_outputs(X, a, b, C, kind) + 0.05 * rng.standard_normal((n, m))
+
+    J_K, r = varpro_jacobian(X, Y, a, b, kind, ridge)
+    core = nf._Core(X, kind, DEFAULT_EPS)
+    ta, tb, tY = (torch.from_numpy(v) for v in (a, b, Y))
+    sol = core.solve(ta, tb, tY, ridge)
+    _, Jt = core.jacobian_t(ta, tb, sol.C, sol.terms)
+    A, grad = nf._gauss_newton(Jt, sol.residual, sol.Q_top)
+    dense_A, dense_g = J_K.T @ J_K, J_K.T @ r
+    assert torch.equal(A, A.T)
+    np.testing.assert_allclose(A.numpy(), dense_A, rtol=0, atol=1e-11 * np.abs(dense_A).max())
+    np.testing.assert_allclose(grad.numpy(), dense_g, rtol=0, atol=1e-11 * np.abs(dense_g).max())
+    # the projection matters here: J_K^T J_K is far from the unprojected Gram
+    J = premise_jacobian(X, a, b, sol.C.numpy(), kind)
+    assert np.abs(J.T @ J - dense_A).max() > 1e-3 * np.abs(dense_A).max()
+
+    A0, g0 = nf._gauss_newton(Jt, sol.residual)
+    r0 = sol.residual.numpy().ravel()
+    np.testing.assert_allclose(A0.numpy(), J.T @ J, rtol=0, atol=1e-12 * np.abs(J.T @ J).max())
+    np.testing.assert_allclose(g0.numpy(), J.T @ r0, rtol=0, atol=1e-12 * np.abs(J.T @ r0).max())

@@ -36,6 +36,7 @@ Everything here works in normalized units: the caller maps inputs and outputs wi
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -575,7 +576,9 @@ class NeFuMOP:
                 tc, sse = sol.C, sol.sse
             else:
                 tc = sol.C
-                ta, tb, sse, lam, lam_used, ok = _lm_step(core, Yt, ta, tb, tc, lam, sol.sse)
+                ta, tb, sse, lam, lam_used, ok = _lm_step(
+                    core, Yt, ta, tb, tc, lam, sol.sse, sol.terms
+                )
             train_rms = math.sqrt(sse / (n * m))
             check_rms = math.nan
             if check is not None:
@@ -665,25 +668,32 @@ class _Core:
 
     def __init__(self, X: np.ndarray, kind: str, eps: float) -> None:
         self.X = _t(X)
+        self.Xt = self.X.T.contiguous()  # (d, n): samples last, the long axis of the terms
         self.kind = kind
+        self._jt = torch.empty(0, dtype=torch.float64)  # jacobian_t's reused buffer
         self.log_lo = math.log(eps)
         self.log_hi = math.log1p(-eps)
         if kind == "sugeno":
             self.X1 = torch.cat([torch.ones_like(self.X[:, :1]), self.X], dim=1)
 
     def terms(self, a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """``u`` (n, k, d), ``wbar`` (n, k), clipped logit ``g`` and its slope ``g'`` (n, k)."""
-        u = (self.X[:, None, :] - a) / b
-        log_w = -(u * u).sum(dim=2)
-        wbar = torch.softmax(log_w, dim=1)
+        """``ut`` (k, d, n), the scaled distances ``(x_i - a_ji) / b_ji`` (samples last), then
+        ``wbar`` (n, k), clipped logit ``g`` and its slope ``g'`` (n, k), the last three
+        transposed views of (k, n) tensors: computed with the samples last too."""
+        # in place, no (k, d, n) temporaries: each fresh one costs page faults (measured)
+        ut = (self.Xt - a[:, :, None]).div_(b[:, :, None])
+        log_w = torch.zeros(ut.shape[::2], dtype=ut.dtype)  # (k, n)
+        for i in range(ut.shape[1]):
+            log_w.addcmul_(ut[:, i], ut[:, i], value=-1.0)
+        wbar = torch.softmax(log_w, dim=0)
         if self.kind != "tsukamoto":
-            return u, wbar, wbar, wbar
+            return ut, wbar.T, wbar.T, wbar.T
         lc = log_w.clamp(self.log_lo, self.log_hi)
         one_minus_w = -torch.expm1(lc)
         g = lc - torch.log(one_minus_w)
         inside = (log_w > self.log_lo) & (log_w < self.log_hi)
         gp = torch.where(inside, 1.0 / one_minus_w, torch.zeros_like(lc))
-        return u, wbar, g, gp
+        return ut, wbar.T, g.T, gp.T
 
     def features(self, wbar: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         if self.kind == "tsukamoto":
@@ -708,7 +718,8 @@ class _Core:
         self, a: torch.Tensor, b: torch.Tensor, Y: torch.Tensor, ridge: float
     ) -> _Solved:
         """Least-squares consequents for the premises ``a``, ``b``, and what VarPro needs."""
-        _, wbar, g, _ = self.terms(a, b)
+        terms = self.terms(a, b)
+        _, wbar, g, _ = terms
         Phi = self.features(wbar, g)
         n, p = Phi.shape
         A, rhs = Phi, Y
@@ -731,42 +742,74 @@ class _Core:
         r = Phi @ C - Y
         sse = float((r * r).sum())
         obj = sse + ridge * float((C * C).sum()) if ridge > 0.0 else sse
-        return _Solved(C, Q[:n], Q[n:], sse, obj)
+        return _Solved(C, Q[:n], Q[n:], sse, obj, terms, r)
 
     def jacobian(
-        self, a: torch.Tensor, b: torch.Tensor, C: torch.Tensor
+        self,
+        a: torch.Tensor,
+        b: torch.Tensor,
+        C: torch.Tensor,
+        terms: tuple[torch.Tensor, ...] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Outputs ``O`` (n, m) and ``dO/d[a, b]`` (n m, 2 k d)."""
-        u, wbar, g, gp = self.terms(a, b)
+        """Outputs ``O`` (n, m) and ``dO/d[a, b]`` (n m, 2 k d); ``terms`` are those of
+        :meth:`terms` at ``a``, ``b`` if already at hand."""
+        O, Jt = self.jacobian_t(a, b, C, terms)
+        P, m, n = Jt.shape
+        return O, Jt.permute(2, 1, 0).reshape(n * m, P)
+
+    def jacobian_t(
+        self,
+        a: torch.Tensor,
+        b: torch.Tensor,
+        C: torch.Tensor,
+        terms: tuple[torch.Tensor, ...] | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Outputs ``O`` (n, m) and the transposed Jacobian ``Jt`` (2 k d, m, n),
+        ``Jt[c, q, i] = dO[i, q] / d theta_c`` with ``theta = [a.ravel(), b.ravel()]``.
+
+        The premises of rule ``j`` act on the outputs only through ``log w_j``, so ``Jt`` is
+        the product of ``dO_q / d log w_j`` (k, m, n) and ``d log w_j / d[a_j, b_j]``
+        (2, k, d, n); samples last, every broadcast runs along the long axis. ``Jt`` is a view
+        of a buffer of the core, overwritten by the next call: a fresh one per call (tens of
+        MB) costs more in page faults than the product itself (measured).
+        """
+        ut, wbar, g, gp = self.terms(a, b) if terms is None else terms
         O = self.features(wbar, g) @ C
-        n, k, d = u.shape
+        k, d, n = ut.shape
+        wt, Ot = wbar.T, O.T.contiguous()  # (k, n), (m, n)
         if self.kind == "tsukamoto":
-            p, s = C[:k], C[k:]
-            z = p[None] + s[None] * g[:, :, None]
-            D = wbar[:, :, None] * (z - O[:, None, :]) + (wbar * gp)[:, :, None] * s[None]
+            Cc = C.contiguous()  # the LSE's are column-major: keep every product row-major
+            p, s = Cc[:k, :, None], Cc[k:, :, None]  # (k, m, 1)
+            z = p + s * g.T[:, None, :]  # (k, m, n)
+            D = wt[:, None, :] * (z - Ot[None]) + (wt * gp.T)[:, None, :] * s
         else:
             coef = C.reshape(k, d + 1, -1)
-            z = torch.einsum("ni,kim->nkm", self.X1, coef)
-            D = wbar[:, :, None] * (z - O[:, None, :])
-        dl_da = 2.0 * u / b  # d log w_j / d a_ji, (n, k, d)
-        G = torch.stack([dl_da, dl_da * u], dim=1)  # with d log w_j / d b_ji: (n, 2, k, d)
-        Dt = D.transpose(1, 2).contiguous()  # (n, m, k)
-        m = Dt.shape[1]
-        J = Dt[:, :, None, :, None] * G[:, None]  # (n, m, 2, k, d)
-        return O, J.reshape(n * m, 2 * k * d)
+            z = coef.transpose(1, 2) @ self.X1.T  # (k, m, n)
+            D = wt[:, None, :] * (z - Ot[None])
+        dl_da = (2.0 * ut).div_(b[:, :, None])  # d log w_j / d a_ji, (k, d, n)
+        shape = (2, k, d, D.shape[1], n)
+        if self._jt.shape != shape:
+            self._jt = torch.empty(shape, dtype=torch.float64)
+        Jt = self._jt
+        torch.mul(dl_da[:, :, None], D[:, None], out=Jt[0])
+        torch.mul(Jt[0], ut[:, :, None], out=Jt[1])  # d log w_j / d b_ji = u_ji d / d a_ji
+        return O, Jt.reshape(2 * k * d, -1, n)
 
 
 @dataclass(frozen=True)
 class _Solved:
     """Consequents ``C`` of the LSE, the basis ``[Q_top; Q_bot]`` of the range of the augmented
     features ``[Phi; sqrt(ridge) I]`` (``Q_bot`` has no rows without ridge), the residual sum
-    of squares and the objective (``sse + ridge |C|^2``)."""
+    of squares, the objective (``sse + ridge |C|^2``), the premises' :meth:`_Core.terms`
+    and the residual ``Phi C - Y``."""
 
     C: torch.Tensor
     Q_top: torch.Tensor
     Q_bot: torch.Tensor
     sse: float
     obj: float
+    terms: tuple[torch.Tensor, ...]  # _Core.terms of the premises
+    residual: torch.Tensor  # Phi C - Y, (n, m)
 
 
 def _projected_jacobian(
@@ -795,6 +838,45 @@ def _projected_jacobian(
     return torch.cat([J_top, J_bot]), torch.cat([r_top, r_bot])
 
 
+def _gauss_newton(
+    Jt: torch.Tensor, R: torch.Tensor, Q_top: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gauss–Newton matrix and gradient of a premise step, without forming Kaufman's Jacobian.
+
+    ``Jt`` (P, m, n) is the held-consequents Jacobian of :meth:`_Core.jacobian_t` (``J_q``:
+    its ``(n, P)`` block of output ``q``, transposed) and ``R`` (n, m) the residual
+    ``O - Y``. Without ``Q_top`` this returns ``J^T J`` and ``J^T R`` of the stacked ``J_q``.
+    With ``Q_top`` (n, p'), the top block of the orthonormal basis ``Q`` of the augmented
+    features (:class:`_Solved`), it returns them for Kaufman's ``J_K = P_perp [J_q; 0]`` and
+    the reduced residual ``r = [R; sqrt(ridge) C]`` of :func:`_projected_jacobian`: as
+    ``P_perp`` is an orthogonal projector and ``Q^T Q = I``,
+    ``J_K^T J_K = sum_q (J_q^T J_q - T_q^T T_q)`` with ``T_q = Q_top^T J_q``; and as ``r``
+    (a least-squares residual) lies in its range, ``J_K^T r = sum_q J_q^T R_q``: the ridge
+    rows never enter.
+
+    Returns ``A`` (P, P), exactly symmetric, and ``grad`` (P,).
+    """
+    P, m, n = Jt.shape
+    M = Jt.reshape(P, m * n)
+    A = _gram(M)
+    if Q_top is not None:
+        T = Jt.reshape(P * m, n) @ Q_top  # rows (c, q): the T_q^T side by side
+        A -= _gram(T.reshape(P, -1))
+    return A, M @ R.T.reshape(-1)
+
+
+def _gram(M: torch.Tensor, blocks: int = 6) -> torch.Tensor:
+    """``M M^T`` for ``M`` of shape (P, N), exactly symmetric: the upper triangle of
+    ``blocks`` row blocks is computed (7/12 of the products for 6 blocks) and mirrored."""
+    P = M.shape[0]
+    A = torch.empty((P, P), dtype=M.dtype)
+    edges = [round(i * P / blocks) for i in range(blocks + 1)]
+    for lo, hi in itertools.pairwise(edges):
+        A[lo:hi, lo:] = M[lo:hi] @ M[lo:].T
+    U = torch.triu(A)
+    return U + torch.triu(U, 1).T
+
+
 def _vp_step(
     core: _Core,
     Y: torch.Tensor,
@@ -810,13 +892,14 @@ def _vp_step(
     Returns the premises, their LSE solution, the damping for the next step, the damping of
     this step and whether a step was accepted (if not, everything is unchanged).
     """
-    J, r = _projected_jacobian(core, Y, a, b, sol, ridge)
+    _, Jt = core.jacobian_t(a, b, sol.C, sol.terms)
+    A, grad = _gauss_newton(Jt, sol.residual, sol.Q_top)
 
     def trial(a1: torch.Tensor, b1: torch.Tensor) -> tuple[float, _Solved]:
         new = core.solve(a1, b1, Y, ridge)
         return new.obj, new
 
-    a1, b1, new, lam_next, lam_used, ok = _damped_search(J, r, a, b, lam, sol.obj, trial)
+    a1, b1, new, lam_next, lam_used, ok = _damped_search(A, grad, a, b, lam, sol.obj, trial)
     return a1, b1, new if new is not None else sol, lam_next, lam_used, ok
 
 
@@ -828,20 +911,22 @@ def _lm_step(
     C: torch.Tensor,
     lam: float,
     sse0: float,
+    terms: tuple[torch.Tensor, ...] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, float, float, float, bool]:
-    """One accepted LM step (damping raised until the error falls).
+    """One accepted LM step (damping raised until the error falls); ``terms`` are
+    :meth:`_Core.terms` at ``a``, ``b`` if already at hand.
 
     Returns the premises, their sum of squares, the damping for the next step, the damping
     of this step and whether a step was accepted (if not, the premises are unchanged).
     """
-    O, J = core.jacobian(a, b, C)
-    r = (O - Y).reshape(-1)
+    O, Jt = core.jacobian_t(a, b, C, terms)
+    A, grad = _gauss_newton(Jt, O - Y)
 
     def trial(a1: torch.Tensor, b1: torch.Tensor) -> tuple[float, float]:
         sse = core.sse(a1, b1, C, Y)
         return sse, sse
 
-    a1, b1, sse, lam_next, lam_used, ok = _damped_search(J, r, a, b, lam, sse0, trial)
+    a1, b1, sse, lam_next, lam_used, ok = _damped_search(A, grad, a, b, lam, sse0, trial)
     return a1, b1, sse if sse is not None else sse0, lam_next, lam_used, ok
 
 
@@ -849,24 +934,23 @@ _T = TypeVar("_T")
 
 
 def _damped_search(
-    J: torch.Tensor,
-    r: torch.Tensor,
+    A: torch.Tensor,
+    grad: torch.Tensor,
     a: torch.Tensor,
     b: torch.Tensor,
     lam: float,
     current: float,
     trial: Callable[[torch.Tensor, torch.Tensor], tuple[float, _T]],
 ) -> tuple[torch.Tensor, torch.Tensor, _T | None, float, float, bool]:
-    """Marquardt's damped Gauss–Newton step on the premises ``(a, b)`` for residuals ``r``
-    with Jacobian ``J``: the damping is raised (x10) until ``trial(a1, b1)`` returns an
-    objective below ``current`` with every width above ``_B_MIN``.
+    """Marquardt's damped Gauss–Newton step on the premises ``(a, b)`` with Gauss–Newton
+    matrix ``A = J^T J`` and gradient ``grad = J^T r`` (:func:`_gauss_newton`): the damping
+    is raised (x10) until ``trial(a1, b1)`` returns an objective below ``current`` with
+    every width above ``_B_MIN``.
 
     Returns the premises, what ``trial`` returned with them (``None`` if no step was
     accepted), the damping for the next step, the damping of this one and whether a step
     was accepted (if not, the premises are unchanged).
     """
-    A = J.T @ J
-    grad = J.T @ r
     scale = _damping_scale(A)
     theta = torch.cat([a.reshape(-1), b.reshape(-1)])
     half = a.numel()
