@@ -482,12 +482,19 @@ def _targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     test_labels = (results.get("label_ambiguity", {}).get("per_split", {}).get("test") or {})
     labels = (test_labels.get("rms_normalized") or {}).get("all")
     beside = "" if labels is None else f" (the two optimal planners differ by {labels:.4f})"
-    st = results["models"]["state"]["NeFuMOP (tsukamoto)"]
-    rows.append({"what": f"training, {st['epochs']} epochs (state, Tsukamoto)",
-                 "target": f"<= {TARGET_TRAIN_S} s",
-                 "measured": f"{st['train_seconds']:.2f} s wall, "
-                             f"{st['train_cpu_seconds']:.2f} s CPU",
-                 "met": st["train_seconds"] <= TARGET_TRAIN_S})
+    timed = [(f"{inputs}, Tsukamoto, {results['models'][inputs]['rules']} rules",
+              results["models"][inputs]["NeFuMOP (tsukamoto)"]) for inputs in INPUT_SETS]
+    timed += [(f"{inputs}, Tsukamoto, tuned, {entry['rules']} rules",
+               entry["NeFuMOP (tsukamoto)"])
+              for inputs, entry in results.get("tuned", {}).items() if inputs in INPUT_SETS]
+    for label, st in timed:
+        if st["epochs"] != 50:  # the target is for 50 epochs
+            continue
+        rows.append({"what": f"training, 50 epochs ({label})",
+                     "target": f"<= {TARGET_TRAIN_S} s",
+                     "measured": f"{st['train_seconds']:.2f} s wall, "
+                                 f"{st['train_cpu_seconds']:.2f} s CPU",
+                     "met": st["train_seconds"] <= TARGET_TRAIN_S})
     for inputs in INPUT_SETS:
         models = results["models"][inputs]
         mlp = next(v for k, v in models.items() if k.startswith("MLP"))
