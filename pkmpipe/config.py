@@ -211,7 +211,7 @@ class ClusterConfig:
     squash_factor: float = 0.5
     accept_ratio: float = 1.0
     reject_ratio: float = 0.7
-    block_size: int = 256  # n x 256 x 8 B per work array: 400 MB at 200 000 rows
+    block_size: int = 256  # rows per block of the potentials: tiles of 256 x 1024 doubles
 
     def validate(self) -> None:
         _positive(self, "cluster", ("radius", "squash_factor"))

@@ -14,6 +14,7 @@ import pytest
 
 from pkmpipe.config import ClusterConfig
 from pkmpipe.exceptions import ConfigError, DataError, NotFittedError
+from pkmpipe.fuzzy import subclust
 from pkmpipe.fuzzy.subclust import SubtractiveClustering, potentials
 
 
@@ -100,13 +101,80 @@ def test_paper_parameters_match_reference_on_random_data() -> None:
     np.testing.assert_allclose(sc.potentials_, pots, rtol=1e-12)
 
 
-def test_potentials_equal_direct_pairwise_sum() -> None:
+def identity_rtol(Z: np.ndarray) -> float:
+    """The documented relative precision of ``potentials``: ``16 eps max_i |z_i - mean|^2``."""
+    return 16 * np.finfo(float).eps * float(np.max(np.sum((Z - Z.mean(axis=0)) ** 2, axis=1)))
+
+
+def direct_potentials(Z: np.ndarray) -> np.ndarray:
+    """``sum_j exp(-4 sum_q (z_iq - z_jq)^2)`` by the direct formula, correctly rounded sums."""
+    d2 = np.sum((Z[:, None, :] - Z[None, :, :]) ** 2, axis=2)
+    return np.array([math.fsum(row) for row in np.exp(-4.0 * d2)])
+
+
+# block size x tile: n = 37 is no multiple of either; (5, 64): 8 row blocks of 5 against column
+# tiles of 13 (a partial one at the end); (16, 2**18): 3 blocks, one tile each; (64, 2**18):
+# n smaller than one block; (1, 8): single rows.
+TILINGS = [(5, 64), (16, 2**18), (64, 2**18), (1, 8)]
+
+
+@pytest.mark.parametrize(("block_size", "tile"), TILINGS)
+def test_potentials_equal_direct_pairwise_sum(
+    block_size: int, tile: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(subclust, "_TILE", tile)
     rng = np.random.default_rng(2)
+    # spread so that every pair counts (exp(-4 d^2) >= exp(-3)): a pair missed or counted
+    # twice moves a potential by more than 0.1 %
+    Z = rng.uniform(0, 0.5, size=(37, 3))
+    np.testing.assert_allclose(potentials(Z, block_size=block_size), direct_potentials(Z),
+                               rtol=1e-14)
+    # wide spread (the nearest pairs dominate)
     Z = rng.uniform(0, 2, size=(37, 3))
-    direct = np.array(
-        [sum(math.exp(-4.0 * float(np.sum((zi - zj) ** 2))) for zj in Z) for zi in Z]
-    )
-    np.testing.assert_allclose(potentials(Z, block_size=5), direct, rtol=1e-13)
+    np.testing.assert_allclose(potentials(Z, block_size=block_size), direct_potentials(Z),
+                               rtol=1e-14)
+
+
+@pytest.mark.parametrize(("block_size", "tile"), TILINGS)
+def test_potentials_count_duplicate_points_exactly(
+    block_size: int, tile: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # groups of identical points, far apart (exp(-4 * 16) < 1e-27): P = group size
+    monkeypatch.setattr(subclust, "_TILE", tile)
+    sizes = [1, 2, 5, 13, 16]
+    corners = np.array([[0.0, 0.0], [4.0, 0.0], [0.0, 4.0], [4.0, 4.0], [8.0, 2.0]])
+    Z = np.repeat(corners, sizes, axis=0)
+    Z = Z[np.random.default_rng(3).permutation(len(Z))]
+    expect = np.array([sizes[int(np.argmin(np.sum((corners - z) ** 2, axis=1)))] for z in Z])
+    assert identity_rtol(Z) < 2e-13  # a point missed or counted twice: 1/16 at least
+    np.testing.assert_allclose(potentials(Z, block_size=block_size), expect,
+                               rtol=identity_rtol(Z))
+
+
+@pytest.mark.parametrize("radius", [0.9, 0.3, 0.1])
+def test_potentials_precision_far_from_the_mean_and_duplicates(radius: float) -> None:
+    # worst case of the |a|^2 + |b|^2 - 2 a.b identity: near-identical points far from the
+    # mean (two tight groups in opposite corners of the unit box), and duplicates; the error
+    # stays within the documented relative 16 eps max_i |z_i - mean|^2
+    rng = np.random.default_rng(6)
+    corners = np.vstack([rng.uniform(0, 0.01, (150, 7)), 1 - rng.uniform(0, 1e-6, (150, 7))])
+    dups = rng.uniform(0, 1, (300, 7))
+    dups[:100] = dups[0]
+    for X in (corners, dups):
+        Z = X / radius
+        err = np.max(np.abs(potentials(Z, block_size=64) / direct_potentials(Z) - 1.0))
+        assert err <= identity_rtol(Z)
+
+
+def test_potentials_are_bit_identical_from_run_to_run() -> None:
+    Z = np.random.default_rng(7).uniform(0, 1.2, size=(3000, 7))
+    first = potentials(Z, block_size=256)
+    np.testing.assert_array_equal(potentials(Z, block_size=256), first)
+    # a copy at another address (alignment) gives the same bits
+    buf = np.empty(Z.size + 1)
+    Zm = buf[1:].reshape(Z.shape)
+    Zm[:] = Z
+    np.testing.assert_array_equal(potentials(Zm, block_size=256), first)
 
 
 def test_recovers_centres_of_well_separated_blobs() -> None:
@@ -138,14 +206,19 @@ def test_row_order_does_not_change_the_centres() -> None:
 
 @pytest.mark.parametrize("block_size", [1, 7, 64, 10_000])
 def test_block_size_does_not_change_the_result(block_size: int) -> None:
+    # the block size decides which of (i, j), (j, i) is evaluated and the order of the sums:
+    # the same centres, potentials equal within the precision of potentials (not bit for bit)
     rng = np.random.default_rng(9)
     X = rng.normal(size=(300, 3))
     ref = SubtractiveClustering(radius=0.5, block_size=300).fit(X)
     sc = SubtractiveClustering(radius=0.5, block_size=block_size).fit(X)
+    Z = (X - X.min(0)) / (X.max(0) - X.min(0)) / 0.5  # what fit() passes to potentials
+    rtol = 2 * identity_rtol(Z)
+    assert rtol < 5e-14
     np.testing.assert_array_equal(sc.center_indices_, ref.center_indices_)
-    np.testing.assert_array_equal(sc.potentials_, ref.potentials_)
-    np.testing.assert_array_equal(
-        potentials(X / 0.5, block_size=block_size), potentials(X / 0.5, block_size=300)
+    np.testing.assert_allclose(sc.potentials_, ref.potentials_, rtol=rtol)
+    np.testing.assert_allclose(
+        potentials(Z, block_size=block_size), potentials(Z, block_size=300), rtol=rtol
     )
 
 

@@ -13,8 +13,10 @@ zero), and the point of highest remaining potential ``P`` is examined:
   the nearest centre, measured in radii), else its potential is set to 0 and the next highest
   is examined.
 
-The potentials are accumulated in blocks of rows, so memory is ``O(n block_size)``, not
-``O(n^2)``.
+The potentials are accumulated over cache-sized tiles of pairs, each pair evaluated once, so
+memory is ``O(n d)`` plus one tile of ``max(block_size^2, 2^18)`` doubles (2 MiB at the
+configured 256 rows), not ``O(n^2)``; the squared distances come from a matrix product, which
+holds the potentials to a relative ``1e-15 max_i |z_i - mean|^2`` (see :func:`potentials`).
 """
 
 from __future__ import annotations
@@ -24,11 +26,15 @@ from collections.abc import Sequence
 from typing import Self
 
 import numpy as np
+import torch
 
 from pkmpipe.config import ClusterConfig
 from pkmpipe.exceptions import ConfigError, DataError, NotFittedError
 
 __all__ = ["SubtractiveClustering", "potentials"]
+
+#: Entries (doubles) of one tile of pairs: 2 MiB, about a core's L2 cache.
+_TILE = 2**18
 
 
 class SubtractiveClustering:
@@ -45,7 +51,8 @@ class SubtractiveClustering:
         Fractions of the first centre's potential ``P1`` above which a point is accepted and at
         or below which the search stops; in between is the gray zone.
     block_size : int
-        Rows per block when accumulating potentials (memory ``O(n block_size)``).
+        Rows per block when accumulating potentials (memory ``O(n d + block_size^2)``, see
+        :func:`potentials`).
     bounds : array_like of shape (2, d), optional
         Minimum (row 0) and maximum (row 1) of each dimension used to map the data into the
         unit hyperbox; the data's own bounds if ``None``.
@@ -220,33 +227,72 @@ class SubtractiveClustering:
 def potentials(Z: np.ndarray, block_size: int = 2048) -> np.ndarray:
     """Chiu potentials ``P_i = sum_j exp(-4 |z_i - z_j|^2)`` of scaled points.
 
+    Each pair is evaluated once (the sum is symmetric): row block ``I`` (``block_size`` rows)
+    against itself and every later column, in column tiles of about ``_TILE`` entries in all
+    (cache-sized); a tile's row sums go to block ``I``, its column sums to the columns' rows.
+    The squared distances of a tile come from one matrix product (torch, MKL, on
+    ``torch.get_num_threads()`` threads) by ``|a - b|^2 = |a|^2 + |b|^2 - 2 a.b``, with the
+    points centred on their mean and the result clipped at 0, then one ``exp`` pass.
+
+    Precision: the identity loses absolute, not relative, precision in ``d^2``, about
+    ``eps (|a|^2 + |b|^2)`` (``eps = 2.2e-16``; ``a, b`` centred), so each term
+    ``exp(-4 d^2)``, and so each potential (a sum of positive terms), carries a relative error
+    of order ``eps M``, ``M = max_i |z_i - mean(z)|^2`` (a rounding bound: ``~200 eps M``;
+    measured at most ``4 eps M``, and the tests hold it to ``16 eps M``); self terms are
+    exactly 1. For points in the unit hyperbox divided by a radius ``r``, ``M <= d / r^2``;
+    measured against the direct ``sum_q (z_iq - z_jq)^2`` (MATLAB's, and this function's
+    before): below ``1.5e-15`` on the joint training data (``d = 7``, ``r = 0.9``), ``2.4e-15``
+    for two tight groups in opposite corners, ``1.5e-13`` for those at ``r = 0.1``.
+
     Parameters
     ----------
     Z : ndarray of shape (n, d)
         Points already divided by the radii (``alpha = 4`` in these units).
     block_size : int
-        Rows per block; memory is ``O(n block_size)``. Each entry is computed the same way
-        whatever the block size, so the result does not depend on it.
+        Rows per block; the tiles hold ``block_size x max(block_size, _TILE / block_size)``
+        doubles, so memory is ``O(n d + max(block_size^2, _TILE))`` (2 MiB for up to 512
+        rows). The block size decides which of ``(i, j)``, ``(j, i)`` is evaluated and the
+        order of the sums: results for different block sizes agree within the precision
+        above, not bit for bit. For a given input and block size they are bit-identical from
+        run to run (also measured: across 1, 2 and 3 threads).
 
     Returns
     -------
     ndarray of shape (n,)
     """
-    n, d = Z.shape
-    out = np.empty(n)
-    cols = [np.ascontiguousarray(Z[:, q]) for q in range(d)]
-    for start in range(0, n, block_size):
-        stop = min(start + block_size, n)
-        d2 = np.zeros((stop - start, n))
-        tmp = np.empty_like(d2)
-        for col in cols:
-            np.subtract.outer(col[start:stop], col, out=tmp)
-            np.square(tmp, out=tmp)
-            d2 += tmp
-        np.multiply(d2, -4.0, out=d2)
-        np.exp(d2, out=d2)
-        out[start:stop] = d2.sum(axis=1)
-    return out
+    Z = np.asarray(Z, dtype=np.float64)
+    n = Z.shape[0]
+    if n == 0:
+        return np.zeros(0)
+    Zc = Z - Z.mean(axis=0)
+    sq = np.einsum("ij,ij->i", Zc, Zc)
+    ones = np.ones((n, 1))
+    # left_i . right_j = 8 z_i.z_j - 4 |z_i|^2 - 4 |z_j|^2 = -4 |z_i - z_j|^2 (up to rounding);
+    # the factors 8 and -4 are powers of two, so they add no rounding.
+    left = torch.from_numpy(np.hstack([8.0 * Zc, -4.0 * sq[:, None], -4.0 * ones]))
+    right = torch.from_numpy(np.hstack([Zc, ones, sq[:, None]]))
+    rows = max(1, min(int(block_size), n))
+    width = max(rows, -(-_TILE // rows))
+    buf = torch.empty(rows * width, dtype=torch.float64)
+    out = torch.zeros(n, dtype=torch.float64)
+    for start in range(0, n, rows):
+        stop = min(start + rows, n)
+        a = left[start:stop]
+        for c0 in range(start, n, width):
+            c1 = min(c0 + width, n)
+            t = buf[: (stop - start) * (c1 - c0)].view(stop - start, c1 - c0)
+            torch.mm(a, right[c0:c1].T, out=t)
+            if c0 == start:  # the diagonal block: exact self terms
+                t[:, : stop - start].fill_diagonal_(0.0)
+            t.clamp_(max=0.0)
+            t.exp_()
+            out[start:stop] += t.sum(dim=1)
+            if c0 == start:  # columns of the block itself are its rows: counted above
+                if c1 > stop:
+                    out[stop:c1] += t[:, stop - start :].sum(dim=0)
+            else:
+                out[c0:c1] += t.sum(dim=0)
+    return out.numpy()
 
 
 def _as_data(X: np.ndarray) -> np.ndarray:
