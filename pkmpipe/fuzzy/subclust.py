@@ -16,7 +16,7 @@ zero), and the point of highest remaining potential ``P`` is examined:
 The potentials are accumulated over cache-sized tiles of pairs, each pair evaluated once, so
 memory is ``O(n d)`` plus one tile of ``max(block_size^2, 2^18)`` doubles (2 MiB at the
 configured 256 rows), not ``O(n^2)``; the squared distances come from a matrix product, which
-holds the potentials to a relative ``1e-15 max_i |z_i - mean|^2`` (see :func:`potentials`).
+holds the potentials to a relative ``~1e-15 max_i |z_i - mean|^2`` (see :func:`potentials`).
 """
 
 from __future__ import annotations
@@ -237,12 +237,14 @@ def potentials(Z: np.ndarray, block_size: int = 2048) -> np.ndarray:
     Precision: the identity loses absolute, not relative, precision in ``d^2``, about
     ``eps (|a|^2 + |b|^2)`` (``eps = 2.2e-16``; ``a, b`` centred), so each term
     ``exp(-4 d^2)``, and so each potential (a sum of positive terms), carries a relative error
-    of order ``eps M``, ``M = max_i |z_i - mean(z)|^2`` (a rounding bound: ``~200 eps M``;
-    measured at most ``4 eps M``, and the tests hold it to ``16 eps M``); self terms are
-    exactly 1. For points in the unit hyperbox divided by a radius ``r``, ``M <= d / r^2``;
-    measured against the direct ``sum_q (z_iq - z_jq)^2`` (MATLAB's, and this function's
-    before): below ``1.5e-15`` on the joint training data (``d = 7``, ``r = 0.9``), ``2.4e-15``
-    for two tight groups in opposite corners, ``1.5e-13`` for those at ``r = 0.1``.
+    of order ``eps M``, ``M = max_i |z_i - mean(z)|^2`` (measured at most ``5 eps M``; the
+    tests hold it to ``16 eps M``), on top of the rounding of the sums (the tiles' partial sums
+    are added in turn: a few ``eps``). Self terms are exactly 1. For points in the unit
+    hyperbox divided by a radius ``r``, ``M <= d / r^2``. Measured against the direct
+    ``sum_q (z_iq - z_jq)^2`` (MATLAB's, and this function's before): ``1e-15`` on the joint
+    training data (3200 x 7, ``r = 0.9``), ``3.2e-15`` on 200 000 rows resampled from it with
+    2 % jitter (``M = 1.3``), ``2.4e-15`` for two tight groups in opposite corners of the box,
+    ``1.6e-13`` for those at ``r = 0.1`` (``M = 176``).
 
     Parameters
     ----------
