@@ -275,8 +275,9 @@ def potentials(Z: np.ndarray, block_size: int = 2048) -> np.ndarray:
     right = torch.from_numpy(np.hstack([Zc, ones, sq[:, None]]))
     rows = max(1, min(int(block_size), n))
     width = max(rows, -(-_TILE // rows))
-    buf = torch.empty(rows * width, dtype=torch.float64)
-    out = torch.zeros(n, dtype=torch.float64)
+    # numpy-owned memory, so that tracemalloc (bench.fuzzy) sees it
+    buf = torch.from_numpy(np.empty(rows * width))
+    out = torch.from_numpy(np.zeros(n))
     for start in range(0, n, rows):
         stop = min(start + rows, n)
         a = left[start:stop]
