@@ -26,7 +26,6 @@ from collections.abc import Sequence
 from typing import Self
 
 import numpy as np
-import torch
 
 from pkmpipe.config import ClusterConfig
 from pkmpipe.exceptions import ConfigError, DataError, NotFittedError
@@ -262,6 +261,8 @@ def potentials(Z: np.ndarray, block_size: int = 2048) -> np.ndarray:
     -------
     ndarray of shape (n,)
     """
+    import torch  # here: `pkm cluster` and the estimator's import stay light
+
     Z = np.asarray(Z, dtype=np.float64)
     n = Z.shape[0]
     if n == 0:
