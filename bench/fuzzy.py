@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m bench.fuzzy", description=__doc__)
     parser.add_argument("--run-dir", type=Path, default=Path("data"))
     parser.add_argument("--n-trajectories", type=int, default=200)
-    parser.add_argument("--big-rows", type=int, default=50_000)  # 200 000: ~35 CPU-s (was ~15 CPU-min)
+    parser.add_argument("--big-rows", type=int, default=200_000)  # ~35 CPU-s on 2 cores
     parser.add_argument("--epochs", type=int, default=50)
     parser.add_argument("--out", type=Path, default=RESULTS / "fuzzy.json")
     args = parser.parse_args(argv if argv is not None else sys.argv[1:])
