@@ -9,8 +9,11 @@ import numpy as np
 from pkmpipe.exceptions import DataError
 
 
-def as_matrix(name: str, A: Any, ncols: int | None = None) -> np.ndarray:
-    """``A`` as a finite float64 array of shape ``(n, d)``, ``n >= 1``; else :class:`DataError`."""
+def as_matrix(
+    name: str, A: Any, ncols: int | None = None, nrows: int | None = None
+) -> np.ndarray:
+    """``A`` as a finite float64 array of shape ``(n, d)``, ``n >= 1`` (``d = ncols``,
+    ``n = nrows`` where given: targets have one row per input row); else :class:`DataError`."""
     try:
         M = np.asarray(A, dtype=np.float64)
     except (TypeError, ValueError) as e:
@@ -19,6 +22,8 @@ def as_matrix(name: str, A: Any, ncols: int | None = None) -> np.ndarray:
         raise DataError(f"{name} has shape {M.shape}; expected a 2-D array (n, d) with n >= 1")
     if ncols is not None and M.shape[1] != ncols:
         raise DataError(f"{name} has {M.shape[1]} columns; expected {ncols}")
+    if nrows is not None and M.shape[0] != nrows:
+        raise DataError(f"{name} has {M.shape[0]} rows; the inputs have {nrows}")
     if not np.all(np.isfinite(M)):
         raise DataError(f"{name} holds NaN or infinite values")
     return M

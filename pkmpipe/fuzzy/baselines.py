@@ -30,9 +30,7 @@ class _Base:
         self._ravel = Ya.ndim == 1
         if self._ravel:
             Ya = Ya[:, None]
-        Ya = _matrix("Y", Ya)
-        if Ya.shape[0] != Xa.shape[0]:
-            raise DataError(f"Y has {Ya.shape[0]} rows; X has {Xa.shape[0]}")
+        Ya = _matrix("Y", Ya, nrows=Xa.shape[0])
         self.n_inputs_ = Xa.shape[1]
         self.n_outputs_ = Ya.shape[1]
         return Xa, Ya

@@ -248,9 +248,7 @@ def solve_consequents(
     (n_features, m) in the layout of :func:`layer_outputs`.
     """
     X, a, b, _ = _check_model_arrays(X, a, b, None, kind)
-    Yt = _matrix("Y", Y)
-    if Yt.shape[0] != X.shape[0]:
-        raise DataError(f"Y has {Yt.shape[0]} rows; X has {X.shape[0]}")
+    Yt = _matrix("Y", Y, nrows=X.shape[0])
     core = _Core(X, kind, eps)
     with _torch_threads():
         return core.lstsq(_t(a), _t(b), _t(Yt), float(ridge)).numpy()
@@ -300,9 +298,7 @@ def varpro_jacobian(
     r : ndarray of shape (rows,)
     """
     X, a, b, _ = _check_model_arrays(X, a, b, None, kind)
-    Yt = _t(_matrix("Y", Y))
-    if Yt.shape[0] != X.shape[0]:
-        raise DataError(f"Y has {Yt.shape[0]} rows; X has {X.shape[0]}")
+    Yt = _t(_matrix("Y", Y, nrows=X.shape[0]))
     with _torch_threads():
         core = _Core(X, kind, eps)
         ta, tb = _t(a), _t(b)
@@ -342,7 +338,7 @@ def lm_premises(
     step cannot lower it (damping above 1e10) or lowers it by less than ``ftol`` relatively.
     """
     X, a, b, C = _check_model_arrays(X, a, b, consequents, kind)
-    Yt = _t(_matrix("Y", Y, ncols=C.shape[1]))
+    Yt = _t(_matrix("Y", Y, ncols=C.shape[1], nrows=X.shape[0]))
     with _torch_threads():
         core = _Core(X, kind, eps)
         ta, tb, tc = _t(a), _t(b), _t(C)
@@ -384,9 +380,7 @@ def lm_varpro(
     objective. Stops as :func:`lm_premises`.
     """
     X, a, b, _ = _check_model_arrays(X, a, b, None, kind)
-    Yt = _t(_matrix("Y", Y))
-    if Yt.shape[0] != X.shape[0]:
-        raise DataError(f"Y has {Yt.shape[0]} rows; X has {X.shape[0]}")
+    Yt = _t(_matrix("Y", Y, nrows=X.shape[0]))
     with _torch_threads():
         core = _Core(X, kind, eps)
         ta, tb = _t(a), _t(b)
@@ -1027,10 +1021,7 @@ def _outputs(name: str, Y: Any, n: int, ncols: int | None = None) -> np.ndarray:
     Ya = np.asarray(Y, dtype=np.float64)
     if Ya.ndim == 1:
         Ya = Ya[:, None]
-    Ya = _matrix(name, Ya, ncols=ncols)
-    if Ya.shape[0] != n:
-        raise DataError(f"{name} has {Ya.shape[0]} rows; the inputs have {n}")
-    return Ya
+    return _matrix(name, Ya, ncols=ncols, nrows=n)
 
 
 def _check_model_arrays(
