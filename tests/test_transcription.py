@@ -11,7 +11,7 @@ import pytest
 import torch
 from scipy.integrate import quad
 
-from pkmpipe.ald import _ALParams, _BatchSolver
+from pkmpipe.ald import ALParams, BatchSolver
 from pkmpipe.config import Config
 from pkmpipe.machine import condition_number, inverse_dynamics
 from pkmpipe.ocp.integrators import step_exact
@@ -389,8 +389,8 @@ def test_final_residual():
 # --- the solver's pieces: AL gradient, final-state Jacobian, projection ----------------------
 
 
-def _solver(cfg: Config, **kw) -> _BatchSolver:
-    return _BatchSolver(_problems(cfg, **kw))
+def _solver(cfg: Config, **kw) -> BatchSolver:
+    return BatchSolver(_problems(cfg, **kw))
 
 
 def _z(h: np.ndarray, v: np.ndarray) -> torch.Tensor:
@@ -416,7 +416,7 @@ def test_al_gradient_matches_central_differences(overrides, kw):
     lay = solver.layout
     rho = _t(rng.uniform(0.0, 3.0, (3, lay.n_ineq)) * (rng.random((3, lay.n_ineq)) < 0.5))
     sigma = _t(rng.normal(size=(3, lay.n_eq)))
-    prm = _ALParams(solver.data, rho, sigma, _t([10.0, 30.0, 100.0]))
+    prm = ALParams(solver.data, rho, sigma, _t([10.0, 30.0, 100.0]))
     f, g = solver.value_and_grad(z, prm)
     n = z.shape[1]
     eps = 1e-6
@@ -459,7 +459,7 @@ def test_exact_hessian_matches_dense_autodiff(overrides, kw):
     lay = solver.layout
     rho = _t(rng.uniform(0.0, 3.0, (3, lay.n_ineq)) * (rng.random((3, lay.n_ineq)) < 0.5))
     sigma = _t(rng.normal(size=(3, lay.n_eq)))
-    prm = _ALParams(solver.data, rho, sigma, _t([10.0, 30.0, 100.0]))
+    prm = ALParams(solver.data, rho, sigma, _t([10.0, 30.0, 100.0]))
     f, g, H = solver.exact_derivatives(z, prm)
     f0, g0 = solver.value_and_grad(z, prm)
     assert torch.isfinite(g0).all()
