@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.markup import escape
@@ -28,6 +27,9 @@ from cli.common import (
     user_errors,
 )
 from pkmpipe.formatting import number as _f
+
+if TYPE_CHECKING:
+    from pkmpipe.evaluation.sections import EvaluationReport, Outcome
 
 
 @user_errors
@@ -69,42 +71,55 @@ def evaluate_command(
     finally:
         if progress.live.is_started:
             progress.stop()
-    m = result.metrics
+    r = result.report
     if result.skipped:
         console.print(f"{result.directory}: up to date (use --force to rebuild)")
     else:
         console.print(
             f"{result.directory}: built ({'; '.join(result.reasons)}) in {result.seconds:.1f} s"
         )
-    for table in (anchors_table(m), table2(m), cases_table(m), rms_table(m), closed_loop_table(m),
-                  speed_table(m), *online_tables(m)):
+    for table in (anchors_table(r), table2(r), cases_table(r), rms_table(r),
+                  closed_loop_table(r), speed_table(r), *online_tables(r)):
         console.print(table)
-    for name, reason in skipped_cases(m):
+    for name, reason in skipped_cases(r):
         console.print(f"[dim]{escape(name)} not run: {escape(reason)}[/]")
     console.print(f"report: {result.directory / REPORT_MD}")
 
 
-def anchors_table(m: Mapping[str, Any]) -> Table:
+def _case_name(r: EvaluationReport) -> str:
+    return "paper case" if r.machine.is_paper else "reference move"
+
+
+def _task_units(r: EvaluationReport) -> str:
+    from pkmpipe.evaluation.markdown import unit_text
+
+    return unit_text(r.machine.task_units)
+
+
+def anchors_table(r: EvaluationReport) -> Table:
     table = Table(title="Paper anchors (SPEC §8) beside ours")
     for col in ("what", "paper", "ours"):
         table.add_column(col, justify="left" if col == "what" else "right")
-    for a in m["anchors"]:
-        table.add_row(escape(a["what"]), escape(a["paper"]), _f(a["ours"]))
+    for a in r.anchors:
+        table.add_row(escape(a.what), escape(a.paper), _f(a.ours))
     return table
 
 
-def table2(m: Mapping[str, Any]) -> Table:
-    table = Table(title="Table II analogue: the paper case with N samples")
+def table2(r: EvaluationReport) -> Table:
+    from pkmpipe.evaluation.sections import Solve
+
+    table = Table(title=f"Table II analogue: the {_case_name(r)} with N samples")
     for col in ("N", "status", "outer", "inner", "CPU s", "travel time (s)", "energy (s)",
                 "eq. precision", "ineq. precision"):
         table.add_column(col, justify="right")
-    for r in m["table2"]:
-        if "skipped" in r:
-            table.add_row(str(r["N"]), "[dim]not run[/]", *["–"] * 7)
+    for row in r.table2:
+        c = row.outcome
+        if not isinstance(c, Solve):
+            table.add_row(str(row.N), "[dim]not run[/]", *["–"] * 7)
             continue
-        table.add_row(str(r["N"]), _status(r["status"]), str(r["n_outer"]), str(r["n_inner"]),
-                      _f(r["cpu_seconds"], ".3g"), _f(r["travel_time"]), _f(r["energy"]),
-                      _f(r["eq_precision"], ".1e"), _f(r["ineq_precision"], ".1e"))
+        table.add_row(str(row.N), _status(c.status), str(c.n_outer), str(c.n_inner),
+                      _f(c.cpu_seconds, ".3g"), _f(c.travel_time), _f(c.energy),
+                      _f(c.eq_precision, ".1e"), _f(c.ineq_precision, ".1e"))
     return table
 
 
@@ -112,129 +127,135 @@ def _status(s: str) -> str:
     return f"[green]{s}[/]" if s == "converged" else f"[red]{s}[/]"
 
 
-def cases_table(m: Mapping[str, Any]) -> Table:
+def cases_table(r: EvaluationReport) -> Table:
+    from pkmpipe.evaluation.sections import Solve
+
     table = Table(title="ALD cases (Figs. 6-10, 13)")
     for col in ("case", "status", "travel time (s)", "cost", "energy (s)", "CPU s", "note"):
         table.add_column(col, justify="left" if col in ("case", "note") else "right")
-    te, ps, ms = m["time_energy"], m["passages"], m["mass_sensitivity"]
-    rows = [
-        ("paper case (Fig. 6-7)", m["paper_case"], ""),
-        ("energy only (Fig. 8)", te["energy_only"],
-         f"time-energy {_f(te.get('percent_faster'), '.1f')}% faster (paper 21%)"),
-        ("passages (Fig. 9)", ps,
-         f"worst passage error {_f(ps.get('max_passage_error'), '.1e')} m (paper 7e-4)"),
-        (f"m_ee = {_f(ms['m_ee'][1])} kg (Fig. 10)", ms["heavy"],
-         f"travel time {_f(ms.get('travel_time_change_percent'), '+.2f')}%"),
-        ("circle (Fig. 13)", m["circle"]["ald"], ""),
+    te, ps, ms = r.time_energy, r.passages, r.mass_sensitivity
+    rows: list[tuple[str, Outcome, str]] = [
+        (f"{_case_name(r)} (Fig. 6-7)", r.paper_case.outcome, ""),
+        ("energy only (Fig. 8)", te.energy_only,
+         f"time-energy {_f(te.percent_faster, '.1f')}% faster (paper 21%)"),
+        ("passages (Fig. 9)", ps.outcome,
+         f"worst passage error {_f(ps.max_passage_error, '.1e')} {_task_units(r)} (paper 7e-4)"),
+        (f"m_ee = {_f(ms.m_ee[1])} kg (Fig. 10)", ms.heavy,
+         f"travel time {_f(ms.travel_time_change_percent, '+.2f')}%"),
+        ("circle (Fig. 13)", r.circle.ald, ""),
     ]
     for name, c, note in rows:
-        if "skipped" in c:
+        if not isinstance(c, Solve):
             table.add_row(name, "[dim]not run[/]", "–", "–", "–", "–", "see below")
             continue
-        table.add_row(name, _status(c["status"]), _f(c["travel_time"]), _f(c["cost"]),
-                      _f(c["energy"]), _f(c["cpu_seconds"], ".3g"), note)
+        table.add_row(name, _status(c.status), _f(c.travel_time), _f(c.cost),
+                      _f(c.energy), _f(c.cpu_seconds, ".3g"), note)
     return table
 
 
-def skipped_cases(m: Mapping[str, Any]) -> list[tuple[str, str]]:
+def skipped_cases(r: EvaluationReport) -> list[tuple[str, str]]:
     """``(case, reason)`` of the ALD cases the configuration does not admit."""
-    cases = [(f"Table II, N = {r['N']}", r) for r in m["table2"]] + [
-        ("energy only (Fig. 8)", m["time_energy"]["energy_only"]),
-        ("passages (Fig. 9)", m["passages"]),
-        ("mass sensitivity (Fig. 10)", m["mass_sensitivity"]["heavy"]),
-        ("circle (Fig. 13)", m["circle"]["ald"]),
+    from pkmpipe.records import Skipped
+
+    cases = [(f"Table II, N = {row.N}", row.outcome) for row in r.table2] + [
+        ("energy only (Fig. 8)", r.time_energy.energy_only),
+        ("passages (Fig. 9)", r.passages.outcome),
+        ("mass sensitivity (Fig. 10)", r.mass_sensitivity.heavy),
+        ("circle (Fig. 13)", r.circle.ald),
     ]
-    return [(name, c["skipped"]) for name, c in cases if "skipped" in c]
+    return [(name, c.skipped) for name, c in cases if isinstance(c, Skipped)]
 
 
-def rms_table(m: Mapping[str, Any]) -> Table:
+def rms_table(r: EvaluationReport) -> Table:
+    from pkmpipe.evaluation.markdown import RMS_SPLITS
+
+    outputs, units = r.machine.outputs, r.machine.units
     table = Table(title="Tables III-IV analogue: NeFuMOP RMS error per split")
-    for col in ("variant", "split", "rows", "all (norm.)", "tau1 (N)", "tau2 (N)", "h (s)"):
+    for col in ("variant", "split", "rows", "all (norm.)",
+                *(f"{o} ({units.get(o, '')})" for o in outputs)):
         table.add_column(col, justify="left" if col in ("variant", "split") else "right")
-    for variant, entry in m["rms"].items():
-        for split in ("train", "test", "check", "test_perturbed", "check_perturbed"):
+    for variant, entry in r.rms.items():
+        for split in RMS_SPLITS:
             e = entry[split]
-            table.add_row(variant, split, str(e["n"]), _f(e["normalized"]["all"]),
-                          _f(e["physical"]["tau1"]), _f(e["physical"]["tau2"]),
-                          _f(e["physical"]["h"]))
+            table.add_row(variant, split, str(e.n), _f(e.normalized["all"]),
+                          *(_f(e.physical[o]) for o in outputs))
     return table
 
 
-def closed_loop_table(m: Mapping[str, Any]) -> Table:
-    cl = m["closed_loop"]
-    table = Table(title=f"Online planning in closed loop: {cl['n_pairs']} testing pairs")
-    for col in ("planner", "final error median (m)", "final error max (m)", "travel time (s)",
-                "cost ratio vs ALD", "worst violation", "diverged"):
+def closed_loop_table(r: EvaluationReport) -> Table:
+    cl = r.closed_loop
+    tu = _task_units(r)
+    table = Table(title=f"Online planning in closed loop: {cl.n_pairs} testing pairs")
+    for col in ("planner", f"final error median ({tu})", f"final error max ({tu})",
+                "travel time (s)", "cost ratio vs ALD", "worst violation", "diverged"):
         table.add_column(col, justify="left" if col == "planner" else "right")
-    s = cl["summary"]
-    for name, v in s.items():
-        if name == "ald":
-            table.add_row("ALD optimum", "imposed", "imposed", _f(v["travel_time"]["median"]), "1",
-                          _f(v["max_violation"]["max"], ".1e"), "–")
-            continue
-        table.add_row(name, _f(v["final_position_error"]["median"], ".2e"),
-                      _f(v["final_position_error"]["max"], ".2e"),
-                      _f(v["travel_time"]["median"]), _f(v["cost_ratio"]["median"]),
-                      _f(v["max_violation"]["max"], ".1e"), str(v["n_diverged"]))
+    o = cl.optima
+    table.add_row("ALD optimum", "imposed", "imposed", _f(o.travel_time.median), "1",
+                  _f(o.max_violation.max, ".1e"), "–")
+    for name, v in cl.variants.items():
+        table.add_row(name, _f(v.final_position_error.median, ".2e"),
+                      _f(v.final_position_error.max, ".2e"),
+                      _f(v.travel_time.median), _f(v.cost_ratio.median),
+                      _f(v.max_violation.max, ".1e"), str(v.n_diverged))
     return table
 
 
-def speed_table(m: Mapping[str, Any]) -> Table:
-    sp = m["speed"]
+def speed_table(r: EvaluationReport) -> Table:
+    sp = r.speed
     table = Table(
-        title=f"Speed: one ALD solve {_f(sp['ald_solve_wall_seconds'], '.3g')} s wall "
-        f"({_f(sp['ald_solve_cpu_seconds'], '.3g')} CPU s; paper 111-122)"
+        title=f"Speed: one ALD solve {_f(sp.ald_solve_wall_seconds, '.3g')} s wall "
+        f"({_f(sp.ald_solve_cpu_seconds, '.3g')} CPU s; paper 111-122)"
     )
     for col in ("variant", "query (µs)", "speedup", "trajectory (ms)", "speedup (trajectory)",
                 "training s (paper 283)"):
         table.add_column(col, justify="left" if col == "variant" else "right")
-    for name in ("state", "state+goal"):
-        v = sp.get(name)
-        if v is None:
-            continue
-        table.add_row(name, _f(1e6 * v["query_seconds"], ".3g"),
-                      _f(v["speedup_query_vs_ald"], ".3g"),
-                      _f(1e3 * v["online_trajectory_seconds"], ".3g"),
-                      _f(v["speedup_trajectory_vs_ald"], ".3g"),
-                      _f(v["training_seconds"], ".3g"))
+    for name, v in sp.variants.items():
+        table.add_row(name, _f(1e6 * v.query_seconds, ".3g"),
+                      _f(v.speedup_query_vs_ald, ".3g"),
+                      _f(1e3 * v.online_trajectory_seconds, ".3g"),
+                      _f(v.speedup_trajectory_vs_ald, ".3g"),
+                      _f(v.training_seconds, ".3g"))
     return table
 
 
-def online_tables(m: Mapping[str, Any]) -> list[Table]:
+def online_tables(r: EvaluationReport) -> list[Table]:
     """The multi-stage online planner (SPEC §10) on the testing pairs, and its warm start."""
-    on = m.get("online")
-    if not on:
+    from pkmpipe.evaluation.online import OnlineEvaluation
+
+    on = r.online
+    if on is None:
         return []
-    if "skipped" in on:
+    if not isinstance(on, OnlineEvaluation):
         t = Table(title="Multi-stage online planner (SPEC §10)")
         t.add_column("not run")
-        t.add_row(str(on["skipped"]))
+        t.add_row(on.skipped)
         return [t]
-    t = Table(title=f"Multi-stage online planner (SPEC §10): {on['n_moves']} testing moves, "
-              f"proposal {', '.join(on['selected'])}")
+    tu = _task_units(r)
+    t = Table(title=f"Multi-stage online planner (SPEC §10): {on.n_moves} testing moves, "
+              f"proposal {', '.join(on.selected)}")
     for col in ("planner", "feasible (no ALD)", "cost ratio median", "p95", "max",
-                "final error max (m)", "one call (ms)", "batch (µs/plan)", "× batched ALD"):
+                f"final error max ({tu})", "one call (ms)", "batch (µs/plan)", "× batched ALD"):
         t.add_column(col, justify="left" if col == "planner" else "right")
-    for p in on["planners"]:
-        cr = p["cost_ratio"]
-        t.add_row(p["name"], f"{100 * p['feasible_share']:.1f}%", _f(cr["median"], ".5f"),
+    for p in on.planners:
+        cr = p.cost_ratio
+        t.add_row(p.name, f"{100 * p.feasible_share:.1f}%", _f(cr["median"], ".5f"),
                   _f(cr["p95"], ".5f"), _f(cr["max"], ".4f"),
-                  _f(p["final_position_error"]["max"], ".1e"),
-                  _f(1e3 * p["seconds_single"], ".3g"), _f(1e6 * p["seconds_batch"], ".3g"),
-                  _f(on["ald_seconds_batch"] / p["seconds_batch"], ".3g"))
+                  _f(p.final_position_error["max"], ".1e"),
+                  _f(1e3 * p.seconds_single, ".3g"), _f(1e6 * p.seconds_batch, ".3g"),
+                  _f(on.ald_seconds_batch / p.seconds_batch, ".3g"))
     out = [t]
-    w = on.get("warm_start")
-    if w:
+    w = on.warm
+    if w is not None:
         u = Table(title="ALD warm-started from the learned plans vs cold start (same moves)")
         for col in ("", "cold", "warm", "ratio"):
             u.add_column(col, justify="right")
-        u.add_row("inner iterations (median)", _f(w["inner_cold"]), _f(w["inner_warm"]),
-                  _f(w["inner_ratio"], ".3g"))
-        u.add_row("wall s, one move alone (median)", _f(w["single_cold"], ".3g"),
-                  _f(w["single_warm"], ".3g"), _f(w["time_ratio"], ".3g"))
-        u.add_row("wall s, one batch of all", _f(w["wall_cold"], ".3g"), _f(w["wall_warm"], ".3g"),
-                  _f(w["batch_time_ratio"], ".3g"))
-        u.add_row("cost gap median / max", "", f"{_f(w['cost_gap_median'], '.1e')} / "
-                  f"{_f(w['cost_gap_abs_max'], '.1e')}", "")
+        u.add_row("inner iterations (median)", _f(w.inner_cold), _f(w.inner_warm),
+                  _f(w.inner_ratio, ".3g"))
+        u.add_row("wall s, one move alone (median)", _f(w.single_cold, ".3g"),
+                  _f(w.single_warm, ".3g"), _f(w.time_ratio, ".3g"))
+        u.add_row("wall s, one batch of all", _f(w.wall_cold, ".3g"), _f(w.wall_warm, ".3g"),
+                  _f(w.batch_time_ratio, ".3g"))
+        u.add_row("cost gap median / max", "", f"{_f(w.cost_gap_median, '.1e')} / "
+                  f"{_f(w.cost_gap_abs_max, '.1e')}", "")
         out.append(u)
     return out

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,6 +43,21 @@ class OuterRecord:
     ineq_precision: float
     kkt: float
     mu: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """The row as reports write it (``inner`` for the inner iterations)."""
+        d = {f: getattr(self, f) for f in self.__dataclass_fields__}
+        d.pop("outer")
+        return {"outer": self.outer, "inner": d.pop("inner_iterations"), **d}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> OuterRecord:
+        """The inverse of :meth:`to_dict` (``null`` as NaN)."""
+        nan = float("nan")
+        return cls(int(d["outer"]), int(d["inner"]), *(
+            nan if d[k] is None else float(d[k])
+            for k in ("cpu_seconds", "travel_time", "energy", "cost", "eq_precision",
+                      "ineq_precision", "kkt", "mu")))
 
 
 @dataclass(frozen=True)

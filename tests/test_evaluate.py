@@ -23,10 +23,12 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from pkmpipe.artifacts import read_manifest, sha256_file
+from pkmpipe.artifacts import json_ready, read_manifest, sha256_file, write_manifest
 from pkmpipe.config import Config
-from pkmpipe.evaluation.report import EvaluateResult, render_markdown, run_evaluate
+from pkmpipe.evaluation.markdown import render_markdown
+from pkmpipe.evaluation.report import EvaluateResult, _load_result, run_evaluate
 from pkmpipe.evaluation.rollout import closed_loop_batch
+from pkmpipe.evaluation.sections import EvaluationReport, Solve
 from pkmpipe.exceptions import ArtifactError
 from pkmpipe.fuzzy.planner import OnlinePlanner
 
@@ -110,12 +112,41 @@ def test_every_file_is_written(run: tuple[Path, Config, EvaluateResult]) -> None
     assert "model/params.npz" in manifest["inputs"]
     # report.md is the metrics, rendered; it shows every figure
     text = (out / "report.md").read_text()
-    assert text == render_markdown(json.loads((out / "metrics.json").read_text()))
+    stored = json.loads((out / "metrics.json").read_text())
+    assert text == render_markdown(EvaluationReport.from_dict(stored))
     for name in FIGURES:
         assert f"]({name})" in text
     for heading in ("Table II", "Fig. 8", "Fig. 9", "Fig. 10", "Tables III–IV", "Fig. 13",
                     "closed loop", "Speed", "Paper anchors"):
         assert heading in text
+
+
+def test_the_typed_report_is_metrics_json(run: tuple[Path, Config, EvaluateResult]) -> None:
+    """metrics.json is the typed report written out, and reads back into the same records."""
+    run_dir, _, result = run
+    stored = json.loads((run_dir / "report" / "metrics.json").read_text())
+    assert result.metrics == stored
+    again = EvaluationReport.from_dict(stored)
+    assert json_ready(again.to_dict()) == stored
+    assert again.paper_case == result.report.paper_case
+    assert again.closed_loop == result.report.closed_loop
+    assert [row.N for row in again.table2] == [10, 15]
+    assert all(isinstance(row.outcome, Solve) for row in again.table2)
+    # the up-to-date report is read back as the same records
+    loaded = _load_result(run_dir / "report")
+    assert loaded is not None
+    assert loaded.skipped
+    assert loaded.report.rms == result.report.rms
+
+
+def test_a_metrics_json_of_another_layout_is_not_loaded(tmp_path: Path) -> None:
+    """An up-to-date report whose metrics.json another pkmpipe version wrote is rebuilt, not
+    read as if complete."""
+    out = tmp_path / "report"
+    out.mkdir()
+    (out / "metrics.json").write_text(json.dumps({"stage": "evaluate", "N": 20}))
+    write_manifest(out, "evaluate", Config(), {}, ["metrics.json"])
+    assert _load_result(out) is None
 
 
 def test_every_metric_is_present_and_finite(run: tuple[Path, Config, EvaluateResult]) -> None:

@@ -3,7 +3,8 @@ paper's step-wise planner and a crude k-NN floor, side by side on the same moves
 ALD optima; latency against ALD; ALD warm-started from the learned plan against its cold start.
 
 :func:`evaluate_online` computes an :class:`OnlineEvaluation` (typed, frozen); the report
-renders it (:func:`render_online`, ``metrics.json`` via :meth:`OnlineEvaluation.to_dict`) and
+renders it (:func:`pkmpipe.evaluation.markdown.render_online`, ``metrics.json`` via
+:meth:`OnlineEvaluation.to_dict`) and
 :func:`plot_online` draws its figure. ``pkm evaluate`` runs it on the data set's testing split,
 ``make bench`` (``bench/online.py``) on fresh pairs.
 
@@ -17,7 +18,6 @@ are reported beside ALD's timed in the same run.
 from __future__ import annotations
 
 import functools
-import math
 import time
 import warnings
 from collections.abc import Callable, Mapping
@@ -28,10 +28,10 @@ import numpy as np
 
 from pkmpipe.config import Config
 from pkmpipe.exceptions import ConvergenceWarning
-from pkmpipe.formatting import number as _f
 from pkmpipe.ocp.projection import project_to_goal
 from pkmpipe.ocp.scoring import Scores, score
 from pkmpipe.ocp.transcription import BatchData, Transcription
+from pkmpipe.records import from_dict
 
 __all__ = [
     "CRUDE_NEIGHBOURS",
@@ -41,7 +41,6 @@ __all__ = [
     "crude_knn",
     "evaluate_online",
     "plot_online",
-    "render_online",
     "timed",
 ]
 
@@ -169,6 +168,13 @@ class OnlineEvaluation:
             "warm_start": None if self.warm is None else self.warm.to_dict(),
             "targets": dict(TARGETS),
         }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> OnlineEvaluation:
+        """The figures of :meth:`to_dict` (``metrics.json``); the moves and paths themselves
+        (arrays) are not stored there and come back empty."""
+        return from_dict(cls, {**d, "warm": d.get("warm_start"),
+                               "starts": np.zeros((0, 0)), "goals": np.zeros((0, 0))})
 
 
 def timed(fn: Callable[[], object], repeats: int = 5) -> float:
@@ -373,65 +379,6 @@ def _warm_start(planner: Any, lb: Any, problems: list, cold: list, wall_cold: fl
         cost_gap_median=_q(gap)["median"], cost_gap_abs_max=_q(np.abs(gap))["max"],
         share_same_optimum=float(np.mean(np.abs(gap[both]) <= 1e-6)) if both.any() else np.nan,
     )
-
-
-# --- rendering -----------------------------------------------------------------------------------
-
-
-def render_online(d: Mapping[str, Any]) -> list[str]:
-    """Markdown lines of :meth:`OnlineEvaluation.to_dict`."""
-    L = [f"{d['n_moves']} moves ({d['source']}; ALD converged on {d['n_reference']}, the "
-         "reference of the cost ratios), proposal models trained on "
-         f"{d['n_training_moves']} moves; the planner proposes with "
-         f"{', '.join(d['selected'])} (selected on the checking split). Feasible: every "
-         "constraint within 1e-6 (scaled) and the goal at rest within 1e-9, without ALD. Cost "
-         "ratio: to the ALD optimum of the same move, over the feasible moves. Seconds per plan: "
-         "one move per call (median), and one call for all moves.", ""]
-    ald1, aldb = d["ald_seconds_single"], d["ald_seconds_batch"]
-    rows = []
-    for p in d["planners"]:
-        cr = p["cost_ratio"]
-        rows.append([
-            p["name"] + (f" ({p['note']})" if p["note"] else ""),
-            f"{100 * p['feasible_share']:.1f}%", _f(cr["median"], ".5f"), _f(cr["p95"], ".5f"),
-            _f(cr["max"], ".4f"), _f(p["final_position_error"]["max"], ".1e"),
-            _f(p["final_speed"]["max"], ".1e"), _f(p["worst_violation"]["max"], ".1e"),
-            _f(1e3 * p["seconds_single"], ".3g"), _f(1e6 * p["seconds_batch"], ".3g"),
-            _f(ald1 / p["seconds_single"], ".3g"), _f(aldb / p["seconds_batch"], ".3g"),
-        ])
-    hdr = ["planner", "feasible (no ALD)", "cost ratio median", "p95", "max",
-           "final error max (m)", "final speed max (m/s)", "worst violation max",
-           "one call (ms)", "batch (µs/plan)", "× one ALD solve", "× batched ALD"]
-    L += ["| " + " | ".join(hdr) + " |", "|" + "|".join("---" for _ in hdr) + "|"]
-    L += ["| " + " | ".join(r) + " |" for r in rows]
-    L += ["", f"ALD in the same run: {_f(ald1, '.3g')} s for one solve, {_f(1e3 * aldb, '.3g')} ms "
-          "per move batched. Targets of the learned stage: feasible ≥ 98%, cost ratio ≤ 1.003 "
-          "(median), ≤ 1.01 (p95), ≤ 1.03 (max), ≤ 0.5 ms per plan in one call, ≥ 20 000 plans/s "
-          "in a batch and ≥ 100× faster than batched ALD.", ""]
-    w = d.get("warm_start")
-    if w:
-        L += ["ALD warm-started from the planner's learned plans against its cold start (SPEC §5 "
-              "initial guess), same moves:", "",
-              "| | cold | warm | ratio |", "|---|---|---|---|",
-              f"| inner iterations (median) | {_f(w['inner_cold'])} | {_f(w['inner_warm'])} | "
-              f"{_f(w['inner_ratio'], '.3g')}× fewer |",
-              f"| outer iterations (median) | {_f(w['outer_cold'])} | {_f(w['outer_warm'])} | |",
-              f"| wall s per move solved alone (median of {w['n_single']}) | "
-              f"{_f(w['single_cold'], '.3g')} | {_f(w['single_warm'], '.3g')} | "
-              f"{_f(w['time_ratio'], '.3g')}× less |",
-              f"| CPU s per move, ALD's accounting (median) | {_f(w['cpu_cold'], '.3g')} | "
-              f"{_f(w['cpu_warm'], '.3g')} | {_f(w['cpu_ratio'], '.3g')}× |",
-              f"| wall s, one batched solve of all | {_f(w['wall_cold'], '.3g')} | "
-              f"{_f(w['wall_warm'], '.3g')} | {_f(w['batch_time_ratio'], '.3g')}× (a batch "
-              "waits for its slowest move) |",
-              f"| converged | {w['converged_cold']} / {w['n']} | {w['converged_warm']} / "
-              f"{w['n']} | |", "",
-              f"Relative cost gap (warm - cold) / cold: median {_f(w['cost_gap_median'], '.1e')}, "
-              f"largest {_f(w['cost_gap_abs_max'], '.1e')}; same optimum (|gap| ≤ 1e-6) on "
-              f"{_f(100 * (w['share_same_optimum'] if w['share_same_optimum'] is not None else math.nan), '.0f')}% "
-              "of the moves where both converged (SPEC §4: near-equal local optima differ by "
-              "up to about 1e-3).", ""]
-    return L
 
 
 def plot_online(ev: OnlineEvaluation, config: Config, n_paths: int = 6) -> Any:

@@ -5,7 +5,9 @@ closed loop, written to ``DIR/report/``.
 writes ``DIR/report/``:
 
 - ``report.md``: every table and figure, readable alone, the paper's figures beside ours;
-- ``metrics.json``: every number of the report (``report.md`` is rendered from it alone);
+- ``metrics.json``: every number of the report: the typed sections of
+  :class:`~pkmpipe.evaluation.sections.EvaluationReport`, which ``report.md``
+  (:mod:`pkmpipe.evaluation.markdown`) and ``pkm evaluate`` are rendered from;
 - ``fig*.png``: the figures (labelled axes, units);
 - ``manifest.json``: configuration, upstream hashes, outputs (written last).
 
@@ -69,13 +71,46 @@ from pkmpipe.artifacts import (
 from pkmpipe.config import Config
 from pkmpipe.dataset.generate import check_same_problem
 from pkmpipe.evaluation import metrics as mx
+from pkmpipe.evaluation.markdown import render_markdown, unit_text
+from pkmpipe.evaluation.online import OnlineEvaluation
+from pkmpipe.evaluation.sections import (
+    Anchor,
+    CaseGeometry,
+    CircleCase,
+    CircleGeometry,
+    CirclePrediction,
+    ClosedLoop,
+    ClosedLoopPair,
+    ClosedLoopSummary,
+    Conditioning,
+    ConditioningReference,
+    DatasetSummary,
+    EvaluationReport,
+    MachineSummary,
+    MassSensitivity,
+    ModelSummary,
+    OptimaSummary,
+    Outcome,
+    PairOptimum,
+    PairRollout,
+    PaperCase,
+    PassagesCase,
+    Perturbation,
+    QuerySpeed,
+    RmsSplit,
+    Solve,
+    Speed,
+    Stats,
+    Table2Row,
+    TimeEnergy,
+    TrainingHistory,
+)
 from pkmpipe.exceptions import ArtifactError, ConfigError, ConvergenceWarning
-from pkmpipe.formatting import number as _f
-from pkmpipe.formatting import sci as _e
 from pkmpipe.fuzzy.planner import OnlinePlanner
 from pkmpipe.machine import names as qn
 from pkmpipe.ocp.cases import ReferenceCases, reference_cases
 from pkmpipe.ocp.problem import PlanningProblem, make_problem
+from pkmpipe.records import Skipped
 from pkmpipe.result import PlanResult
 from pkmpipe.run_layout import (
     CLUSTER_CMD,
@@ -100,14 +135,12 @@ __all__ = [
     "REPORT",
     "REPORT_MD",
     "EvaluateResult",
-    "render_markdown",
+    "EvaluationReport",
     "run_evaluate",
 ]
 
 MODEL_FILES = PLANNER_FILES
 
-#: Paper Fig. 10: the EE mass (kg) set beside the configured one (200 kg by default).
-MASS_SENSITIVITY_M_EE = 250.0
 VARIANTS = ("state", "state+goal")
 VARIANT_TAG = {"state": "state", "state+goal": "goal"}
 #: The paper's planner, the one the anchors of SPEC §8 are compared with.
@@ -128,8 +161,8 @@ class EvaluateResult:
         True if the report was up to date and left alone.
     reasons : tuple of str
         Why it was (re)built (empty if skipped).
-    metrics : mapping
-        The content of ``metrics.json`` (NaN as ``None``).
+    report : EvaluationReport
+        Every section of the report, as read back from ``metrics.json``.
     files : tuple of str
         The files written (or, if skipped, listed in the manifest).
     seconds : float
@@ -139,10 +172,15 @@ class EvaluateResult:
     directory: Path
     skipped: bool
     reasons: tuple[str, ...]
-    metrics: Mapping[str, Any]
+    report: EvaluationReport
     files: tuple[str, ...]
     seconds: float
     manifest: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        """The content of ``metrics.json`` (NaN as ``None``)."""
+        return json_ready(self.report.to_dict())
 
 
 @dataclass(frozen=True)
@@ -213,9 +251,14 @@ def _evaluate(
     other = next(v for v in VARIANTS if v != config.train.inputs)
     given = run_dir / f"{MODEL}-{VARIANT_TAG[other]}"
     inputs = _upstream_inputs(run_dir, manifests, given)
+    stale_layout = False
     if not force and is_up_to_date(out, config.hash(), inputs):
-        return _load_result(out)
-    reasons = _reasons(out, config, inputs, force)
+        loaded = _load_result(out)
+        if loaded is not None:
+            return loaded
+        stale_layout = True
+    reasons = ([f"{METRICS_JSON} of another layout"] if stale_layout
+               else _reasons(out, config, inputs, force))
 
     start_clock = time.perf_counter()
     t2 = list(dict.fromkeys(config.evaluate.table2_N))
@@ -232,55 +275,71 @@ def _evaluate(
     steps.finish()
 
     refs = reference_cases(config)
-    metrics: dict[str, Any] = {
-        "stage": "evaluate",
-        "config_hash": config.hash(),
-        "N": config.problem.N,
-        "anchors_paper": dict(mx.PAPER),
-        "machine": _machine_metrics(config, refs),
-    }
-    metrics["dataset"] = _dataset_metrics(run_dir, manifests[DATASET])
+    machine = _machine_summary(config, refs)
+    dataset = _dataset_summary(run_dir, manifests[DATASET])
 
     # --- ALD: the paper's cases in one batched call -------------------------------------------
     steps.start("ALD: planning the paper's cases")
     cases = _paper_cases(config, refs, t2)
     solved, n_warn = _solve_cases(cases, steps)
     steps.finish()
-    metrics["convergence_warnings"] = n_warn
     figures: dict[str, tuple[Any, str]] = {}
-    _ald_metrics(config, refs, t2, cases, solved, metrics, figures)
-    _conditioning_metrics(config, run_dir, manifests[DATASET], solved.get("paper"), metrics,
-                          figures)
+    ald = _ald_sections(config, refs, t2, cases, solved, figures)
+    conditioning = _conditioning(config, run_dir, manifests[DATASET], solved.get("paper"),
+                                 figures)
 
     # --- learned planners ---------------------------------------------------------------------
     steps.start("NeFuMOP: RMS per split (Tables III-IV), memberships, training history")
     data = {v: _load_data(run_dir, config, v) for v in VARIANTS}
-    _learning_metrics(config, variants, data, metrics, figures)
+    learning = _learning(config, variants, data, figures)
     steps.finish()
 
     steps.start("NeFuMOP along the ALD circle (Fig. 13)")
-    _circle_metrics(config, refs, variants, solved.get("circle"), metrics, figures)
+    circle = _circle(config, refs, variants, solved.get("circle"), ald.circle, figures)
     steps.finish()
 
     steps.start("online planning in closed loop vs ALD (testing pairs)")
     pairs = _testing_pairs(run_dir, config, manifests[DATASET])
-    _closed_loop_metrics(config, variants, pairs, metrics, figures)
+    closed_loop = _closed_loop(config, variants, pairs, figures)
     steps.finish()
 
     steps.start("timing: online query vs ALD solve")
-    _speed_metrics(config, refs, variants, solved.get("paper"), metrics)
+    speed = _speed(config, refs, variants, solved.get("paper"), dataset, learning.models)
     steps.finish()
 
     steps.start("multi-stage online planner vs ALD on the testing pairs (SPEC §10)")
-    _online_metrics(run_dir, config, variants, metrics, figures)
+    online = _online(run_dir, config, variants, figures)
     steps.finish()
 
     steps.start("writing report.md, metrics.json and the figures")
-    metrics["anchors"] = _anchors(metrics)
-    metrics["figures"] = {name: caption for name, (_, caption) in figures.items()}
-    metrics["seconds"] = time.perf_counter() - start_clock
-    ready = json_ready(metrics)
-    files = _write(out, ready, figures)
+    built = EvaluationReport(
+        stage="evaluate",
+        config_hash=config.hash(),
+        N=config.problem.N,
+        anchors_paper=dict(mx.PAPER),
+        machine=machine,
+        dataset=dataset,
+        convergence_warnings=n_warn,
+        table2=ald.table2,
+        paper_case=ald.paper_case,
+        time_energy=ald.time_energy,
+        passages=ald.passages,
+        mass_sensitivity=ald.mass_sensitivity,
+        circle=circle,
+        conditioning=conditioning,
+        models=learning.models,
+        rms=learning.rms,
+        perturbation=learning.perturbation,
+        closed_loop=closed_loop,
+        speed=speed,
+        online=online,
+        anchors=_anchors(config, refs, ald, learning),
+        figures={name: caption for name, (_, caption) in figures.items()},
+        seconds=time.perf_counter() - start_clock,
+    )
+    ready = json_ready(built.to_dict())
+    report = EvaluationReport.from_dict(ready)  # what metrics.json gives back, NaN and all
+    files = _write(out, ready, report, figures)
     steps.finish()
     manifest = write_manifest(
         out,
@@ -292,7 +351,7 @@ def _evaluate(
                "variants": {v: variants[v].source for v in VARIANTS}},
         seed=config.evaluate.seed,
     )
-    return EvaluateResult(out, False, tuple(reasons), ready, tuple(files),
+    return EvaluateResult(out, False, tuple(reasons), report, tuple(files),
                           time.perf_counter() - start_clock, manifest)
 
 
@@ -376,10 +435,16 @@ def _reasons(out: Path, config: Config, inputs: Mapping[str, str], force: bool) 
     return found or ["rebuild"]
 
 
-def _load_result(out: Path) -> EvaluateResult:
+def _load_result(out: Path) -> EvaluateResult | None:
+    """The up-to-date report as stored; None if its ``metrics.json`` has another layout (made
+    by another version of pkmpipe)."""
     manifest = read_manifest(out)
     metrics = read_output_json(out, manifest, METRICS_JSON, EVALUATE_CMD)
-    return EvaluateResult(out, True, (), metrics, tuple(manifest.get("outputs", {})), 0.0, manifest)
+    try:
+        report = EvaluationReport.from_dict(metrics)
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return None
+    return EvaluateResult(out, True, (), report, tuple(manifest.get("outputs", {})), 0.0, manifest)
 
 
 def _has_model(directory: Path) -> bool:
@@ -455,7 +520,7 @@ def _load_data(run_dir: Path, config: Config, inputs: str) -> Any:
     return load_training_data(run_dir, _variant_config(config, inputs))
 
 
-def _dataset_metrics(run_dir: Path, manifest: Mapping[str, Any]) -> dict[str, Any]:
+def _dataset_summary(run_dir: Path, manifest: Mapping[str, Any]) -> DatasetSummary:
     d = run_dir / DATASET
     t = read_output_table(d, manifest, TRAJECTORIES, GENERATE_CMD, ["split", "status"]).to_pydict()
     status: dict[str, int] = {}
@@ -466,9 +531,8 @@ def _dataset_metrics(run_dir: Path, manifest: Mapping[str, Any]) -> dict[str, An
     if TIMINGS in manifest.get("outputs", {}):
         timings = read_output_table(d, manifest, TIMINGS, GENERATE_CMD, ["solve_seconds"])
         secs = np.asarray(timings.column("solve_seconds").to_numpy(), float)
-        solve = mx.stats(secs)["median"]
-    return {"n_trajectories": len(t["status"]), "status": status, "splits": splits,
-            "solve_seconds_median": solve}
+        solve = Stats.of(secs).median
+    return DatasetSummary(len(t["status"]), status, splits, solve)
 
 
 # --- ALD cases -----------------------------------------------------------------------------------
@@ -480,29 +544,22 @@ def _with_N(config: Config, N: int) -> Config:
     )
 
 
-def _mass_pair(config: Config) -> tuple[float, float]:
+def _mass_pair(config: Config, refs: ReferenceCases) -> tuple[float, float]:
     """The configured EE mass ``machine.m_ee`` (kg) and the one set beside it (NaN: none)."""
     m = float(getattr(config.machine, "m_ee", math.nan))
-    return m, (MASS_SENSITIVITY_M_EE if m != MASS_SENSITIVITY_M_EE else 200.0)
+    return m, refs.mass_beside(m)
 
 
-def _machine_metrics(config: Config, refs: ReferenceCases) -> dict[str, Any]:
+def _machine_summary(config: Config, refs: ReferenceCases) -> MachineSummary:
     """What the report's tables are laid out by: the machine's names and units, the cases."""
     m = config.machine
-    return {
-        "kind": m.kind,
-        "task_names": list(m.task_names),
-        "task_units": list(m.task_units),
-        "actuator_names": list(m.actuator_names),
-        "actuator_units": list(m.actuator_units),
-        "outputs": list(qn.model_outputs(m)),
-        "units": qn.units(m),
-        "cases": {"start": list(refs.start), "goal": list(refs.goal),
-                  "passages": [list(p) for p in refs.passages],
-                  "circle": None if refs.circle is None else
-                  {"centre": list(refs.circle[0]), "radius": refs.circle[1]},
-                  "source": refs.source},
-    }
+    circle = None if refs.circle is None else CircleGeometry(
+        tuple(float(c) for c in refs.circle[0]), float(refs.circle[1]))
+    cases = CaseGeometry(tuple(refs.start), tuple(refs.goal),
+                         tuple(tuple(p) for p in refs.passages), circle, refs.source)
+    return MachineSummary(m.kind, tuple(m.task_names), tuple(m.task_units),
+                          tuple(m.actuator_names), tuple(m.actuator_units),
+                          tuple(qn.model_outputs(m)), qn.units(m), cases)
 
 
 def _paper_cases(
@@ -527,7 +584,7 @@ def _paper_cases(
         add("passages", lambda: make_problem(config, start, goal, refs.passages))
     else:
         cases["passages"] = f"no passage case for machine.kind = {kind}"
-    _, m2 = _mass_pair(config)
+    _, m2 = _mass_pair(config, refs)
     if hasattr(config.machine, "m_ee"):
         heavy = config.replace(machine=dataclasses.replace(config.machine, m_ee=m2))  # type: ignore[type-var]
         add("mass", lambda: make_problem(heavy, start, goal))
@@ -581,15 +638,26 @@ def _solve_cases(
     return solved, n_warn
 
 
-def _ald_metrics(
+@dataclass(frozen=True)
+class _AldSections:
+    """The report's ALD cases (the circle without the learned planners' predictions)."""
+
+    table2: tuple[Table2Row, ...]
+    paper_case: PaperCase
+    time_energy: TimeEnergy
+    passages: PassagesCase
+    mass_sensitivity: MassSensitivity
+    circle: CircleCase
+
+
+def _ald_sections(
     config: Config,
     refs: ReferenceCases,
     table2_N: Sequence[int],
     cases: Mapping[str, PlanningProblem | str],
     solved: Mapping[str, tuple[PlanResult, float]],
-    metrics: dict[str, Any],
     figures: dict[str, tuple[Any, str]],
-) -> None:
+) -> _AldSections:
     from pkmpipe.evaluation.figures import (
         plot_mass_sensitivity,
         plot_passages,
@@ -600,14 +668,14 @@ def _ald_metrics(
 
     exact = config.limits.tol_pass == 0.0
 
-    def pm(name: str) -> dict[str, Any]:
+    def pm(name: str) -> Outcome:
         if name not in solved:
-            return {"skipped": str(cases[name])}
+            return Skipped(str(cases[name]))
         r, wall = solved[name]
-        return mx.plan_metrics(r, wall, exact_passages=exact and name in ("passages", "circle"))
+        return Solve.of(r, wall, exact_passages=exact and name in ("passages", "circle"))
 
-    metrics["table2"] = [{"N": int(N), **pm(f"table2_N{N}")} for N in table2_N]
-    metrics["paper_case"] = {"start": list(refs.start), "goal": list(refs.goal), **pm("paper")}
+    table2 = tuple(Table2Row(int(N), pm(f"table2_N{N}")) for N in table2_N)
+    paper_case = PaperCase(tuple(refs.start), tuple(refs.goal), pm("paper"))
     if "paper" in solved:
         paper = solved["paper"][0]
         figures["fig06_07_paper_case.png"] = (
@@ -621,13 +689,11 @@ def _ald_metrics(
             f"EE paths of the Table II runs (the {refs.name} planned with each N).",
         )
 
-    te: dict[str, Any] = {"time_energy": pm("paper"), "energy_only": pm("energy_only"),
-                          "paper_percent": mx.PAPER["time_energy_percent_faster"],
-                          "ipopt_percent": mx.PAPER["time_energy_percent_faster_ipopt"]}
+    faster = energy_change = None
     if "paper" in solved and "energy_only" in solved:
         a, b = solved["paper"][0], solved["energy_only"][0]
-        te["percent_faster"] = mx.percent_faster(a.travel_time, b.travel_time)
-        te["energy_change_percent"] = (
+        faster = mx.percent_faster(a.travel_time, b.travel_time)
+        energy_change = (
             100.0 * (a.cost_energy - b.cost_energy) / b.cost_energy if b.cost_energy else math.nan
         )
         figures["fig08_time_energy.png"] = (
@@ -635,18 +701,20 @@ def _ald_metrics(
             "Fig. 8 analogue: time-energy optimum vs energy-only (w_t = 0, periods frozen at "
             "T_max / N): periods, positions, forces, travel times.",
         )
-    metrics["time_energy"] = te
+    time_energy = TimeEnergy(pm("paper"), pm("energy_only"),
+                             mx.PAPER["time_energy_percent_faster"],
+                             mx.PAPER["time_energy_percent_faster_ipopt"], faster, energy_change)
 
-    ps: dict[str, Any] = {"passages": [list(p) for p in refs.passages], "tol_pass":
-                          config.limits.tol_pass, "paper_precision": mx.PAPER["passage_precision"],
-                          **pm("passages")}
+    passages = PassagesCase(tuple(tuple(p) for p in refs.passages), config.limits.tol_pass,
+                            mx.PAPER["passage_precision"], pm("passages"))
     if "passages" in solved:
         r = solved["passages"][0]
         prob = cases["passages"]
         assert isinstance(prob, PlanningProblem)  # solved implies a problem
-        ps["passage_indices"] = list(prob.passage_indices)
-        ps["passage_errors"] = r.passage_errors.tolist()
-        ps["max_passage_error"] = float(r.passage_errors.max()) if r.passage_errors.size else 0.0
+        passages = dataclasses.replace(
+            passages, passage_indices=tuple(int(k) for k in prob.passage_indices),
+            passage_errors=tuple(r.passage_errors.tolist()),
+            max_passage_error=float(r.passage_errors.max()) if r.passage_errors.size else 0.0)
         figures["fig09_passages.png"] = (
             plot_passages(r, refs.passages, config, mx.PAPER["passage_precision"]),
             f"Fig. 9 analogue: the {refs.name} through "
@@ -654,14 +722,13 @@ def _ald_metrics(
             "imposed passages: path, forces, "
             "precision achieved at each passage vs tol_pass and the paper's 7e-4.",
         )
-    metrics["passages"] = ps
 
-    m1, m2 = _mass_pair(config)
-    ms: dict[str, Any] = {"m_ee": [m1, m2], "base": pm("paper"), "heavy": pm("mass")}
+    m1, m2 = _mass_pair(config, refs)
+    time_change = mass_energy_change = None
     if "paper" in solved and "mass" in solved:
         a, b = solved["paper"][0], solved["mass"][0]
-        ms["travel_time_change_percent"] = 100.0 * (b.travel_time - a.travel_time) / a.travel_time
-        ms["energy_change_percent"] = (
+        time_change = 100.0 * (b.travel_time - a.travel_time) / a.travel_time
+        mass_energy_change = (
             100.0 * (b.cost_energy - a.cost_energy) / a.cost_energy if a.cost_energy else math.nan
         )
         figures["fig10_mass.png"] = (
@@ -670,13 +737,13 @@ def _ald_metrics(
             ),
             f"Fig. 10 analogue: the {refs.name} with m_ee = {m1:g} kg and {m2:g} kg.",
         )
-    metrics["mass_sensitivity"] = ms
-    metrics["circle"] = {"ald": pm("circle")}
+    mass = MassSensitivity((m1, m2), pm("paper"), pm("mass"), time_change, mass_energy_change)
+    circle = CircleCase(pm("circle"))
     if "circle" in solved:
         r = solved["circle"][0]
-        metrics["circle"]["ald"]["max_passage_error"] = (
-            float(r.passage_errors.max()) if r.passage_errors.size else 0.0
-        )
+        circle = CircleCase(circle.ald, float(r.passage_errors.max())
+                            if r.passage_errors.size else 0.0)
+    return _AldSections(table2, paper_case, time_energy, passages, mass, circle)
 
 
 # --- conditioning ----------------------------------------------------------------------------
@@ -687,14 +754,13 @@ KAPPA_ACTIVE_TOL = 1e-5
 KAPPA_MAP_PATHS = 8
 
 
-def _conditioning_metrics(
+def _conditioning(
     config: Config,
     run_dir: Path,
     manifest: Mapping[str, Any],
     paper: tuple[PlanResult, float] | None,
-    metrics: dict[str, Any],
     figures: dict[str, tuple[Any, str]],
-) -> None:
+) -> Conditioning:
     """How the conditioning limit shapes the moves: the share of the box it excludes, the share
     of the data set's moves on which it is active (some sample at ``kappa_max``), the share of
     their straight lines it cuts, and the reference move's straight line against ALD's path."""
@@ -714,41 +780,43 @@ def _conditioning_metrics(
     kappa = np.asarray(s["kappa"], dtype=float)
     hit = (sk >= 1) & (kappa >= lim.kappa_max * (1.0 - KAPPA_ACTIVE_TOL))
     active_ids = sorted({int(i) for i in sid[hit]} & converged)
-    out: dict[str, Any] = {
-        "kappa_max": lim.kappa_max,
-        "n_converged": len(converged),
-        "n_active": len(active_ids),
-        "active_share": len(active_ids) / len(converged) if converged else math.nan,
-        "kappa_max_seen": float(np.nanmax(kappa[np.isin(sid, list(converged))]))
+    out = Conditioning(
+        kappa_max=lim.kappa_max,
+        n_converged=len(converged),
+        n_active=len(active_ids),
+        active_share=len(active_ids) / len(converged) if converged else math.nan,
+        kappa_max_seen=float(np.nanmax(kappa[np.isin(sid, list(converged))]))
         if converged else math.nan,
-        "rule": f"active: some sample k >= 1 with kappa >= kappa_max (1 - {KAPPA_ACTIVE_TOL:g})",
-    }
+        rule=f"active: some sample k >= 1 with kappa >= kappa_max (1 - {KAPPA_ACTIVE_TOL:g})",
+    )
     if planar:
         P = box_grid(ws.lower, ws.upper, 201)
-        out["box_share_excluded"] = float(1.0 - admissible(machine, P, lim.kappa_max).mean())
         pairs = np.column_stack([np.asarray(t[c], float) for c in qn.pair_columns(machine)])
         ok = np.asarray([tid in converged for tid in t["traj_id"]])
         cut = ~admissible(machine, straight_paths(pairs), lim.kappa_max).all(-1)
-        out["straight_line_cut_share"] = float(cut.mean()) if cut.size else math.nan
-        out["straight_line_cut_converged"] = int(np.sum(cut & ok))
-        out["straight_line_cut_n"] = int(cut.sum())
+        out = dataclasses.replace(
+            out,
+            box_share_excluded=float(1.0 - admissible(machine, P, lim.kappa_max).mean()),
+            straight_line_cut_share=float(cut.mean()) if cut.size else math.nan,
+            straight_line_cut_converged=int(np.sum(cut & ok)),
+            straight_line_cut_n=int(cut.sum()),
+        )
     if paper is not None:
         r = paper[0]
         line = straight_paths(np.concatenate([r.trajectory.X[0], r.trajectory.X[-1]])[None])[0]
         with np.errstate(all="ignore"):
             k_line = np.asarray(machine.condition_number(line), dtype=float)
             s_line = np.asarray(machine.inverse_condition_number(line), dtype=float)
-        out["reference"] = {
-            "status": r.status.value,
-            "straight_line_max_kappa": float(np.max(np.where(s_line > 0, k_line, np.inf))),
-            "initial_max_kappa": float(np.max(r.initial.kappa[1:-1])),
-            "optimum_max_kappa": float(np.max(r.trajectory.kappa[1:-1])),
-            "optimum_conditioning_violation": float(r.violations.get("conditioning", math.nan)),
-            "active": int(r.active.get("conditioning", 0)),
-        }
-    metrics["conditioning"] = out
+        out = dataclasses.replace(out, reference=ConditioningReference(
+            status=r.status.value,
+            straight_line_max_kappa=float(np.max(np.where(s_line > 0, k_line, np.inf))),
+            initial_max_kappa=float(np.max(r.initial.kappa[1:-1])),
+            optimum_max_kappa=float(np.max(r.trajectory.kappa[1:-1])),
+            optimum_conditioning_violation=float(r.violations.get("conditioning", math.nan)),
+            active=int(r.active.get("conditioning", 0)),
+        ))
     if not planar:
-        return
+        return out
     from pkmpipe.evaluation.figures import plot_kappa_map
 
     paths: list[tuple[str, np.ndarray]] = []
@@ -771,6 +839,7 @@ def _conditioning_metrics(
         f"data-set paths on which the conditioning constraint is active ({len(active_ids)} of "
         f"{len(converged)} converged moves).",
     )
+    return out
 
 
 # --- learned planners ----------------------------------------------------------------------------
@@ -798,48 +867,56 @@ def _history(variant: _Variant) -> tuple[np.ndarray, int, int, float]:
     return rows, best, n, float(seconds)
 
 
-def _learning_metrics(
+@dataclass(frozen=True)
+class _Learning:
+    """The trained planner variants, their RMS errors per split, the perturbation of Table IV."""
+
+    models: dict[str, ModelSummary]
+    rms: dict[str, dict[str, RmsSplit]]
+    perturbation: Perturbation
+
+
+def _learning(
     config: Config,
     variants: Mapping[str, _Variant],
     data: Mapping[str, Any],
-    metrics: dict[str, Any],
     figures: dict[str, tuple[Any, str]],
-) -> None:
+) -> _Learning:
     from pkmpipe.evaluation.figures import plot_memberships, plot_training_history
     from pkmpipe.fuzzy.stages import load_clusters
 
     ev = config.evaluate
-    models: dict[str, Any] = {}
-    rms: dict[str, Any] = {}
+    models: dict[str, ModelSummary] = {}
+    rms: dict[str, dict[str, RmsSplit]] = {}
     histories = []
     for vi, name in enumerate(VARIANTS):
         v = variants[name]
         p = v.planner
         hist, best, n_ep, secs = _history(v)
         d = data[name]
-        models[name] = {
-            "source": v.source,
-            "inputs": list(p.input_names),
-            "features": list(p.feature_names),
-            "consequent": p.consequent,
-            "n_rules": p.n_rules,
-            "n_epochs": n_ep,
-            "best_epoch": best,
-            "training_seconds": secs,
-            "training_rows": d.train.n,
-            "history": {"train_rms": hist[:, 0].tolist(), "check_rms": hist[:, 1].tolist()},
-        }
-        entry: dict[str, Any] = {}
+        models[name] = ModelSummary(
+            source=v.source,
+            inputs=tuple(p.input_names),
+            features=tuple(p.feature_names),
+            consequent=p.consequent,
+            n_rules=p.n_rules,
+            n_epochs=n_ep,
+            best_epoch=best,
+            training_seconds=secs,
+            training_rows=d.train.n,
+            history=TrainingHistory(tuple(hist[:, 0].tolist()), tuple(hist[:, 1].tolist())),
+        )
+        entry: dict[str, RmsSplit] = {}
         # 5% of the training range of each raw input (p.input_bounds are the premise features')
         raw_bounds = np.stack([d.train.X.min(axis=0), d.train.X.max(axis=0)])
         for split in ("train", "test", "check"):
             part = d.splits[split]
-            entry[split] = mx.rms_errors(_measured(p), part.X, part.Y, p.output_bounds,
-                                         p.output_names)
+            entry[split] = RmsSplit.of(_measured(p), part.X, part.Y, p.output_bounds,
+                                       p.output_names)
         for si, split in enumerate(("test", "check")):
             part = d.splits[split]
             Xp = mx.perturbed_inputs(part.X, raw_bounds, ev.perturbation, ev.seed, (vi, si))
-            entry[f"{split}_perturbed"] = mx.rms_errors(
+            entry[f"{split}_perturbed"] = RmsSplit.of(
                 _measured(p), Xp, part.Y, p.output_bounds, p.output_names
             )
         rms[name] = entry
@@ -862,14 +939,11 @@ def _learning_metrics(
             f"Fig. 11 analogue: Gaussian membership functions of the {p.n_rules} rules of "
             f"{v.label} after training, per input (physical units).",
         )
-    metrics["models"] = models
-    metrics["rms"] = rms
-    metrics["perturbation"] = {
-        "fraction": ev.perturbation,
-        "seed": ev.seed,
-        "rule": "x + fraction * (max - min) * u, u ~ U[-1, 1] per entry (training-split range); "
-                "targets unchanged; one stream SeedSequence(seed, spawn_key=(variant, split))",
-    }
+    perturbation = Perturbation(
+        ev.perturbation, ev.seed,
+        "x + fraction * (max - min) * u, u ~ U[-1, 1] per entry (training-split range); "
+        "targets unchanged; one stream SeedSequence(seed, spawn_key=(variant, split))",
+    )
     figures["fig12_training.png"] = (
         plot_training_history(
             histories,
@@ -879,37 +953,41 @@ def _learning_metrics(
         "Fig. 12 analogue: training and checking RMS per epoch (normalized units), both "
         "variants; the kept epoch (lowest checking RMS) dotted.",
     )
+    return _Learning(models, rms, perturbation)
 
 
-def _circle_metrics(
+def _circle(
     config: Config,
     refs: ReferenceCases,
     variants: Mapping[str, _Variant],
     solved: tuple[PlanResult, float] | None,
-    metrics: dict[str, Any],
+    ald: CircleCase,
     figures: dict[str, tuple[Any, str]],
-) -> None:
+) -> CircleCase:
+    """The ALD circle with each variant's predictions along its states (paper Fig. 13)."""
     if solved is None:
-        return
+        return ald
     from pkmpipe.evaluation.figures import plot_circle
 
     r = solved[0]
     tr = r.trajectory
     N = tr.h.size
     preds = []
+    predictions: dict[str, CirclePrediction] = {}
     for name in VARIANTS:
         p = variants[name].planner
         X = np.column_stack([tr.X[:N], tr.Xd[:N]])
         if name == "state+goal":
             X = np.column_stack([X, np.tile(np.asarray(refs.circle_start), (N, 1))])
         pred = _measured(p)(X)
-        metrics["circle"][name] = mx.circle_metrics(r, pred, config)
+        predictions[name] = CirclePrediction.of(r, pred, config)
         preds.append((variants[name].label, pred))
     figures["fig13_circle.png"] = (
         plot_circle(r, preds, config),
         "Fig. 13 analogue: the circle planned by ALD, and NeFuMOP's forces and periods "
         "predicted along the same states (both variants).",
     )
+    return dataclasses.replace(ald, predictions=predictions)
 
 
 # --- closed loop -------------------------------------------------------------------------------
@@ -963,28 +1041,19 @@ def _testing_pairs(run_dir: Path, config: Config, manifest: Mapping[str, Any]) -
     )
 
 
-def _closed_loop_metrics(
+def _closed_loop(
     config: Config,
     variants: Mapping[str, _Variant],
     pairs: _Pairs,
-    metrics: dict[str, Any],
     figures: dict[str, tuple[Any, str]],
-) -> None:
+) -> ClosedLoop:
+    """The paper's step-wise planners in closed loop on the testing pairs, against ALD."""
     from pkmpipe.evaluation.figures import plot_closed_loop
     from pkmpipe.evaluation.rollout import closed_loop_batch
 
     n = pairs.traj_id.size
-    rows: list[dict[str, Any]] = [
-        {"traj_id": int(pairs.traj_id[i]), "start": pairs.starts[i].tolist(),
-         "goal": pairs.goals[i].tolist(),
-         "ald": {"cost": float(pairs.cost[i]), "travel_time": float(pairs.travel_time[i]),
-                 "max_violation": float(pairs.max_violation[i])}}
-        for i in range(n)
-    ]
-    summary: dict[str, Any] = {
-        "ald": {"cost": mx.stats(pairs.cost), "travel_time": mx.stats(pairs.travel_time),
-                "max_violation": mx.stats(pairs.max_violation)}
-    }
+    rollouts: list[dict[str, PairRollout]] = [{} for _ in range(n)]
+    summary: dict[str, ClosedLoopSummary] = {}
     plotted = []
     for name in VARIANTS:
         ro = closed_loop_batch(_measured(variants[name].planner), pairs.starts, pairs.goals,
@@ -992,32 +1061,25 @@ def _closed_loop_metrics(
         err = np.asarray([r.final_position_error for r in ro], dtype=float)
         ratio = np.asarray([r.cost / pairs.cost[i] for i, r in enumerate(ro)], dtype=float)
         for i, r in enumerate(ro):
-            rows[i][name] = {**r.summary(), "cost_ratio": float(ratio[i])}
-            for key in ("start", "goal", "inputs"):
-                rows[i][name].pop(key)
-        summary[name] = {
-            "n_diverged": int(sum(r.diverged for r in ro)),
-            "n_within_tol_pass": int(np.sum(err <= config.limits.tol_pass)),
-            "n_within_1cm": int(np.sum(err <= 0.01)),
-            "final_position_error": mx.stats(err),
-            "final_speed": mx.stats([r.final_speed for r in ro]),
-            "travel_time": mx.stats([r.travel_time for r in ro]),
-            "cost": mx.stats([r.cost for r in ro]),
-            "cost_ratio": mx.stats(ratio),
-            "max_violation": mx.stats([r.max_violation for r in ro]),
-            "h_clipped": int(sum(r.h_clipped for r in ro)),
-        }
+            rollouts[i][name] = PairRollout(
+                diverged=r.diverged, final_position_error=r.final_position_error,
+                final_speed=r.final_speed, travel_time=r.travel_time, cost=r.cost,
+                cost_energy=r.cost_energy, cost_kinetic=r.cost_kinetic, cost_time=r.cost_time,
+                max_violation=r.max_violation, violations=dict(r.violations),
+                h_clipped=r.h_clipped, cost_ratio=float(ratio[i]))
+        summary[name] = ClosedLoopSummary(
+            n_diverged=int(sum(r.diverged for r in ro)),
+            n_within_tol_pass=int(np.sum(err <= config.limits.tol_pass)),
+            n_within_1cm=int(np.sum(err <= 0.01)),
+            final_position_error=Stats.of(err),
+            final_speed=Stats.of([r.final_speed for r in ro]),
+            travel_time=Stats.of([r.travel_time for r in ro]),
+            cost=Stats.of([r.cost for r in ro]),
+            cost_ratio=Stats.of(ratio),
+            max_violation=Stats.of([r.max_violation for r in ro]),
+            h_clipped=int(sum(r.h_clipped for r in ro)),
+        )
         plotted.append((variants[name].label, [r.trajectory.X for r in ro], err.tolist()))
-    metrics["closed_loop"] = {
-        "n_pairs": n,
-        "n_excluded_not_converged": pairs.n_excluded,
-        "N": config.problem.N,
-        "rule": "tau, h from the planner at the current state (+ goal); v = forward dynamics of "
-                "tau at that state, held over h (decoupling law, exact step); h clipped to "
-                "[h_min, h_max]; N periods; scored with the OCP's cost and constraints",
-        "summary": summary,
-        "pairs": rows,
-    }
     if n:
         figures["fig14_closed_loop.png"] = (
             plot_closed_loop(pairs.paths, plotted, config,
@@ -1025,18 +1087,34 @@ def _closed_loop_metrics(
             "Online planning in closed loop on the testing pairs: paths against the ALD optimum "
             "and the final position error, both variants.",
         )
+    return ClosedLoop(
+        n_pairs=n,
+        n_excluded_not_converged=pairs.n_excluded,
+        N=config.problem.N,
+        rule="tau, h from the planner at the current state (+ goal); v = forward dynamics of "
+             "tau at that state, held over h (decoupling law, exact step); h clipped to "
+             "[h_min, h_max]; N periods; scored with the OCP's cost and constraints",
+        optima=OptimaSummary(Stats.of(pairs.cost), Stats.of(pairs.travel_time),
+                             Stats.of(pairs.max_violation)),
+        variants=summary,
+        pairs=tuple(
+            ClosedLoopPair(int(pairs.traj_id[i]), tuple(pairs.starts[i].tolist()),
+                           tuple(pairs.goals[i].tolist()),
+                           PairOptimum(float(pairs.cost[i]), float(pairs.travel_time[i]),
+                                       float(pairs.max_violation[i])), rollouts[i])
+            for i in range(n)),
+    )
 
 
 # --- the multi-stage online planner (SPEC §10) ---------------------------------------------------
 
 
-def _online_metrics(
+def _online(
     run_dir: Path,
     config: Config,
     variants: Mapping[str, _Variant],
-    metrics: dict[str, Any],
     figures: dict[str, tuple[Any, str]],
-) -> None:
+) -> OnlineEvaluation | Skipped:
     """Proposal models, the planner, the step-wise planners and the crude k-NN floor on the
     testing moves (:mod:`pkmpipe.evaluation.online`)."""
     from pkmpipe.evaluation.online import evaluate_online, plot_online
@@ -1045,50 +1123,43 @@ def _online_metrics(
 
     model_dir = run_dir / MODEL
     if not (model_dir / PROPOSAL_DIR).is_dir():
-        reason = read_manifest(model_dir).get("extra", {}).get("proposal", {}).get(
-            "skipped", f"{model_dir / PROPOSAL_DIR} is missing (run `{TRAIN_CMD} --force`)")
-        metrics["online"] = {"skipped": reason}
-        return
+        return Skipped(read_manifest(model_dir).get("extra", {}).get("proposal", {}).get(
+            "skipped", f"{model_dir / PROPOSAL_DIR} is missing (run `{TRAIN_CMD} --force`)"))
     planner = MultiStagePlanner.load(model_dir, config)
     moves = load_moves(run_dir, config.machine)
     test = moves.subset("test")
     if test.n == 0:
-        metrics["online"] = {"skipped": "the testing split has no converged move"}
-        return
+        return Skipped("the testing split has no converged move")
     stepwise = {f"NeFuMOP step-wise ({name})": (_measured(variants[name].planner), name)
                 for name in VARIANTS}
     ev = evaluate_online(planner, test.starts, test.goals, "the data set's testing split",
                          moves.subset("train"), stepwise, n_single=min(20, test.n), repeats=3)
-    metrics["online"] = ev.to_dict()
     figures["fig15_online.png"] = (
         plot_online(ev, config),
         "Multi-stage online planner (SPEC §10) on the testing pairs: paths of the learned plans "
         "against the ALD optima, and the cost ratio to the optimum per move and planner.",
     )
+    return ev
 
 
 # --- speed -------------------------------------------------------------------------------------
 
 
-def _speed_metrics(
+def _speed(
     config: Config,
     refs: ReferenceCases,
     variants: Mapping[str, _Variant],
     paper: tuple[PlanResult, float] | None,
-    metrics: dict[str, Any],
-) -> None:
+    dataset: DatasetSummary,
+    models: Mapping[str, ModelSummary],
+) -> Speed:
     from pkmpipe.evaluation.rollout import plan_online
 
     ald_wall = paper[1] if paper is not None else math.nan
     ald_cpu = paper[0].cpu_seconds if paper is not None else math.nan
-    speed: dict[str, Any] = {
-        "ald_solve_wall_seconds": ald_wall,
-        "ald_solve_cpu_seconds": ald_cpu,
-        "dataset_solve_seconds_median": metrics["dataset"]["solve_seconds_median"],
-        "paper_training_seconds": mx.PAPER["training_seconds"],
-    }
     start, goal = np.asarray([refs.start]), np.asarray([refs.goal])
     rest = np.zeros(config.machine.n_dof)
+    per: dict[str, QuerySpeed] = {}
     for name in VARIANTS:
         p = variants[name].planner
         x = np.concatenate([start[0], rest] + ([goal[0]] if name == "state+goal" else []))
@@ -1100,64 +1171,62 @@ def _speed_metrics(
 
         q = mx.time_call(query)
         traj = mx.time_call(online, min_seconds=0.2, repeats=3)
-        speed[name] = {
-            "query_seconds": q,
-            "online_trajectory_seconds": traj,
-            "speedup_query_vs_ald": ald_wall / q,
-            "speedup_trajectory_vs_ald": ald_wall / traj,
-            "training_seconds": metrics["models"][name]["training_seconds"],
-            "training_vs_paper": metrics["models"][name]["training_seconds"]
-            / mx.PAPER["training_seconds"],
-        }
-    metrics["speed"] = speed
+        trained = models[name].training_seconds
+        per[name] = QuerySpeed(q, traj, ald_wall / q, ald_wall / traj, trained,
+                               trained / mx.PAPER["training_seconds"])
+    return Speed(ald_wall, ald_cpu, dataset.solve_seconds_median, mx.PAPER["training_seconds"],
+                 per)
 
 
 # --- anchors -------------------------------------------------------------------------------------
 
 
-def _anchors(m: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """SPEC §8: each of the paper's figures beside ours."""
-    pc = m["paper_case"]
-    ps = m["passages"]
-    te = m["time_energy"]
-    model = m["models"][PAPER_VARIANT]
-    rms = m["rms"][PAPER_VARIANT]
-    N = m["N"]
+def _anchors(config: Config, refs: ReferenceCases, ald: _AldSections,
+             learning: _Learning) -> tuple[Anchor, ...]:
+    """SPEC §8: each of the paper's figures beside ours (on another machine, its own cases)."""
+    N = config.problem.N
+    units = unit_text(config.machine.task_units)
+    pc, ps, te = ald.paper_case.outcome, ald.passages, ald.time_energy
+    model = learning.models[PAPER_VARIANT]
+    rms = learning.rms[PAPER_VARIANT]
+    nan = math.nan
 
-    def g(d: Mapping[str, Any], *keys: str) -> Any:
-        for k in keys:
-            if not isinstance(d, Mapping) or k not in d:
-                return math.nan
-            d = d[k]
-        return d
+    def solved(c: Outcome, key: str) -> Any:
+        return getattr(c, key) if isinstance(c, Solve) else nan
 
-    return [
-        {"what": f"ALD solve, paper case, N = {N}: CPU s", "paper": "111–122 (N = 20)",
-         "ours": g(pc, "cpu_seconds")},
-        {"what": "ALD iterations: outer; inner per outer", "paper": "7–10; 4–5",
-         "ours": [g(pc, "n_outer"), g(pc, "inner_per_outer")]},
-        {"what": "ALD precision: equalities; inequalities", "paper": "1e-3 … 1e-4",
-         "ours": [g(pc, "eq_precision"), g(pc, "ineq_precision")]},
-        {"what": "imposed passages: worst passage error (m)", "paper": "7e-4",
-         "ours": g(ps, "max_passage_error")},
-        {"what": "imposed passages: outer (dual); inner (primal) per outer", "paper": "9; 7",
-         "ours": [g(ps, "n_outer"), g(ps, "inner_per_outer")]},
-        {"what": "time-energy vs energy-only: % faster", "paper": "21 (independent IPOPT: 16.8)",
-         "ours": g(te, "percent_faster")},
-        {"what": "NeFuMOP training: s; epochs; rows", "paper": "283; 40; 4000",
-         "ours": [model["training_seconds"], model["n_epochs"], model["training_rows"]]},
-        {"what": "RMS (normalized): training; testing", "paper": "0.0154; 0.0019",
-         "ours": [g(rms, "train", "normalized", "all"), g(rms, "test", "normalized", "all")]},
-        {"what": "RMS, 5% perturbed inputs: testing; checking", "paper": "0.0024; 0.0026",
-         "ours": [g(rms, "test_perturbed", "normalized", "all"),
-                  g(rms, "check_perturbed", "normalized", "all")]},
-    ]
+    def found(v: float | None) -> float:
+        return nan if v is None else v
+
+    return (
+        Anchor(f"ALD solve, {refs.name}, N = {N}: CPU s", "111–122 (N = 20)",
+               solved(pc, "cpu_seconds")),
+        Anchor("ALD iterations: outer; inner per outer", "7–10; 4–5",
+               [solved(pc, "n_outer"), solved(pc, "inner_per_outer")]),
+        Anchor("ALD precision: equalities; inequalities", "1e-3 … 1e-4",
+               [solved(pc, "eq_precision"), solved(pc, "ineq_precision")]),
+        Anchor(f"imposed passages: worst passage error ({units})", "7e-4",
+               found(ps.max_passage_error)),
+        Anchor("imposed passages: outer (dual); inner (primal) per outer", "9; 7",
+               [solved(ps.outcome, "n_outer"), solved(ps.outcome, "inner_per_outer")]),
+        Anchor("time-energy vs energy-only: % faster", "21 (independent IPOPT: 16.8)",
+               found(te.percent_faster)),
+        Anchor("NeFuMOP training: s; epochs; rows", "283; 40; 4000",
+               [model.training_seconds, model.n_epochs, model.training_rows]),
+        Anchor("RMS (normalized): training; testing", "0.0154; 0.0019",
+               [rms["train"].normalized["all"], rms["test"].normalized["all"]]),
+        Anchor("RMS, 5% perturbed inputs: testing; checking", "0.0024; 0.0026",
+               [rms["test_perturbed"].normalized["all"],
+                rms["check_perturbed"].normalized["all"]]),
+    )
 
 
 # --- writing -------------------------------------------------------------------------------------
 
 
-def _write(out: Path, metrics: Mapping[str, Any], figures: Mapping[str, tuple[Any, str]]) -> list[str]:
+def _write(out: Path, metrics: Mapping[str, Any], report: EvaluationReport,
+           figures: Mapping[str, tuple[Any, str]]) -> list[str]:
+    """The figures, ``metrics.json`` (``metrics``) and ``report.md`` (rendered from
+    ``report``, which is ``metrics`` read back); stale figures of an earlier build removed."""
     from pkmpipe.evaluation.figures import figure_png
 
     old: list[str] = []
@@ -1170,296 +1239,9 @@ def _write(out: Path, metrics: Mapping[str, Any], figures: Mapping[str, tuple[An
         atomic_write_bytes(out / name, figure_png(fig))
         files.append(name)
     atomic_write_text(out / METRICS_JSON, json.dumps(metrics, indent=2, allow_nan=False) + "\n")
-    atomic_write_text(out / REPORT_MD, render_markdown(metrics))
+    atomic_write_text(out / REPORT_MD, render_markdown(report))
     files += [METRICS_JSON, REPORT_MD]
     for name in old:  # figures of an earlier build that this one does not make
         if name not in files:
             (out / name).unlink(missing_ok=True)
     return files
-
-
-# --- report.md -----------------------------------------------------------------------------------
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return [*lines, ""]
-
-
-def _figure(m: Mapping[str, Any], name: str) -> list[str]:
-    cap = m.get("figures", {}).get(name)
-    return [f"![{cap}]({name})", "", f"*{cap}*", ""] if cap else []
-
-
-def _case_line(c: Mapping[str, Any]) -> str:
-    if "skipped" in c:
-        return f"not run: {c['skipped']}"
-    return (f"status **{c['status']}**, travel time {_f(c['travel_time'])} s, cost "
-            f"{_f(c['cost'])}, energy term {_f(c['energy'])} s, {c['n_outer']} outer / "
-            f"{c['n_inner']} inner iterations, {_f(c['cpu_seconds'], '.3g')} CPU s, worst "
-            f"violation {_e(c['max_violation'])}, active: "
-            + (", ".join(f"{k} ({n})" for k, n in c.get("active", {}).items()) or "none"))
-
-
-def _pose(p: Sequence[float], spec: str = "g") -> str:
-    return "(" + ", ".join(format(float(c), spec) for c in p) + ")"
-
-
-def _unit_text(units: Sequence[str]) -> str:
-    return ", ".join(sorted(set(units)))
-
-
-def render_markdown(m: Mapping[str, Any]) -> str:
-    """``report.md`` from the metrics alone (as written to ``metrics.json``)."""
-    L: list[str] = ["# pkmpipe evaluation report", ""]
-    mach = m["machine"]
-    paper = mach["kind"] == "biglide"
-    case_name = "Paper case" if paper else "Reference move"
-    tu = _unit_text(mach["task_units"])
-    unit_of = mach["units"]
-    outputs = mach["outputs"]
-    ds = m["dataset"]
-    L += [
-        f"Configuration hash `{m['config_hash']}`; N = {m['N']} samples per trajectory; data set "
-        f"of {ds['n_trajectories']} trajectories (status: "
-        + ", ".join(f"{k} {v}" for k, v in sorted(ds["status"].items()))
-        + f"; splits: train {ds['splits']['train']}, test {ds['splits']['test']}, check "
-        f"{ds['splits']['check']}); machine.kind = {mach['kind']} (task coordinates "
-        f"{', '.join(mach['task_names'])}; actuators {', '.join(mach['actuator_names'])}). "
-        "Every number below is in `metrics.json`; wall-clock "
-        "figures vary from run to run. Non-converged ALD solves are data (their status is "
-        f"shown); this run had {m['convergence_warnings']} convergence warning(s).",
-        "",
-        "## Paper anchors (SPEC §8) beside ours",
-        "",
-    ]
-    L += _table(["what", "paper", "ours"],
-                [[a["what"], a["paper"], _f(a["ours"])] for a in m["anchors"]])
-
-    cases = mach["cases"]
-    L += [f"## Table II analogue: the {case_name.lower()} with N samples", "",
-          f"{case_name}: start {_pose(cases['start'])} {tu}, goal {_pose(cases['goal'])} {tu}, "
-          "at rest" + ("" if paper else f" ({cases['source']})") + ". Energy = the "
-          "normalized electric energy term ∫ Σ (tau_i / tau_max,i)² dt (s). Precision: worst "
-          "final-state residual (equalities) and worst scaled violation of the inequalities "
-          "of the returned solution.", ""]
-    rows = []
-    for r in m["table2"]:
-        if "skipped" in r:
-            rows.append([str(r["N"]), "not run: " + r["skipped"]] + ["–"] * 7)
-            continue
-        rows.append([str(r["N"]), r["status"], str(r["n_outer"]), str(r["n_inner"]),
-                     _f(r["cpu_seconds"], ".3g"), _f(r["travel_time"]), _f(r["energy"]),
-                     _e(r["eq_precision"]), _e(r["ineq_precision"])])
-    L += _table(["N", "status", "outer", "inner", "CPU s", "travel time (s)", "energy (s)",
-                 "eq. precision", "ineq. precision"], rows)
-    pc = m["paper_case"]
-    if "history" in pc:
-        L += [f"Convergence per outer iteration, N = {m['N']} (the paper's Table II rows):", ""]
-        L += _table(["outer", "inner", "CPU s", "travel time (s)", "energy (s)", "eq. precision",
-                     "ineq. precision", "mu"],
-                    [[str(h["outer"]), str(h["inner"]), _f(h["cpu_seconds"], ".3g"),
-                      _f(h["travel_time"]), _f(h["energy"]), _e(h["eq_precision"]),
-                      _e(h["ineq_precision"]), _f(h["mu"], ".0e")] for h in pc["history"]])
-    L += [f"## Fig. 6–7: the {case_name.lower()}", "", f"{case_name} at N = " + str(m["N"])
-          + ": " + _case_line(pc), ""]
-    L += _figure(m, "fig06_07_paper_case.png") + _figure(m, "fig06_paths_table2.png")
-
-    te = m["time_energy"]
-    L += ["## Fig. 8: time–energy vs energy-only", "",
-          "Energy-only: w_t = 0 and the periods frozen, equal, at T_max / N.", "",
-          "- time–energy: " + _case_line(te["time_energy"]),
-          "- energy-only: " + _case_line(te["energy_only"]), ""]
-    if "percent_faster" in te:
-        L += [f"Time–energy planning is **{_f(te['percent_faster'], '.1f')}% faster** "
-              f"(paper: {_f(te['paper_percent'], '.0f')}%; an independent IPOPT solve of this "
-              f"specification: {_f(te['ipopt_percent'])}%), for an electric energy change of "
-              f"{_f(te['energy_change_percent'], '.1f')}%.", ""]
-    L += _figure(m, "fig08_time_energy.png")
-
-    ps = m["passages"]
-    L += ["## Fig. 9: imposed passages", "",
-          "Passages " + (", ".join(_pose(p) for p in ps["passages"]) or "none")
-          + f" {tu}, tolerance tol_pass = {_f(ps['tol_pass'])} {tu}"
-          + (f", at samples {ps['passage_indices']}" if "passage_indices" in ps else "") + ".", "",
-          "- " + _case_line(ps)]
-    if "passage_errors" in ps:
-        L += [f"- passage errors (m): {', '.join(_e(e) for e in ps['passage_errors'])}; worst "
-              f"{_e(ps['max_passage_error'])} (paper: {_e(ps['paper_precision'])} with 7 primal "
-              f"× 9 dual iterations)"]
-    L += ["", *_figure(m, "fig09_passages.png")]
-
-    ms = m["mass_sensitivity"]
-    L += ["## Fig. 10: sensitivity to the EE mass", "",
-          f"- m_ee = {_f(ms['m_ee'][0])} kg: " + _case_line(ms["base"]),
-          f"- m_ee = {_f(ms['m_ee'][1])} kg: " + _case_line(ms["heavy"]), ""]
-    if "travel_time_change_percent" in ms:
-        L += [f"The heavier EE changes the travel time by "
-              f"{_f(ms['travel_time_change_percent'], '+.2f')}% and the electric energy term by "
-              f"{_f(ms['energy_change_percent'], '+.2f')}%.", ""]
-    L += _figure(m, "fig10_mass.png")
-
-    task, rates = mach["task_names"], [f"{n}d" for n in mach["task_names"]]
-    goals = [f"{n}T" for n in task]
-    offsets = [f"{n}T-{n}" for n in task]
-    L += ["## NeFuMOP: the two planner variants", "",
-          f"`state` is the paper's planner (inputs {', '.join([*task, *rates])}); `state+goal` "
-          f"also sees the goal ({', '.join(goals)}), its premises in the machine's frame "
-          f"({', '.join(offsets)}) unless "
-          "`train.goal_frame = absolute` (features column). `DIR/model` holds the variant of "
-          "`train.inputs`; the other one comes "
-          "from `DIR/model-goal` (`DIR/model-state`) if present, else the evaluate stage trains "
-          "it with the same settings into `report/variant-goal/` (`variant-state/`) by the "
-          "ordinary cluster and train stages (source column).", ""]
-    L += _table(
-        ["variant", "inputs", "features", "rules", "consequent", "epochs (kept)",
-         "training rows", "training s", "source"],
-        [[k, ", ".join(v["inputs"]), ", ".join(v.get("features", v["inputs"])),
-          str(v["n_rules"]), v["consequent"],
-          f"{v['n_epochs']} ({v['best_epoch']})", str(v["training_rows"]),
-          _f(v["training_seconds"], ".3g"), v["source"]] for k, v in m["models"].items()],
-    )
-    L += ["## Fig. 11–12: membership functions, RMS per epoch", ""]
-    for name in m.get("figures", {}):
-        if name.startswith("fig11_"):
-            L += _figure(m, name)
-    L += _figure(m, "fig12_training.png")
-
-    L += ["## Tables III–IV: RMS error per split", "",
-          "Normalized: errors divided by the training split's output ranges (the paper's RMS; "
-          f"`all` over {', '.join(outputs)}); physical: "
-          + ", ".join(unit_of.get(o, "") for o in outputs) + ". Perturbed: "
-          + m["perturbation"]["rule"] + f"; fraction {_f(m['perturbation']['fraction'])}, seed "
-          f"{m['perturbation']['seed']}.", ""]
-    rows = []
-    for variant, entry in m["rms"].items():
-        for split in ("train", "test", "check", "test_perturbed", "check_perturbed"):
-            e = entry[split]
-            nn, ph = e["normalized"], e["physical"]
-            rows.append([variant, split, str(e["n"]), _f(nn["all"]),
-                         *(_f(nn[o]) for o in outputs), *(_f(ph[o]) for o in outputs)])
-    L += _table(["variant", "split", "rows", "all (norm.)",
-                 *(f"{o} (norm.)" for o in outputs),
-                 *(f"{o} ({unit_of.get(o, '')})" for o in outputs)], rows)
-    L += ["Paper: training 0.0154, testing 0.0019 (Table III); perturbed testing 0.0024, "
-          "checking 0.0026 (Table IV).", ""]
-
-    ci = m["circle"]
-    circ = cases["circle"]
-    what = ("no circle case" if circ is None else
-            f"Circle of radius {_f(circ['radius'])} {tu} about {_pose(circ['centre'][:2])} {tu}, "
-            f"from rest at {_pose([circ['centre'][0] + circ['radius'], *circ['centre'][1:2]])} "
-            f"{tu} back to rest there, passages at every interior sample")
-    L += ["## Fig. 13: generalization to a circle", "",
-          what + ". ALD: " + _case_line(ci["ald"])
-          + (f"; worst passage error {_e(ci['ald'].get('max_passage_error'))} m"
-             if "max_passage_error" in ci["ald"] else "") + ".", "",
-          "NeFuMOP queried along the ALD states (goal = the circle's start for the "
-          "goal-conditioned variant); energy by the left-point rule Σ h_k e(tau_k) on both "
-          "sides (the planner gives the force at the start of each period only).", ""]
-    acts = mach["actuator_names"]
-    au = _unit_text(mach["actuator_units"])
-    rows = [[k, *(_f(v[f"rms_{a}"]) for a in acts), _f(v["rms_h"]), _f(v["max_abs_tau"]),
-             _f(v["travel_time_ald"]), _f(v["travel_time_nefumop"]), _f(v["energy_ald"]),
-             _f(v["energy_nefumop"]), _f(v["energy_difference_percent"], "+.1f")]
-            for k, v in ci.items() if k != "ald"]
-    if rows:
-        L += _table(["variant", *(f"RMS {a} ({unit_of.get(a, '')})" for a in acts),
-                     "RMS h (s)", f"max abs Δtau ({au})",
-                     "ALD time (s)", "NeFuMOP time (s)", "ALD energy (s)", "NeFuMOP energy (s)",
-                     "energy diff. (%)"], rows)
-    L += _figure(m, "fig13_circle.png")
-
-    cl = m["closed_loop"]
-    L += ["## Online planning in closed loop (beyond the paper)", "",
-          f"Rule: {cl['rule']}. {cl['n_pairs']} testing pairs with a converged ALD optimum "
-          f"({cl['n_excluded_not_converged']} testing pairs left out: ALD did not converge). "
-          "Worst violation: scaled, of the OCP's inequalities (forces at both ends of each "
-          "period, velocity, workspace, conditioning, travel time); ALD's includes its final "
-          "state, which it imposes (SPEC §5). Cost ratio: closed-loop cost / ALD cost for the same pair.", ""]
-    s = cl["summary"]
-    rows = [["ALD optimum", "imposed", "imposed", _f(s["ald"]["travel_time"]["median"]),
-             _f(s["ald"]["cost"]["median"]), "1", _e(s["ald"]["max_violation"]["max"]), "–"]]
-    for k in VARIANTS:
-        if k not in s:
-            continue
-        v = s[k]
-        rows.append([k, _e(v["final_position_error"]["median"]),
-                     _e(v["final_position_error"]["max"]), _f(v["travel_time"]["median"]),
-                     _f(v["cost"]["median"]), _f(v["cost_ratio"]["median"]),
-                     _e(v["max_violation"]["max"]), f"{v['n_diverged']} / {v['n_within_1cm']}"])
-    L += _table(["planner", f"final error median ({tu})", f"final error max ({tu})",
-                 "travel time median (s)", "cost median", "cost ratio median",
-                 "worst violation max", "diverged / within 1 cm"], rows)
-    rows = []
-    for p in cl["pairs"]:
-        row = [str(p["traj_id"]), f"{_pose(p['start'], '.3f')} → {_pose(p['goal'], '.3f')}",
-               _f(p["ald"]["travel_time"]), _f(p["ald"]["cost"])]
-        for k in VARIANTS:
-            r = p.get(k, {})
-            row += [_e(r.get("final_position_error")), _f(r.get("travel_time")),
-                    _f(r.get("cost")), _e(r.get("max_violation"))]
-        rows.append(row)
-    hdr = ["traj", f"pair ({tu})", "ALD time (s)", "ALD cost"]
-    for k in VARIANTS:
-        hdr += [f"{k}: error ({tu})", f"{k}: time (s)", f"{k}: cost", f"{k}: violation"]
-    L += ["Every testing pair, both variants side by side:", "", *_table(hdr, rows)]
-    L += _figure(m, "fig14_closed_loop.png")
-
-    co = m.get("conditioning")
-    if co is not None:
-        L += ["## Conditioning: the kappa map and the moves it shapes", "",
-              f"Conditioning limit kappa_max = {_f(co['kappa_max'])} ({co['rule']}). Data set: "
-              f"the constraint is active on **{co['n_active']} of {co['n_converged']}** "
-              f"converged moves ({_f(100 * co['active_share'], '.1f')}%); largest kappa "
-              f"{_f(co['kappa_max_seen'])}."]
-        if "box_share_excluded" in co:
-            L += [f"The limit (and any pocket of the other assembly mode) excludes "
-                  f"{_f(100 * co['box_share_excluded'], '.1f')}% of the box; the straight lines "
-                  f"of {co['straight_line_cut_n']} of the data set's moves "
-                  f"({_f(100 * co['straight_line_cut_share'], '.1f')}%) leave the admissible "
-                  f"region, {co['straight_line_cut_converged']} of them planned to convergence "
-                  "around it."]
-        ref = co.get("reference")
-        if ref is not None:
-            L += ["", f"{case_name}: its straight line peaks at kappa "
-                  f"{_f(ref['straight_line_max_kappa'])} (the initial guess's samples at "
-                  f"{_f(ref['initial_max_kappa'])}); ALD's optimum ({ref['status']}) stays at "
-                  f"kappa <= {_f(ref['optimum_max_kappa'])}, worst scaled conditioning "
-                  f"violation {_e(ref['optimum_conditioning_violation'])}, "
-                  f"{ref['active']} conditioning row(s) active."]
-        L += ["", *_figure(m, "fig16_kappa_map.png")]
-
-    sp = m["speed"]
-    L += ["## Speed", "",
-          f"One ALD solve of the {case_name.lower()}: {_f(sp['ald_solve_wall_seconds'], '.3g')} "
-          "s wall, "
-          f"{_f(sp['ald_solve_cpu_seconds'], '.3g')} CPU s (paper: 111–122 CPU s); data set "
-          f"median {_f(sp['dataset_solve_seconds_median'], '.3g')} s per trajectory (batched).", ""]
-    L += _table(
-        ["variant", "one query (µs)", "speedup vs one ALD solve", "online trajectory (ms)",
-         "speedup (trajectory)", "training s (paper 283 s)"],
-        [[k, _f(1e6 * sp[k]["query_seconds"], ".3g"), _f(sp[k]["speedup_query_vs_ald"], ".3g"),
-          _f(1e3 * sp[k]["online_trajectory_seconds"], ".3g"),
-          _f(sp[k]["speedup_trajectory_vs_ald"], ".3g"), _f(sp[k]["training_seconds"], ".3g")]
-         for k in VARIANTS if k in sp],
-    )
-    L += ["An online trajectory is N queries plus N forward-dynamics steps (the closed loop "
-          "without scoring).", ""]
-
-    from pkmpipe.evaluation.online import render_online
-
-    on = m.get("online")
-    L += ["## Multi-stage online planning (SPEC §10, beyond the paper)", "",
-          "Propose a whole move with a learned model, repair it without optimizing (speeds "
-          "clamped, distance fitted by time scaling, periods stretched where a force exceeds "
-          "its limit), project it exactly onto the goal at rest, verify it with the code that "
-          "scores an ALD solution, and refine with ALD (warm-started) only where verification "
-          "fails.", ""]
-    if on is None or "skipped" in on:
-        L += [f"Not run: {on['skipped'] if on else 'no online metrics'}.", ""]
-    else:
-        L += render_online(on)
-        L += _figure(m, "fig15_online.png")
-    return "\n".join(L)

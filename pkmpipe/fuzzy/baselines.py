@@ -183,7 +183,7 @@ class MLPRegressor(_Base):
     def fit(self, X: Any, Y: Any, X_check: Any = None, Y_check: Any = None) -> Self:
         import torch
 
-        from pkmpipe.fuzzy.nefumop import _torch_threads
+        from pkmpipe.threads import torch_single_thread
 
         if self.optimizer not in ("adam", "lbfgs"):
             raise ConfigError(
@@ -242,7 +242,7 @@ class MLPRegressor(_Base):
             if best is None or err < best[0]:
                 best = (err, step, [p.detach().clone() for p in params])
 
-        with _torch_threads():
+        with torch_single_thread():
             if self.optimizer == "adam":
                 # Plain full-batch Adam (Kingma & Ba, default betas), written out: the first
                 # use of torch.optim costs seconds of imports.

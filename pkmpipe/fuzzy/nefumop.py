@@ -35,10 +35,9 @@ Everything here works in normalized units: the caller maps inputs and outputs wi
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Self, TypeVar
 
@@ -48,6 +47,7 @@ import torch
 from pkmpipe.config import TrainConfig
 from pkmpipe.exceptions import ConfigError, DataError, NotFittedError
 from pkmpipe.fuzzy._validate import as_matrix as _matrix
+from pkmpipe.threads import torch_single_thread
 
 __all__ = [
     "DEFAULT_EPS",
@@ -250,7 +250,7 @@ def solve_consequents(
     X, a, b, _ = _check_model_arrays(X, a, b, None, kind)
     Yt = _matrix("Y", Y, nrows=X.shape[0])
     core = _Core(X, kind, eps)
-    with _torch_threads():
+    with torch_single_thread():
         return core.lstsq(_t(a), _t(b), _t(Yt), float(ridge)).numpy()
 
 
@@ -271,7 +271,7 @@ def premise_jacobian(
         ``b.ravel()``.
     """
     X, a, b, C = _check_model_arrays(X, a, b, consequents, kind)
-    with _torch_threads():
+    with torch_single_thread():
         _, J = _Core(X, kind, eps).jacobian(_t(a), _t(b), _t(C))
     return J.numpy()
 
@@ -299,7 +299,7 @@ def varpro_jacobian(
     """
     X, a, b, _ = _check_model_arrays(X, a, b, None, kind)
     Yt = _t(_matrix("Y", Y, nrows=X.shape[0]))
-    with _torch_threads():
+    with torch_single_thread():
         core = _Core(X, kind, eps)
         ta, tb = _t(a), _t(b)
         J, r = _projected_jacobian(core, Yt, ta, tb, core.solve(ta, tb, Yt, float(ridge)),
@@ -339,7 +339,7 @@ def lm_premises(
     """
     X, a, b, C = _check_model_arrays(X, a, b, consequents, kind)
     Yt = _t(_matrix("Y", Y, ncols=C.shape[1], nrows=X.shape[0]))
-    with _torch_threads():
+    with torch_single_thread():
         core = _Core(X, kind, eps)
         ta, tb, tc = _t(a), _t(b), _t(C)
         sse = core.sse(ta, tb, tc, Yt)
@@ -381,7 +381,7 @@ def lm_varpro(
     """
     X, a, b, _ = _check_model_arrays(X, a, b, None, kind)
     Yt = _t(_matrix("Y", Y, nrows=X.shape[0]))
-    with _torch_threads():
+    with torch_single_thread():
         core = _Core(X, kind, eps)
         ta, tb = _t(a), _t(b)
         sol = core.solve(ta, tb, Yt, float(ridge))
@@ -514,7 +514,7 @@ class NeFuMOP:
             Yc = _outputs("Y_check", Y_check, Xc.shape[0], ncols=m)
             check = (_Core(Xc, self.consequent, self.eps), _t(Yc))
 
-        with _torch_threads():
+        with torch_single_thread():
             history, best = self._train(
                 _Core(Xa, self.consequent, self.eps), _t(Ya), _t(a0), _t(b0), check
             )
@@ -968,21 +968,6 @@ def _damping_scale(A: torch.Tensor) -> torch.Tensor:
     """Marquardt's damping scale: ``diag(A)``, floored at ``_SCALE_REL`` of its maximum."""
     dg = torch.diagonal(A)
     return dg.clamp_min(max(float(dg.max()) * _SCALE_REL, 1e-300))
-
-
-@contextlib.contextmanager
-def _torch_threads(n: int = 1) -> Iterator[None]:
-    """Run torch on ``n`` intra-op threads, restoring the previous setting after.
-
-    The tensors here are small (thousands of rows): measured, one thread is several times
-    faster than two, and far faster on a loaded machine, where OpenMP threads contend.
-    """
-    previous = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
 
 
 # --- numpy helpers ----------------------------------------------------------------------------

@@ -4,7 +4,8 @@ evaluation report's ALD cases are made of.
 For the paper's machine (``machine.kind = "biglide"``) they are the paper's cases (SPEC §4):
 start ``(-0.7, -1.1)``, goal ``(0.7, -1.6)``, three passages, the circle of Fig. 13. Any other
 machine gets them from its workspace box and its condition number (nothing is tuned per
-machine): the reference move is the longest straight chord of the box (inset by
+machine): the EE mass of the mass-sensitivity case is scaled by the paper's 250 / 200; the
+reference move is the longest straight chord of the box (inset by
 :data:`INSET` of its widths) through the box's high-``kappa`` zone whose ends are well conditioned
 (``kappa <= CHORD_END_KAPPA * kappa_max``) and whose straight line peaks at
 ``CHORD_PEAK * kappa_max`` without leaving the assembly mode: where ``kappa_max`` cuts into the
@@ -31,6 +32,9 @@ PAPER_GOAL: Point = (0.7, -1.6)
 PAPER_PASSAGES: tuple[Point, ...] = ((0.0, -1.4), (0.4, -1.1), (0.5, -1.0))
 CIRCLE_CENTER: Point = (0.0, -1.4)
 CIRCLE_RADIUS = 0.2
+#: Mass-sensitivity case (Fig. 10): the paper's EE mass (kg) beside its model's 200 kg; any
+#: other machine's EE mass is scaled by their ratio.
+PAPER_M_EE, PAPER_HEAVY_M_EE = 200.0, 250.0
 
 #: Derived cases: fraction of the box widths kept clear of its faces.
 INSET = 0.08
@@ -51,7 +55,8 @@ class ReferenceCases:
     ``start``, ``goal``: the reference move, at rest at both ends; ``passages``: the passage
     case's points (empty: none); ``circle``: ``(centre, radius)`` of the circle case (the first
     two task coordinates; ``None``: none); ``source``: where they come from; ``name``: what the
-    reference move is called (``paper case`` on the paper's machine).
+    reference move is called (``paper case`` on the paper's machine); ``paper``: these are the
+    paper's cases.
     """
 
     start: Point
@@ -60,6 +65,15 @@ class ReferenceCases:
     circle: tuple[Point, float] | None
     source: str
     name: str = "reference move"
+    paper: bool = False
+
+    def mass_beside(self, m_ee: float) -> float:
+        """The EE mass (kg) of the mass-sensitivity case beside the configured ``m_ee``: the
+        paper's 250 kg (200 kg if ``m_ee`` is 250 already); elsewhere ``m_ee`` times their
+        ratio."""
+        if self.paper:
+            return PAPER_HEAVY_M_EE if m_ee != PAPER_HEAVY_M_EE else PAPER_M_EE
+        return m_ee * PAPER_HEAVY_M_EE / PAPER_M_EE
 
     @property
     def circle_start(self) -> Point | None:
@@ -88,7 +102,7 @@ def reference_cases(config: Config) -> ReferenceCases:
     if isinstance(config.machine, Biglide):
         return ReferenceCases(PAPER_START, PAPER_GOAL, PAPER_PASSAGES,
                               (CIRCLE_CENTER, CIRCLE_RADIUS), "the paper's cases (SPEC §4)",
-                              "paper case")
+                              "paper case", paper=True)
     return _derived(config)
 
 
