@@ -10,7 +10,8 @@ import time
 
 from rich.console import Console
 
-BENCHMARKS = ("bench.planner", "bench.generate", "bench.fuzzy", "bench.stewart", "bench.online")
+BENCHMARKS = ("bench.planner", "bench.generate", "bench.fuzzy", "bench.stewart", "bench.online",
+              "bench.execute")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -56,6 +56,7 @@ def render_markdown(r: EvaluationReport) -> str:
     L += _conditioning(r)
     L += _speed(r)
     L += _online(r)
+    L += _robustness(r)
     return "\n".join(L)
 
 
@@ -298,7 +299,7 @@ def _conditioning(r: EvaluationReport) -> list[str]:
               f"kappa <= {_f(ref.optimum_max_kappa)}, worst scaled conditioning "
               f"violation {_e(ref.optimum_conditioning_violation)}, "
               f"{ref.active} conditioning row(s) active."]
-    return [*L, "", *_figure(r, "fig16_kappa_map.png")]
+    return [*L, "", *_figure(r, "fig17_kappa_map.png")]
 
 
 def _nan(v: float | None) -> float:
@@ -335,6 +336,16 @@ def _online(r: EvaluationReport) -> list[str]:
     if not isinstance(on, OnlineEvaluation):
         return [*L, f"Not run: {on.skipped if on is not None else 'no online metrics'}.", ""]
     return L + render_online(on, r.machine.task_units) + _figure(r, "fig15_online.png")
+
+
+def _robustness(r: EvaluationReport) -> list[str]:
+    rb = r.robustness
+    if rb is None:
+        return []
+    L = ["## Robustness: execution on an imperfect machine (SPEC §11, beyond the paper)", ""]
+    if isinstance(rb, Skipped):
+        return [*L, f"Not run: {rb.skipped}.", ""]
+    return [*L, *rb.markdown(), *_figure(r, "fig16_robustness.png")]
 
 
 def render_online(d: OnlineEvaluation, task_units: Sequence[str] = ("m",)) -> list[str]:

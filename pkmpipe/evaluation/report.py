@@ -106,6 +106,7 @@ from pkmpipe.evaluation.sections import (
     TrainingHistory,
 )
 from pkmpipe.exceptions import ArtifactError, ConfigError, ConvergenceWarning
+from pkmpipe.execution.robustness import RobustnessResult
 from pkmpipe.fuzzy.planner import OnlinePlanner
 from pkmpipe.machine import names as qn
 from pkmpipe.ocp.cases import ReferenceCases, reference_cases
@@ -262,7 +263,7 @@ def _evaluate(
 
     start_clock = time.perf_counter()
     t2 = list(dict.fromkeys(config.evaluate.table2_N))
-    steps = _Steps(9, progress)
+    steps = _Steps(10, progress)
     begin_stage(out)  # an interrupted rebuild never looks up to date
 
     steps.start("reading the data set and the models")
@@ -311,6 +312,10 @@ def _evaluate(
     online = _online(run_dir, config, variants, figures)
     steps.finish()
 
+    steps.start("robustness: the testing moves executed on perturbed plants (SPEC §11)")
+    robustness = _robustness(run_dir, config, variants, figures)
+    steps.finish()
+
     steps.start("writing report.md, metrics.json and the figures")
     built = EvaluationReport(
         stage="evaluate",
@@ -333,6 +338,7 @@ def _evaluate(
         closed_loop=closed_loop,
         speed=speed,
         online=online,
+        robustness=robustness,
         anchors=_anchors(config, refs, ald, learning),
         figures={name: caption for name, (_, caption) in figures.items()},
         seconds=time.perf_counter() - start_clock,
@@ -832,7 +838,7 @@ def _conditioning(
         rows = rows[np.argsort(sk[rows])]
         paths.append((f"data set, conditioning active (traj {tid})" if j == 0 else "_nolegend_",
                       np.vstack([xy[rows], [goals[tid][:d]]])))
-    figures["fig16_kappa_map.png"] = (
+    figures["fig17_kappa_map.png"] = (
         plot_kappa_map(machine, ws, lim.kappa_max, paths),
         f"Condition number over the workspace box with the kappa_max = {lim.kappa_max:g} "
         "contour: the reference move's straight-line initial guess and ALD's optimum, and "
@@ -1140,6 +1146,49 @@ def _online(
         "against the ALD optima, and the cost ratio to the optimum per move and planner.",
     )
     return ev
+
+
+# --- robustness --------------------------------------------------------------------------------
+
+
+def _robustness(
+    run_dir: Path,
+    config: Config,
+    variants: Mapping[str, _Variant],
+    figures: dict[str, tuple[Any, str]],
+) -> RobustnessResult | Skipped:
+    """SPEC §11: the converged testing moves executed by every controller on the plants of the
+    sweep (:mod:`pkmpipe.execution.robustness`). The nominal plans are the online planner's
+    (``DIR/model/proposal``) if the model has one, else the data set's ALD optima."""
+    from pkmpipe.evaluation.figures import plot_robustness
+    from pkmpipe.execution.robustness import robustness_sweep, sweep_plants
+    from pkmpipe.execution.run import Nominal
+    from pkmpipe.online.planner import PROPOSAL_DIR, MultiStagePlanner
+    from pkmpipe.online.training import load_moves
+
+    ev = config.evaluate
+    if not (ev.robustness_m_ee or ev.robustness_friction):
+        return Skipped("no plant to sweep (evaluate.robustness_m_ee and "
+                       "evaluate.robustness_friction are empty)")
+    test = load_moves(run_dir, config.machine).subset("test")
+    if test.n == 0:
+        return Skipped("no converged testing move")
+    if (run_dir / MODEL / PROPOSAL_DIR).is_dir():
+        nominal = Nominal.of(MultiStagePlanner.load(run_dir / MODEL, config), test.starts,
+                             test.goals)
+        source = "the online planner's plan (DIR/model/proposal; ALD where it fails)"
+    else:
+        nominal = Nominal(test.h, test.v, ("ald",) * test.n, ("converged",) * test.n, test.cost)
+        source = "the data set's ALD optimum (no online planner in DIR/model)"
+    cases = sweep_plants(config.machine, ev.robustness_m_ee, ev.robustness_friction)
+    result = robustness_sweep(test.starts, test.goals, config, cases, nominal, source,
+                              stepwise=variants[PAPER_VARIANT].planner)
+    figures["fig16_robustness.png"] = (
+        plot_robustness(result),
+        "Execution on perturbed plants (testing moves): final position error against the "
+        "plant's EE-mass error and friction factor, per controller.",
+    )
+    return result
 
 
 # --- speed -------------------------------------------------------------------------------------

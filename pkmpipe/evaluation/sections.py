@@ -24,6 +24,7 @@ import numpy as np
 from pkmpipe.config import Config
 from pkmpipe.evaluation.metrics import electric_energy_left
 from pkmpipe.evaluation.online import OnlineEvaluation
+from pkmpipe.execution.robustness import RobustnessResult
 from pkmpipe.records import Skipped, decode, from_dict, to_dict
 from pkmpipe.result import OuterRecord, PlanResult
 
@@ -650,6 +651,7 @@ class EvaluationReport:
     closed_loop: ClosedLoop
     speed: Speed
     online: OnlineEvaluation | Skipped | None = None
+    robustness: RobustnessResult | Skipped | None = None
     anchors: tuple[Anchor, ...]
     figures: dict[str, str]
     seconds: float

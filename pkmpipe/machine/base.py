@@ -48,6 +48,10 @@ class Machine(abc.ABC):
     #: Actuator forces and their units (``N`` prismatic, ``N·m`` revolute).
     actuator_names: ClassVar[tuple[str, ...]]
     actuator_units: ClassVar[tuple[str, ...]]
+    #: The field holding the payload's mass (kg) and the joint-friction coefficients: what a
+    #: plant that differs from its model varies (SPEC §11, the robustness sweep).
+    payload_key: ClassVar[str] = "m_ee"
+    friction_keys: ClassVar[tuple[str, ...]] = ("F_v", "F_c")
 
     @property
     def n_dof(self) -> int:
