@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 RUN_DIR ?= data
 
-.PHONY: install test test-all lint bench reproduce reproduce-five-bar smoke clean
+.PHONY: install test test-all lint bench reproduce reproduce-five-bar reproduce-stewart smoke clean
 
 # The reduced pipeline CI runs: a few short trajectories, a few epochs.
 SMOKE_DIR ?= $(RUN_DIR)/smoke
@@ -50,6 +50,18 @@ reproduce-five-bar: install
 	$(BIN)/pkm train --run-dir $(FIVE_BAR_DIR) $(FIVE_BAR_SET)
 	$(BIN)/pkm evaluate --run-dir $(FIVE_BAR_DIR) $(FIVE_BAR_SET)
 	@echo "report: $(FIVE_BAR_DIR)/report/report.md"
+
+# The whole pipeline on the 6-DOF Gough–Stewart platform of SPEC §12 (configs/stewart.toml), into
+# its own folder: 12 state inputs plus the goal's 6; outputs the 6 leg forces and h.
+STEWART_DIR ?= $(RUN_DIR)/stewart
+STEWART_SET ?= --config configs/stewart.toml
+
+reproduce-stewart: install
+	$(BIN)/pkm generate --run-dir $(STEWART_DIR) $(STEWART_SET)
+	$(BIN)/pkm cluster --run-dir $(STEWART_DIR) $(STEWART_SET)
+	$(BIN)/pkm train --run-dir $(STEWART_DIR) $(STEWART_SET)
+	$(BIN)/pkm evaluate --run-dir $(STEWART_DIR) $(STEWART_SET)
+	@echo "report: $(STEWART_DIR)/report/report.md"
 
 smoke: install
 	$(BIN)/pkm generate --run-dir $(SMOKE_DIR) $(SMOKE_SET)

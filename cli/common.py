@@ -121,3 +121,71 @@ def output_file(path: Path | None, option: str, suffixes: tuple[str, ...]) -> Pa
     if parent is not None and not parent.is_dir():
         raise fail(f"{option} {path}: {parent} is a file, not a directory")
     return path
+
+
+#: The options that take a pose: as many numbers as the machine has task coordinates.
+POSE_OPTIONS = ("--start", "--goal", "--passage")
+
+
+def join_poses(args: list[str], options: tuple[str, ...] = POSE_OPTIONS) -> list[str]:
+    """``args`` with the numbers after a pose option joined into one token: ``--start 0 -1``
+    becomes ``--start "0 -1"`` (also ``--start=0 -1``), so that a pose takes as many numbers as
+    the machine's task coordinates (click's options take a fixed number of tokens, and a
+    negative number would otherwise look like an option). A lone number, a value already holding
+    them all, and everything after ``--`` are left as they are."""
+    out: list[str] = []
+    i = 0
+    while i < len(args):
+        arg = args[i]
+        if arg == "--":
+            out += args[i:]
+            break
+        name, eq, first = arg.partition("=")
+        if name in options:
+            j = i + 1
+            head = [first] if eq else []
+            if eq and not _number(first):
+                out.append(arg)
+                i += 1
+                continue
+            while j < len(args) and _number(args[j]):
+                j += 1
+            numbers = head + args[i + 1 : j]
+            if len(numbers) >= 2:
+                out += [f"{name}={' '.join(numbers)}"] if eq else [name, " ".join(numbers)]
+                i = j
+                continue
+        out.append(arg)
+        i += 1
+    return out
+
+
+def _number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def parse_pose(option: str, text: str, d: int) -> tuple[float, ...]:
+    """A pose of ``d`` numbers, separated by spaces or commas; a one-line error naming
+    ``option`` otherwise."""
+    parts = text.replace(",", " ").split()
+    what = ("two numbers X Y (m), e.g. --passage 0.1 -1.2" if d == 2
+            else f"{d} numbers, the task coordinates")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise fail(f"{option} {text!r}: expected {what}") from None
+    if len(values) != d:
+        raise fail(f"{option} {text!r}: expected {what}")
+    return values
+
+
+class PoseCommand(typer.core.TyperCommand):
+    """A command whose pose options (:data:`POSE_OPTIONS`) take the machine's task coordinates,
+    written as separate numbers (``--start 0 0 2 0 0 0.1``) or one token (:func:`join_poses`)."""
+
+    def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
+        return super().parse_args(ctx, join_poses(args))

@@ -18,6 +18,7 @@ from cli.common import (
     console,
     fail,
     output_file,
+    parse_pose,
     user_errors,
 )
 
@@ -42,12 +43,14 @@ def execute_command(
                      show_default=False),
     ] = None,
     start: Annotated[
-        tuple[float, float] | None,
-        typer.Option(help="Start X Y (m), at rest (one move).", show_default=False),
+        str | None,
+        typer.Option(help="Start X Y (the machine's task coordinates), at rest (one move).",
+                     metavar="X Y", show_default=False),
     ] = None,
     goal: Annotated[
-        tuple[float, float] | None,
-        typer.Option(help="Goal X Y (m), at rest (one move).", show_default=False),
+        str | None,
+        typer.Option(help="Goal X Y (the task coordinates), at rest (one move).",
+                     metavar="X Y", show_default=False),
     ] = None,
     plant_set: Annotated[
         list[str] | None,
@@ -106,7 +109,9 @@ def execute_command(
     else:
         if start is None or goal is None:
             raise fail("give the moves: --pairs FILE, or --start X Y and --goal X Y")
-        moves = np.array([[*start, *goal]], dtype=float)
+        d = cfg.machine.n_dof
+        moves = np.array([[*parse_pose("--start", start, d), *parse_pose("--goal", goal, d)]],
+                         dtype=float)
     n = moves.shape[1] // 2
     starts, goals = moves[:, :n], moves[:, n:]
     planner, stepwise = _load_models(model, cfg, names)

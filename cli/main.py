@@ -5,11 +5,12 @@ from __future__ import annotations
 import typer
 
 from cli.cluster import cluster_command
+from cli.common import PoseCommand
 from cli.config_cmd import config_command
 from cli.evaluate import evaluate_command
 from cli.execute import execute_command
 from cli.generate import generate_command
-from cli.plan import PlanCommand, plan_command
+from cli.plan import plan_command
 from cli.train import train_command
 
 app = typer.Typer(
@@ -27,12 +28,12 @@ def _root() -> None:
 
 
 app.command("config")(config_command)
-app.command("plan", cls=PlanCommand)(plan_command)
+app.command("plan", cls=PoseCommand)(plan_command)
 app.command("generate")(generate_command)
 app.command("cluster")(cluster_command)
 app.command("train")(train_command)
 app.command("evaluate")(evaluate_command)
-app.command("execute")(execute_command)
+app.command("execute", cls=PoseCommand)(execute_command)
 
 
 def main() -> None:

@@ -7,7 +7,7 @@ import contextlib
 import json
 import warnings
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import numpy as np
 import typer
@@ -19,6 +19,7 @@ from cli.common import (
     console,
     fail,
     output_file,
+    parse_pose,
     user_errors,
 )
 from cli.render import history_table, move_table, moves_table, summary_table
@@ -34,20 +35,21 @@ Point = tuple[float, ...]
 @user_errors
 def plan_command(
     start: Annotated[
-        tuple[float, float] | None,
-        typer.Option(help="Start X Y (the task coordinates, e.g. m), at rest; default: the "
+        str | None,
+        typer.Option(help="Start X Y (the machine's task coordinates, e.g. m; six numbers "
+                     "x y z phi theta psi on the Stewart platform), at rest; default: the "
                      "reference move (the paper case on the paper's machine).",
-                     show_default=False),
+                     metavar="X Y", show_default=False),
     ] = None,
     goal: Annotated[
-        tuple[float, float] | None,
-        typer.Option(help="Goal X Y, at rest; default: the reference move.",
-                     show_default=False),
+        str | None,
+        typer.Option(help="Goal X Y (the task coordinates), at rest; default: the reference "
+                     "move.", metavar="X Y", show_default=False),
     ] = None,
     passage: Annotated[
         list[str] | None,
-        typer.Option(help='Imposed passage X Y (m), repeatable, in order (also "X Y").',
-                     metavar="X Y", show_default=False),
+        typer.Option(help='Imposed passage X Y (the task coordinates), repeatable, in order '
+                     '(also "X Y").', metavar="X Y", show_default=False),
     ] = None,
     energy_only: Annotated[
         bool, typer.Option(help="Fig. 8 case: w_t = 0, periods frozen at T_max / N.")
@@ -84,11 +86,8 @@ def plan_command(
     out = output_file(out, "--out", (".parquet",))
     plot = output_file(plot, "--plot", (".png",))
     d = cfg.machine.n_dof
-    for option, value in (("--start", start), ("--goal", goal)):
-        if value is not None and d != 2:
-            raise fail(f"{option} takes X Y; machine.kind = {cfg.machine.kind} has {d} task "
-                       f"coordinates ({', '.join(cfg.machine.task_names)}): plan it from Python "
-                       "(pkmpipe.ocp.problem.make_problem)")
+    start_p = None if start is None else parse_pose("--start", start, d)
+    goal_p = None if goal is None else parse_pose("--goal", goal, d)
     if model is not None or pairs is not None:
         if passage or energy_only or circle:
             raise fail("--model and --pairs plan moves from rest to rest: drop --passage, "
@@ -96,14 +95,14 @@ def plan_command(
         if no_refine and refine_all:
             raise fail("--no-refine and --refine-all contradict each other: give one")
         explicit = config is not None or bool(set_)
-        _plan_moves(cfg, explicit, start, goal, model, pairs, no_refine, refine_all, out, plot,
-                    as_json)
+        _plan_moves(cfg, explicit, start_p, goal_p, model, pairs, no_refine, refine_all, out,
+                    plot, as_json)
         return
     if no_refine or refine_all:
         raise fail("--no-refine and --refine-all need --model")
-    points = [_point("--passage", p, d) for p in passage or []]
-    s: Point | None = start
-    g: Point | None = goal
+    points = [parse_pose("--passage", p, d) for p in passage or []]
+    s: Point | None = start_p
+    g: Point | None = goal_p
     indices = None
     if circle:
         if points:
@@ -194,65 +193,6 @@ def _plan_moves(
         what = f"move {bad[0]}" if len(plans) > 1 else "plan"
         raise fail(f"{len(bad)} of {len(plans)} move(s) without a verified plan; {what}: "
                    f"{p.status.value} ({p.message}), worst violation {p.worst_violation:.1e}")
-
-
-def _point(option: str, text: str, d: int) -> Point:
-    """A pose of ``d`` numbers, separated by spaces or commas."""
-    parts = text.replace(",", " ").split()
-    what = ("two numbers X Y (m), e.g. --passage 0.1 -1.2" if d == 2
-            else f"{d} numbers, the task coordinates")
-    try:
-        values = tuple(float(p) for p in parts)
-    except ValueError:
-        raise fail(f"{option} {text!r}: expected {what}") from None
-    if len(values) != d:
-        raise fail(f"{option} {text!r}: expected {what}")
-    return values
-
-
-class PlanCommand(typer.core.TyperCommand):
-    """``pkm plan``'s command: ``--passage X Y`` (SPEC §9, two tokens) is read as the single
-    token ``"X Y"`` the option takes, so both spellings work (click's options take a fixed
-    number of tokens, and a negative ``Y`` would otherwise look like an option)."""
-
-    def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
-        return super().parse_args(ctx, join_passages(args))
-
-
-def join_passages(args: list[str]) -> list[str]:
-    """``args`` with every ``--passage X Y`` joined into ``--passage "X Y"`` (also
-    ``--passage=X Y``); a value already holding both numbers, and everything after ``--``,
-    is left as it is."""
-    out: list[str] = []
-    i = 0
-    while i < len(args):
-        arg = args[i]
-        if arg == "--":
-            out += args[i:]
-            break
-        if arg == "--passage" and i + 2 < len(args) and _number(args[i + 1]) and (
-            _number(args[i + 2])
-        ):
-            out += [arg, f"{args[i + 1]} {args[i + 2]}"]
-            i += 3
-            continue
-        if arg.startswith("--passage=") and i + 1 < len(args) and _number(arg[10:]) and (
-            _number(args[i + 1])
-        ):
-            out.append(f"{arg} {args[i + 1]}")
-            i += 2
-            continue
-        out.append(arg)
-        i += 1
-    return out
-
-
-def _number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def _write_samples(path: Path, result: PlanResult, cfg: Config) -> None:

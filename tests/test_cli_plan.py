@@ -290,7 +290,7 @@ def test_plan_bad_pairs_file_and_model_folder(runner, online_model_dir, tmp_path
 
 
 def test_join_passages_reads_both_spellings() -> None:
-    from cli.plan import join_passages
+    from cli.common import join_poses as join_passages
 
     assert join_passages(["--passage", "0", "-1.4", "--passage", "0.4 -1.1", "--json"]) == [
         "--passage", "0 -1.4", "--passage", "0.4 -1.1", "--json"]

@@ -785,6 +785,8 @@ _V_LIN, _V_ANG = 0.2, 0.2  # m/s, rad/s
 _A_LIN, _A_ANG = 10.0, 25.0  # m/s², rad/s²
 _TAU = 8000.0  # N
 _BOX_HALF = (0.25, 0.25, 0.10, 0.12, 0.12, 0.20)  # m, m, m, rad, rad, rad
+#: The robustness sweep's plants (SPEC §11): the platform mass at these factors of the model's.
+_PAYLOAD_FACTORS = (0.75, 0.875, 1.0, 1.125, 1.25)
 
 #: Defaults of the configuration for ``machine.kind = "stewart"``, keyed by config section.
 #:
@@ -801,7 +803,10 @@ _BOX_HALF = (0.25, 0.25, 0.10, 0.12, 0.12, 0.20)  # m, m, m, rad, rad, rad
 #:   and 0.2 rad/s per axis (the
 #:   normalized cost makes the optimal cruise speed exceed ``v_max``, so it binds on long moves);
 #:   ``kappa_max`` 10 (inactive in the box, like the paper's 50); periods, ``N`` and ``T_max`` as
-#:   the paper's.
+#:   the paper's;
+#: - ``evaluate``: ``robustness_m_ee``, the plants' platform masses (:attr:`Stewart.payload_key`
+#:   ``m_p``) at 0.75…1.25 of the model's 1217 kg, rounded to 1 kg (the 2-DOF defaults are an
+#:   end effector's 150…250 kg).
 #:
 #: Measured with :func:`sampled_box` (5 levels per axis) on the default machine.
 STEWART_DEFAULTS: dict[str, dict[str, object]] = {
@@ -825,6 +830,7 @@ STEWART_DEFAULTS: dict[str, dict[str, object]] = {
         "T_max": 10.0,
     },
     "problem": {"N": 20},
+    "evaluate": {"robustness_m_ee": tuple(float(round(f * Stewart().m_p)) for f in _PAYLOAD_FACTORS)},
 }
 
 
