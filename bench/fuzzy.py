@@ -375,7 +375,7 @@ def _models(
         return X if T is None else X @ T
 
     d = len(features)
-    m = len(OUTPUTS)
+    m = len(data.output_names)
     Z = np.hstack([feat(data.train.X), data.train.Y])
     lo, hi = Z.min(axis=0), Z.max(axis=0)
     xn = Normalizer.from_bounds(lo[:d], hi[:d])
@@ -438,6 +438,7 @@ def _models(
 
 def _rms(predict: Predict, data: TrainingData, yn: Any) -> dict[str, Any]:
     span = yn.max_ - yn.min_
+    names = data.output_names
     out: dict[str, Any] = {}
     for split in SPLITS:
         part = data.splits[split]
@@ -446,10 +447,10 @@ def _rms(predict: Predict, data: TrainingData, yn: Any) -> dict[str, Any]:
             continue
         err = predict(part.X) - part.Y
         out[split] = {
-            "normalized": {**dict(zip(OUTPUTS, np.sqrt(np.mean((err / span) ** 2, 0)).tolist(),
+            "normalized": {**dict(zip(names, np.sqrt(np.mean((err / span) ** 2, 0)).tolist(),
                                       strict=True)),
                            "all": float(np.sqrt(np.mean((err / span) ** 2)))},
-            "physical": dict(zip(OUTPUTS, np.sqrt(np.mean(err**2, 0)).tolist(), strict=True)),
+            "physical": dict(zip(names, np.sqrt(np.mean(err**2, 0)).tolist(), strict=True)),
         }
     return out
 

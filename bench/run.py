@@ -11,7 +11,13 @@ import time
 from rich.console import Console
 
 BENCHMARKS = ("bench.planner", "bench.generate", "bench.fuzzy", "bench.stewart", "bench.online",
-              "bench.execute")
+              "bench.execute", "bench.planner:stewart", "bench.stewart_pipeline")
+#: Benchmarks run with options: ``module:label`` -> the module's arguments.
+WITH_OPTIONS = {
+    # 30 Stewart moves against the IPOPT reference on the same problem
+    "bench.planner:stewart": ["--config", "configs/stewart.toml",
+                              "--out", "bench/results/planner_stewart.json"],
+}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -26,9 +32,10 @@ def main(argv: list[str] | None = None) -> int:
         console.rule(name)
         t0 = time.perf_counter()
         try:
-            bench = importlib.import_module(name).main
-            # defaults only: this runner's own arguments are benchmark names, not their options
-            bench(*([[]] if inspect.signature(bench).parameters else []))
+            bench = importlib.import_module(name.partition(":")[0]).main
+            # defaults (or WITH_OPTIONS): this runner's own arguments are benchmark names
+            options = WITH_OPTIONS.get(name, [])
+            bench(*([options] if inspect.signature(bench).parameters else []))
         except Exception as e:  # a benchmark that breaks must not hide the others
             console.print(f"[red]{name} failed:[/] {type(e).__name__}: {e}")
             failed.append(name)

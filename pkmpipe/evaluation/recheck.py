@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -113,3 +114,61 @@ def recheck(
     active = bool(np.any(1.0 - lim.kappa_max * s > -tol))
     seen = float(np.max(np.where(s > 0, kappa, np.inf))) if kappa.size else float("nan")
     return Recheck(violations, seen, active)
+
+
+@dataclass(frozen=True)
+class DatasetRecheck:
+    """Every converged trajectory of a data set re-checked (:func:`recheck_dataset`).
+
+    ``n``: trajectories in the data set; ``converged``: those ALD reports converged;
+    ``violations``: the re-checked worst scaled violation of each converged one, by
+    ``traj_id``; ``passed``: how many of them are within ``tol``.
+    """
+
+    n: int
+    converged: int
+    violations: dict[int, float]
+    tol: float
+
+    @property
+    def passed(self) -> int:
+        return sum(v <= self.tol for v in self.violations.values())
+
+    @property
+    def worst(self) -> float:
+        return max(self.violations.values(), default=0.0)
+
+
+def recheck_dataset(run_dir: Any, tol: float = 1e-6) -> DatasetRecheck:
+    """Re-check every converged trajectory of ``run_dir``'s data set (``pkm generate``) with
+    :func:`recheck`, from its samples' periods ``h`` and accelerations alone, against the
+    configuration the data set was made with (its manifest)."""
+    from pathlib import Path
+
+    import pyarrow.parquet as pq
+
+    from pkmpipe.artifacts import read_manifest
+    from pkmpipe.machine import names
+    from pkmpipe.run_layout import DATASET, SAMPLES, TRAJECTORIES
+
+    directory = Path(run_dir) / DATASET
+    config = Config.from_dict(read_manifest(directory)["config"])
+    machine = config.machine
+    trajs = pq.read_table(directory / TRAJECTORIES).to_pydict()
+    samples = pq.read_table(directory / SAMPLES).to_pydict()
+    ids = np.asarray(samples["traj_id"])
+    k = np.asarray(samples["k"])
+    h_all = np.asarray(samples[names.PERIOD], dtype=float)
+    v_all = np.stack([np.asarray(samples[c], dtype=float)
+                      for c in names.acceleration_names(machine)], -1)
+    starts = np.stack([trajs[c] for c in names.start_names(machine)], -1)
+    goals = np.stack([trajs[c] for c in names.goal_names(machine)], -1)
+    out: dict[int, float] = {}
+    for row, (tid, status) in enumerate(zip(trajs["traj_id"], trajs["status"], strict=True)):
+        if status != "converged":
+            continue
+        rows = np.flatnonzero(ids == tid)
+        rows = rows[np.argsort(k[rows])]
+        out[int(tid)] = recheck(config, starts[row], goals[row], h_all[rows],
+                                v_all[rows]).max_violation
+    return DatasetRecheck(len(trajs["traj_id"]), len(out), out, tol)

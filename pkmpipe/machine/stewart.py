@@ -804,6 +804,8 @@ _PAYLOAD_FACTORS = (0.75, 0.875, 1.0, 1.125, 1.25)
 #:   normalized cost makes the optimal cruise speed exceed ``v_max``, so it binds on long moves);
 #:   ``kappa_max`` 10 (inactive in the box, like the paper's 50); periods, ``N`` and ``T_max`` as
 #:   the paper's;
+#: - ``train``: ``inputs = "state+goal"``: the 12 state coordinates and the goal's 6 (a six-axis
+#:   move is not told by its current state alone);
 #: - ``evaluate``: ``robustness_m_ee``, the plants' platform masses (:attr:`Stewart.payload_key`
 #:   ``m_p``) at 0.75…1.25 of the model's 1217 kg, rounded to 1 kg (the 2-DOF defaults are an
 #:   end effector's 150…250 kg).
@@ -830,6 +832,7 @@ STEWART_DEFAULTS: dict[str, dict[str, object]] = {
         "T_max": 10.0,
     },
     "problem": {"N": 20},
+    "train": {"inputs": "state+goal"},
     "evaluate": {"robustness_m_ee": tuple(float(round(f * Stewart().m_p)) for f in _PAYLOAD_FACTORS)},
 }
 

@@ -1,0 +1,135 @@
+"""The Gough–Stewart platform in the pipeline (issue 13): its configuration file, poses of six
+numbers at the CLI, bad input as one-line errors naming the field, and the independent re-check
+of a whole data set."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from cli.common import join_poses
+from cli.main import app
+from pkmpipe.config import load_config
+from pkmpipe.evaluation.recheck import recheck, recheck_dataset
+from pkmpipe.machine.stewart import Stewart
+
+ROOT = Path(__file__).resolve().parent.parent
+STEWART_TOML = str(ROOT / "configs" / "stewart.toml")
+
+
+@pytest.fixture(scope="module")
+def runner() -> CliRunner:
+    return CliRunner()
+
+
+def _one_line_error(result, *fragments: str) -> None:
+    assert result.exit_code == 1, (result.exit_code, result.output)
+    err = result.stderr
+    assert "Traceback" not in err
+    assert err.startswith("error: "), err
+    assert err.count("\n") == 1, err
+    for fragment in fragments:
+        assert fragment in err, (fragment, err)
+
+
+def test_the_config_file_brings_the_kind_defaults_and_the_learning_inputs():
+    cfg = load_config(STEWART_TOML)
+    assert isinstance(cfg.machine, Stewart)
+    assert cfg.machine.n_dof == 6
+    # 12 state inputs plus the goal's 6 (the data set's columns), outputs 6 forces and h
+    assert cfg.train.inputs == "state+goal"
+    # the robustness sweep varies the platform (payload_key m_p) about the model's mass
+    masses = cfg.evaluate.robustness_m_ee
+    assert cfg.machine.payload_key == "m_p"
+    assert min(masses) < cfg.machine.m_p < max(masses)
+    assert any(abs(m - cfg.machine.m_p) <= 0.5 for m in masses)
+
+
+def test_join_poses_reads_six_numbers_and_leaves_the_rest():
+    args = ["--start", "0.1", "0", "2", "0", "-0.05", "0.1", "--goal", "0", "0", "2", "0", "0",
+            "0", "--json"]
+    assert join_poses(args) == ["--start", "0.1 0 2 0 -0.05 0.1", "--goal", "0 0 2 0 0 0",
+                                "--json"]
+    assert join_poses(["--start=0", "-1", "--json"]) == ["--start=0 -1", "--json"]
+    assert join_poses(["--set", "problem.N=4", "--start", "1"]) == [
+        "--set", "problem.N=4", "--start", "1"]
+
+
+@pytest.mark.parametrize(
+    ("args", "fragments"),
+    [
+        # a pose outside the box (psi beyond its 0.2 rad)
+        (["--start", "0", "0", "2", "0", "0", "0.5", "--goal", "0", "0", "2", "0", "0", "0"],
+         ["start = (0.0, 0.0, 2.0, 0.0, 0.0, 0.5)", "outside the workspace", "psi in"]),
+        (["--goal", "0", "0", "1.5", "0", "0", "0", "--start", "0", "0", "2", "0", "0", "0"],
+         ["goal = (0.0, 0.0, 1.5, 0.0, 0.0, 0.0)", "outside the workspace"]),
+        # five numbers for a six-axis machine
+        (["--start", "0", "0", "2", "0", "0", "--goal", "0", "0", "2", "0", "0", "0"],
+         ["--start '0 0 2 0 0'", "expected 6 numbers"]),
+        # a box that reaches beyond the tilt limit, or legs beyond their stroke
+        (["--set", "workspace.phi_max=0.4", "--set", "workspace.theta_max=0.4"],
+         ["workspace", "not reachable", "phi = 0.4"]),
+        (["--set", "machine.l_max=3.0"], ["machine.l_max = 3.0", "not reachable"]),
+        (["--set", "machine.tilt_max=2.0"], ["machine.tilt_max = 2.0"]),
+    ],
+)
+def test_bad_stewart_input_is_a_one_line_error_naming_the_field(runner, args, fragments):
+    _one_line_error(runner.invoke(app, ["plan", "--config", STEWART_TOML, *args]), *fragments)
+
+
+def test_execute_reads_poses_of_the_machines_dimension(runner, tmp_path):
+    # the pose is parsed before the model is read: a wrong count is named first
+    result = runner.invoke(app, ["execute", "--model", str(tmp_path), "--config", STEWART_TOML,
+                                 "--start", "0", "0", "2", "--goal", "0", "0", "2", "0", "0",
+                                 "0"])
+    assert result.exit_code == 1
+    assert "Traceback" not in result.output
+
+
+def test_recheck_dataset_agrees_with_the_solver_and_catches_a_tampered_sample(runner, tmp_path):
+    run = tmp_path / "run"
+    result = runner.invoke(app, ["generate", "--run-dir", str(run), "--n-trajectories", "4",
+                                 "--jobs", "1", "--set", "problem.N=10"])
+    assert result.exit_code == 0, result.output
+    chk = recheck_dataset(run)
+    trajs = pq.read_table(run / "dataset" / "trajectories.parquet").to_pydict()
+    assert chk.n == 4
+    assert chk.converged == sum(s == "converged" for s in trajs["status"]) >= 3
+    assert chk.passed == chk.converged
+    assert chk.worst <= 1e-6
+    # the solver's own figure and the independent one agree where both are tiny
+    for tid, mv in zip(trajs["traj_id"], trajs["max_violation"], strict=True):
+        if tid in chk.violations:
+            assert chk.violations[tid] <= max(10 * mv, 1e-8)
+    # one acceleration changed: the final state is missed, the re-check sees it
+    samples = pq.read_table(run / "dataset" / "samples.parquet")
+    cols = samples.to_pydict()
+    tid = next(iter(chk.violations))
+    row = next(i for i, (t, k) in enumerate(zip(cols["traj_id"], cols["k"], strict=True))
+               if t == tid and k == 3)
+    cols["ax"][row] += 0.5
+    pq.write_table(type(samples).from_pydict(cols, schema=samples.schema),
+                   run / "dataset" / "samples.parquet")
+    bad = recheck_dataset(run)
+    assert bad.violations[tid] > 1e-3
+    assert bad.passed == chk.passed - 1
+
+
+def test_recheck_of_a_stewart_pose_sequence_sees_forces_and_workspace():
+    # an independent figure on the six-axis machine: a move that holds still at the home pose
+    # needs the static forces only (inside the limits), one far outside the box is refused
+    cfg = load_config(STEWART_TOML)
+    home = cfg.machine.home
+    N = 4
+    rest = recheck(cfg, home, home, np.full(N, 0.5), np.zeros((N, 6)))
+    assert rest.max_violation == 0.0
+    v = np.zeros((N, 6))
+    v[0, 2], v[1, 2] = 40.0, -40.0  # 40 m/s² up then down: beyond the force limits
+    jump = recheck(cfg, home, home + np.array([0, 0, 0.5 * 40 * 0.25, 0, 0, 0]),
+                   np.full(N, 0.5), v)
+    assert jump.violations["force"] > 0.1
+    assert jump.violations["acceleration"] > 1.0
