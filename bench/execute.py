@@ -79,7 +79,7 @@ def _planner(run_dir: Path, config: Config) -> tuple[MultiStagePlanner, str]:
     if (model / PROPOSAL_DIR).is_dir():
         return MultiStagePlanner.load(model, config), f"{model / PROPOSAL_DIR}"
     t0 = time.perf_counter()
-    planner = fit_planner(load_moves(run_dir), config)
+    planner = fit_planner(load_moves(run_dir, config.machine), config)
     return planner, f"fitted here on {run_dir}/dataset ({time.perf_counter() - t0:.1f} s)"
 
 
@@ -128,7 +128,7 @@ def run(run_dir: Path, source: str, config: Config, fresh: int, seed: int,
     """Every measurement; prints the tables, returns the JSON."""
     planner, planner_source = _planner(run_dir, config)
     stepwise = OnlinePlanner.load(run_dir / "model")
-    test = load_moves(run_dir).subset("test")
+    test = load_moves(run_dir, config.machine).subset("test")
     pairs = draw_pairs(fresh, seed, config.workspace, config.dataset.min_distance)
     starts = np.concatenate([test.starts, pairs[:, :2]])
     goals = np.concatenate([test.goals, pairs[:, 2:]])

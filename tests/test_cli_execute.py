@@ -38,7 +38,7 @@ def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     generate_dataset(cfg, run_dir, jobs=1, pairs=PAIRS)
     run_cluster(run_dir, cfg)
     run_train(run_dir, cfg)
-    save_planner(fit_planner(load_moves(run_dir), cfg), run_dir / "model")
+    save_planner(fit_planner(load_moves(run_dir, cfg.machine), cfg), run_dir / "model")
     return run_dir / "model"
 
 
