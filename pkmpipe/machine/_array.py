@@ -29,6 +29,30 @@ def constant(xp: Any, values: Any, like: Any) -> Any:
     return xp.as_tensor(values, dtype=like.dtype)
 
 
+def solve(xp: Any, A: Any, b: Any) -> Any:
+    """``A⁻¹ b`` batched over leading axes (``A`` ``(..., n, n)``, ``b`` ``(..., n, k)``).
+
+    numpy: a row whose ``A`` is singular gives NaN instead of failing the whole batch (a plant
+    simulation or a rollout that meets a singularity marks that move alone diverged); torch as
+    ``torch.linalg.solve`` (autograd).
+    """
+    if xp is not np:
+        return xp.linalg.solve(A, b)
+    try:
+        return np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        shape = np.broadcast_shapes(A.shape[:-2], b.shape[:-2])
+        A_ = np.broadcast_to(A, (*shape, *A.shape[-2:])).reshape(-1, *A.shape[-2:])
+        b_ = np.broadcast_to(b, (*shape, *b.shape[-2:])).reshape(-1, *b.shape[-2:])
+        out = np.full(b_.shape, np.nan)
+        for i in range(len(A_)):
+            try:
+                out[i] = np.linalg.solve(A_[i], b_[i])
+            except np.linalg.LinAlgError:
+                pass
+        return out.reshape(*shape, *b.shape[-2:])
+
+
 def concat(xp: Any, items: list[Any], axis: int) -> Any:
     """Join along an existing axis (``np.concatenate`` / ``torch.cat``).
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 import abc
 from typing import Any, ClassVar
 
-from pkmpipe.machine._array import namespace
+from pkmpipe.machine._array import namespace, solve
 
 
 class Machine(abc.ABC):
@@ -130,7 +130,7 @@ class Machine(abc.ABC):
         """``J^{-T} F`` ``(..., n_act)``: the actuator forces that balance a task wrench ``F``
         ``(..., n)`` at ``X`` (friction aside)."""
         xp = namespace(X, F)
-        return xp.linalg.solve(self.jacobian(X).mT, F[..., None])[..., 0]
+        return solve(xp, self.jacobian(X).mT, F[..., None])[..., 0]
 
     def friction_bound(self, qd: Any) -> Any:
         """An upper bound of ``|tau_f|`` ``(..., n_act)`` at joint speeds up to ``|q̇| <= qd``
@@ -203,7 +203,7 @@ class Machine(abc.ABC):
         xp = namespace(X, Xd, Xdd)
         J = self.jacobian(X)
         F = self.task_force(X, Xd, Xdd)
-        tau = xp.linalg.solve(J.mT, F[..., None])[..., 0]
+        tau = solve(xp, J.mT, F[..., None])[..., 0]
         return tau + self.joint_friction((J @ Xd[..., None])[..., 0])
 
     def forward_dynamics(self, X: Any, Xd: Any, tau: Any) -> Any:
@@ -217,7 +217,7 @@ class Machine(abc.ABC):
             - self.gravity(X)
             - self.task_contact_force(Xd)
         )
-        return xp.linalg.solve(self.mass_matrix(X), rhs[..., None])[..., 0]
+        return solve(xp, self.mass_matrix(X), rhs[..., None])[..., 0]
 
     def decoupling_force(self, X: Any, Xd: Any, v: Any) -> Any:
         """Forces of the decoupling law (Theorem 1) for the new control ``v`` ``(..., n_act)``."""
