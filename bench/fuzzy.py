@@ -51,20 +51,23 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from pkmpipe.artifacts import package_versions, read_manifest
+from pkmpipe.artifacts import json_ready, package_versions, read_manifest
 from pkmpipe.config import Config
 from pkmpipe.fuzzy.planner import OnlinePlanner
 from pkmpipe.fuzzy.stages import (
-    OUTPUTS,
     SPLITS,
-    UNITS,
     TrainingData,
     load_training_data,
     model_features,
+    output_names,
 )
 from pkmpipe.fuzzy.subclust import SubtractiveClustering
+from pkmpipe.machine.names import units
 
 RESULTS = Path(__file__).parent / "results"
+#: The paper's machine's outputs and units (the benchmark's data set).
+OUTPUTS = output_names(Config())
+UNITS = units(Config().machine)
 TARGET_TRAIN_S = 5.0
 TARGET_TEST_RMS = {"state": 0.105, "state+goal": 0.05}
 TARGET_ONE_QUERY_US = 20.0
@@ -147,7 +150,7 @@ def main(argv: list[str] | None = None) -> None:
         if tmp is not None:
             tmp.cleanup()
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(_json_ready(results), indent=2) + "\n")
+    args.out.write_text(json.dumps(json_ready(results), indent=2) + "\n")
     console.print(f"wrote {args.out}")
 
 
@@ -616,18 +619,6 @@ def _targets_table(rows: list[dict[str, Any]]) -> Table:
     return table
 
 
-def _json_ready(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_json_ready(v) for v in obj]
-    if isinstance(obj, float | np.floating):
-        return None if not math.isfinite(float(obj)) else float(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
 
 
 if __name__ == "__main__":

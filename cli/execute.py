@@ -119,7 +119,7 @@ def execute_command(
         typer.echo(json.dumps(_json_ready({k: s.to_dict() for k, s in report.summaries.items()}),
                               indent=2))
         return
-    changed = {k: v for k, v in dataclasses.asdict(plant).items()
+    changed = {k: v for k, v in dataclasses.asdict(plant).items()  # type: ignore[call-overload]
                if getattr(cfg.machine, k) != v}
     console.print(f"plant: {changed or 'the model itself'}; force noise "
                   f"{report.plant.force_noise:g}; gains kp = {cfg.execute.kp:g} 1/s², "
@@ -148,7 +148,7 @@ def _load_models(
 
 
 def _json_ready(obj: object) -> object:
-    from pkmpipe.evaluation.metrics import json_ready
+    from pkmpipe.artifacts import json_ready
 
     return json_ready(obj)
 

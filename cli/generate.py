@@ -89,7 +89,8 @@ def generate_command(
         overrides.append(f"dataset.seed={seed}")
     cfg = config_from(config, overrides)
     pair_array = (None if pairs is None
-                  else read_pairs(pairs, cfg.workspace, cfg.dataset.min_distance))
+                  else read_pairs(pairs, cfg.workspace, cfg.dataset.min_distance,
+                                  cfg.machine.task_units))
 
     with _terminate_as_interrupt(), warnings.catch_warnings(), _ProgressBar() as bar:
         warnings.simplefilter("always", ArtifactWarning)

@@ -24,24 +24,26 @@ from cli.common import (
 from cli.render import history_table, move_table, moves_table, summary_table
 from pkmpipe.config import Config
 from pkmpipe.exceptions import ConvergenceWarning
-from pkmpipe.ocp.problem import (
-    CIRCLE_START,
-    PAPER_GOAL,
-    PAPER_START,
-    circle_passages,
-    make_problem,
-)
+from pkmpipe.ocp.cases import reference_cases
+from pkmpipe.ocp.problem import make_problem
 from pkmpipe.result import PlanResult, Status
 
-Point = tuple[float, float]
+Point = tuple[float, ...]
 
 
 @user_errors
 def plan_command(
     start: Annotated[
-        tuple[float, float], typer.Option(help="Start X Y (m), at rest.")
-    ] = PAPER_START,
-    goal: Annotated[tuple[float, float], typer.Option(help="Goal X Y (m), at rest.")] = PAPER_GOAL,
+        tuple[float, float] | None,
+        typer.Option(help="Start X Y (the task coordinates, e.g. m), at rest; default: the "
+                     "reference move (the paper case on the paper's machine).",
+                     show_default=False),
+    ] = None,
+    goal: Annotated[
+        tuple[float, float] | None,
+        typer.Option(help="Goal X Y, at rest; default: the reference move.",
+                     show_default=False),
+    ] = None,
     passage: Annotated[
         list[str] | None,
         typer.Option(help='Imposed passage X Y (m), repeatable, in order (also "X Y").',
@@ -51,7 +53,8 @@ def plan_command(
         bool, typer.Option(help="Fig. 8 case: w_t = 0, periods frozen at T_max / N.")
     ] = False,
     circle: Annotated[
-        bool, typer.Option(help="Fig. 13 case: the circle of radius 0.2 m about (0, -1.4).")
+        bool, typer.Option(help="Fig. 13 case: the circle of radius 0.2 m about (0, -1.4) on "
+                           "the paper's machine (the reference circle on another).")
     ] = False,
     model: Annotated[
         Path | None,
@@ -80,6 +83,12 @@ def plan_command(
     cfg = config_from(config, set_)
     out = output_file(out, "--out", (".parquet",))
     plot = output_file(plot, "--plot", (".png",))
+    d = cfg.machine.n_dof
+    for option, value in (("--start", start), ("--goal", goal)):
+        if value is not None and d != 2:
+            raise fail(f"{option} takes X Y; machine.kind = {cfg.machine.kind} has {d} task "
+                       f"coordinates ({', '.join(cfg.machine.task_names)}): plan it from Python "
+                       "(pkmpipe.ocp.problem.make_problem)")
     if model is not None or pairs is not None:
         if passage or energy_only or circle:
             raise fail("--model and --pairs plan moves from rest to rest: drop --passage, "
@@ -92,15 +101,21 @@ def plan_command(
         return
     if no_refine or refine_all:
         raise fail("--no-refine and --refine-all need --model")
-    points = [_point(p) for p in passage or []]
+    points = [_point("--passage", p, d) for p in passage or []]
+    s: Point | None = start
+    g: Point | None = goal
     indices = None
     if circle:
         if points:
             raise fail("--circle sets its own passages; drop --passage")
-        points_t, idx = circle_passages(cfg.problem.N)
+        ref = reference_cases(cfg)
+        if ref.circle_start is None:
+            raise fail(f"--circle: machine.kind = {cfg.machine.kind} has no well-conditioned "
+                       "circle in its workspace box")
+        points_t, idx = ref.circle_points(cfg.problem.N)
         points, indices = list(points_t), list(idx)
-        start = goal = CIRCLE_START
-    problem = make_problem(cfg, start, goal, points, indices, energy_only)
+        s = g = ref.circle_start
+    problem = make_problem(cfg, s, g, points, indices, energy_only)
     from pkmpipe.ald import solve
 
     with warnings.catch_warnings():
@@ -127,7 +142,7 @@ def plan_command(
 
 
 def _plan_moves(
-    cfg: Config, explicit: bool, start: Point, goal: Point, model: Path | None,
+    cfg: Config, explicit: bool, start: Point | None, goal: Point | None, model: Path | None,
     pairs: Path | None, no_refine: bool, refine_all: bool, out: Path | None, plot: Path | None,
     as_json: bool,
 ) -> None:
@@ -138,25 +153,28 @@ def _plan_moves(
     if model is not None:
         planner = MultiStagePlanner.load(model, cfg if explicit else None)
         cfg = planner.config
+    d = cfg.machine.n_dof
     if pairs is not None:
         from pkmpipe.dataset.pairs import read_pairs
 
-        P = read_pairs(pairs, cfg.workspace)
+        P = read_pairs(pairs, cfg.workspace, units=cfg.machine.task_units)
     else:
-        P = np.asarray([[*start, *goal]], dtype=np.float64)
+        ref = reference_cases(cfg)
+        P = np.asarray([[*(ref.start if start is None else start),
+                         *(ref.goal if goal is None else goal)]], dtype=np.float64)
     with contextlib.nullcontext() if as_json else console.status(
         f"planning {P.shape[0]} move(s) " + ("online" if planner else "with ALD") + "…"
     ):
         if planner is not None:
-            plans = planner.plan(P[:, :2], P[:, 2:],
+            plans = planner.plan(P[:, :d], P[:, d:],
                                  refine="always" if refine_all else not no_refine)
         else:
             from pkmpipe.ald import solve_batch
 
-            problems = [make_problem(cfg, p[:2], p[2:]) for p in P]
+            problems = [make_problem(cfg, p[:d], p[d:]) for p in P]
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)
-                plans = [ald_move(r, p[2:]) for r, p in zip(solve_batch(problems), P,
+                plans = [ald_move(r, p[d:]) for r, p in zip(solve_batch(problems), P,
                                                              strict=True)]
     if out is not None:
         _write_moves(out, plans, cfg, pairs)
@@ -178,14 +196,18 @@ def _plan_moves(
                    f"{p.status.value} ({p.message}), worst violation {p.worst_violation:.1e}")
 
 
-def _point(text: str) -> Point:
+def _point(option: str, text: str, d: int) -> Point:
+    """A pose of ``d`` numbers, separated by spaces or commas."""
     parts = text.replace(",", " ").split()
+    what = ("two numbers X Y (m), e.g. --passage 0.1 -1.2" if d == 2
+            else f"{d} numbers, the task coordinates")
     try:
-        x, y = (float(p) for p in parts)
+        values = tuple(float(p) for p in parts)
     except ValueError:
-        raise fail(f"--passage {text!r}: expected two numbers X Y (m), e.g. --passage 0.1 "
-                   "-1.2") from None
-    return (x, y)
+        raise fail(f"{option} {text!r}: expected {what}") from None
+    if len(values) != d:
+        raise fail(f"{option} {text!r}: expected {what}")
+    return values
 
 
 class PlanCommand(typer.core.TyperCommand):

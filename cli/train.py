@@ -19,7 +19,8 @@ from cli.common import (
     console,
     user_errors,
 )
-from pkmpipe.fuzzy.stages import SPLITS, UNITS, TrainResult, run_train
+from pkmpipe.formatting import number as _fmt
+from pkmpipe.fuzzy.stages import SPLITS, TrainResult, run_train
 
 
 @user_errors
@@ -115,7 +116,7 @@ def rms_table(result: TrainResult) -> Table:
     for o in outputs:
         table.add_column(f"{o} (norm.)", justify="right")
     for o in outputs:
-        table.add_column(f"{o} ({UNITS.get(o, '')})", justify="right")
+        table.add_column(f"{o} ({result.planner.units.get(o, '')})", justify="right")
     for split in SPLITS:
         entry = result.metrics[split]
         norm, phys = entry["normalized"], entry["physical"]
@@ -129,5 +130,3 @@ def rms_table(result: TrainResult) -> Table:
     return table
 
 
-def _fmt(v: float | None, spec: str = ".4g") -> str:
-    return "–" if v is None or math.isnan(v) else format(v, spec)

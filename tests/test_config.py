@@ -13,6 +13,7 @@ from pkmpipe.config import (
     LimitsConfig,
     MachineConfig,
     WorkspaceConfig,
+    kind_config,
     load_config,
     parse_override,
 )
@@ -93,7 +94,7 @@ def _non_default() -> Config:
         machine=MachineConfig(
             m_ee=250.0, g_y=-9.81, C_v=(30.0, 40.0), C_d=(5.0, 5.0), C_dec=(0.01, 0.02)
         ),
-        workspace=WorkspaceConfig(x_min=-0.5, x_max=0.6, y_min=-1.6, y_max=-0.9),
+        workspace=WorkspaceConfig.box(x=(-0.5, 0.6), y=(-1.6, -0.9)),
         limits=LimitsConfig(
             tau_min=(-15000.0, -16000.0),
             tau_max=(16000.0, 17000.0),
@@ -129,7 +130,13 @@ def test_toml_is_complete(config):
     data = tomllib.loads(config.to_toml())
     for f in dataclasses.fields(Config):
         section = getattr(config, f.name)
-        assert set(data[f.name]) == {g.name for g in dataclasses.fields(section)}
+        if f.name == "workspace":
+            expected = {"x_min", "x_max", "y_min", "y_max"}
+        else:
+            expected = {g.name for g in dataclasses.fields(section) if g.init}
+            expected -= set(LimitsConfig.ANGULAR_KEYS) if f.name == "limits" else set()
+            expected |= {"kind"} if f.name == "machine" else set()
+        assert set(data[f.name]) == expected
 
 
 def test_non_default_round_trip_keeps_values():
@@ -224,7 +231,7 @@ BAD_OVERRIDES = [
     ("limits.tau_max=[550.0, 700.0, 1.0]", r"limits\.tau_max = \[550\.0, 700\.0, 1\.0\].*2 values"),
     ("limits.tau_max=[550.0]", r"limits\.tau_max = \[550\.0\].*2 values"),
     ("limits.tau_max=550.0", r"limits\.tau_max = 550\.0.*list"),
-    ("machine.L=1.0", r"machine\.L = 1\.0 cannot reach"),
+    ("machine.L=1.0", r"not reachable by machine\.kind = biglide with machine\.L = 1\.0"),
     ("machine.R=0.7", r"machine\.R = 0\.7 .*machine\.r = 0\.75"),
     ("cost.quadrature=simpson", r"cost\.quadrature = 'simpson'.*interval, left"),
     ("problem.integrator=euler", r"problem\.integrator = 'euler'.*exact"),
@@ -247,15 +254,12 @@ def test_bad_override_raises_config_error(config, item, pattern):
 
 
 def _float_fields() -> list[tuple[str, str]]:
-    out = []
-    for f in dataclasses.fields(Config):
-        section = getattr(Config(), f.name)
-        out += [
-            (f.name, g.name)
-            for g in dataclasses.fields(section)
-            if isinstance(getattr(section, g.name), float)
-        ]
-    return out
+    return [
+        (section, key)
+        for section, values in Config().to_dict().items()
+        for key, value in values.items()
+        if isinstance(value, float)
+    ]
 
 
 @pytest.mark.parametrize(("section", "key"), _float_fields())
@@ -310,7 +314,16 @@ def test_every_float_field_rejects_nan(config, section, key):
     with pytest.raises(ConfigError, match=pattern):
         Config.from_dict({section: {key: float("nan")}})
     # also when the section is built directly (no parsing on the way)
-    bad = dataclasses.replace(getattr(config, section), **{key: float("nan")})
+    if section == "workspace":
+        ws = config.workspace
+        name, bound = key.rsplit("_", 1)
+        i = ws.names.index(name)
+        attr = "lower" if bound == "min" else "upper"
+        values = list(getattr(ws, attr))
+        values[i] = float("nan")
+        bad = dataclasses.replace(ws, **{attr: tuple(values)})
+    else:
+        bad = dataclasses.replace(getattr(config, section), **{key: float("nan")})
     with pytest.raises(ConfigError, match=pattern):
         config.replace(**{section: bad})
 
@@ -329,10 +342,10 @@ def test_bad_values_in_dict_raise(config):
 def test_invalid_sections_rejected_on_construction():
     with pytest.raises(ConfigError, match=r"machine\.m_ee = -1\.0"):
         Config(machine=MachineConfig(m_ee=-1.0))
-    with pytest.raises(ConfigError, match=r"machine\.L = 1\.0 cannot reach"):
+    with pytest.raises(ConfigError, match=r"not reachable by machine\.kind = biglide"):
         Config(machine=MachineConfig(L=1.0))
     # a workspace that the short legs can reach is fine
-    Config(machine=MachineConfig(L=1.0), workspace=WorkspaceConfig(x_min=-0.3, x_max=0.3))
+    Config(machine=MachineConfig(L=1.0), workspace=WorkspaceConfig.box(x=(-0.3, 0.3), y=(-1.72, -0.72)))
 
 
 # --- load_config --------------------------------------------------------------------------------
@@ -399,3 +412,74 @@ def test_hash_is_the_same_in_another_process(config):
         check=True,
     )
     assert out.stdout.strip() == config.hash()
+
+
+# --- machine kinds ------------------------------------------------------------------------------
+
+
+def test_default_kind_is_the_papers_machine(config):
+    assert config.machine.kind == "biglide"
+    assert config.to_dict()["machine"]["kind"] == "biglide"
+    assert kind_config("biglide") == config
+
+
+def test_a_kind_alone_gives_its_complete_defaults():
+    cfg = Config().with_overrides(["machine.kind=stewart"])
+    assert cfg == kind_config("stewart") == load_config(overrides=["machine.kind=stewart"])
+    assert cfg.machine.kind == "stewart"
+    assert cfg.workspace.names == ("x", "y", "z", "phi", "theta", "psi")
+    assert cfg.workspace.z_min == pytest.approx(1.9)
+    assert len(cfg.limits.tau_max) == cfg.machine.n_act == 6
+    # the defaults differ from the paper's where the kind sets them
+    assert cfg.limits.tau_max != Config().limits.tau_max
+    assert cfg.limits.velocity_limits(cfg.machine) == (0.2,) * 6
+    assert cfg.limits.acceleration_limits(cfg.machine) == (10.0,) * 3 + (25.0,) * 3
+
+
+def test_explicit_values_are_kept_across_a_change_of_kind(tmp_path):
+    cfg = Config().with_overrides(["limits.T_max=8", "cost.w_t=0.5"])
+    moved = cfg.with_overrides(["machine.kind=stewart"])
+    assert (moved.limits.T_max, moved.cost.w_t) == (8.0, 0.5)
+    assert moved.workspace == kind_config("stewart").workspace
+    # a file's values count as set, even where they equal a default
+    path = tmp_path / "c.toml"
+    path.write_text("[limits]\nT_max = 10.0\nh_max = 0.5\n")
+    loaded = load_config(path, ["machine.kind=stewart"])
+    assert (loaded.limits.T_max, loaded.limits.h_max) == (10.0, 0.5)
+    assert load_config(overrides=["machine.kind=stewart", "limits.T_max=7"]).limits.T_max == 7.0
+    back = moved.with_overrides(["machine.kind=biglide"])
+    assert back == Config().with_overrides(["limits.T_max=8", "cost.w_t=0.5"])
+
+
+@pytest.mark.parametrize("kind", ["biglide", "stewart"])
+def test_toml_round_trip_of_every_kind(kind):
+    cfg = kind_config(kind)
+    text = cfg.to_toml()
+    assert Config.from_dict(tomllib.loads(text)) == cfg
+    assert tomllib.loads(text)["machine"]["kind"] == kind
+
+
+KIND_ERRORS = [
+    (["machine.kind=delta"], r"machine\.kind = 'delta' is not allowed; allowed: biglide, .*stewart"),
+    (["machine.kind=3"], r"machine\.kind = 3 is not allowed; allowed: biglide"),
+    (["machine.kind=stewart", "machine.r=0.5"],
+     r"unknown key machine\.r for machine\.kind = stewart; allowed: .*r_b"),
+    (["machine.kind=stewart", "workspace.z_max=4.0"],
+     r"workspace box \(.*z in \[1\.9, 4\.0\].*not reachable by machine\.kind = stewart"),
+    (["machine.kind=stewart", "limits.tau_max=[1.0, 2.0]"],
+     r"limits\.tau_max = \[1\.0, 2\.0\] is not allowed: expected 6 values, one per actuator"),
+    (["limits.omega_max=1.0"], r"unknown key limits\.omega_max for machine\.kind = biglide"),
+    (["workspace.z_min=0.0"], r"unknown key workspace\.z_min for machine\.kind = biglide"),
+]
+
+
+@pytest.mark.parametrize(("overrides", "pattern"), KIND_ERRORS, ids=[" ".join(o) for o, _ in KIND_ERRORS])
+def test_kind_errors_name_the_field(overrides, pattern):
+    with pytest.raises(ConfigError, match=pattern) as info:
+        load_config(overrides=overrides)
+    assert "\n" not in str(info.value)
+
+
+def test_sections_that_do_not_fit_the_machine_are_refused():
+    with pytest.raises(ConfigError, match=r"workspace: the box is over \(x, y\); machine\.kind = stewart"):
+        Config(machine=kind_config("stewart").machine)

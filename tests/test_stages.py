@@ -101,7 +101,7 @@ def write_dataset(run_dir: Path, seed: int = 0, config: Config | None = None) ->
                      "n_inner": 20})
     out = run_dir / "dataset"
     atomic_write_table(pa.concat_tables(samples), out / "samples.parquet")
-    atomic_write_table(trajectories_table(rows), out / "trajectories.parquet")
+    atomic_write_table(trajectories_table(rows, Config().machine), out / "trajectories.parquet")
     write_manifest(out, "generate", config, {}, ["samples.parquet", "trajectories.parquet"],
                    seed=config.dataset.seed)
     return config
@@ -350,7 +350,7 @@ def test_without_checking_rows_train_says_so_and_selects_nothing(tmp_path: Path)
     s.loc[s.split == "check", "split"] = "test"
     atomic_write_table(pa.Table.from_pandas(s, schema=SAMPLES_SCHEMA, preserve_index=False),
                        tmp_path / "dataset" / "samples.parquet")
-    atomic_write_table(trajectories_table(t.to_dict("records")),
+    atomic_write_table(trajectories_table(t.to_dict("records"), config.machine),
                        tmp_path / "dataset" / "trajectories.parquet")
     write_manifest(tmp_path / "dataset", "generate", config, {},
                    ["samples.parquet", "trajectories.parquet"])

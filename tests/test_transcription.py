@@ -11,7 +11,7 @@ import pytest
 import torch
 from scipy.integrate import quad
 
-from pkmpipe.ald import _ALParams, _BatchSolver
+from pkmpipe.ald import ALParams, BatchSolver
 from pkmpipe.config import Config
 from pkmpipe.machine import condition_number, inverse_dynamics
 from pkmpipe.ocp.integrators import step_exact
@@ -330,7 +330,12 @@ def test_conditioning_violation():
     cfg = Config().with_overrides(["limits.kappa_max=4.1"])
     h, v = _rest_to_rest(3, 9.0, a=0.0)
     x0 = np.array([[-0.7, -1.0], [0.0, -1.0], [0.7, -1.0]])
-    lay, ev = _g(cfg, h, v, X0=x0)
+    # the moves start where kappa > 4.1 (make_problem refuses those): the default's moves,
+    # transcribed with the tight limit
+    _, data = _data(Config())
+    tr = Transcription(cfg, (), False)
+    ev = evaluate(tr, _t(h), _t(v), dataclasses.replace(data, X0=_t(x0)))
+    lay = tr.layout()
     kappa = condition_number(x0[:, 0], cfg.machine)
     got = _kind_max(lay, ev, "conditioning")
     np.testing.assert_allclose(got, np.maximum((kappa - 4.1) / 4.1, (1.0 - kappa) / 1.0))
@@ -384,8 +389,8 @@ def test_final_residual():
 # --- the solver's pieces: AL gradient, final-state Jacobian, projection ----------------------
 
 
-def _solver(cfg: Config, **kw) -> _BatchSolver:
-    return _BatchSolver(_problems(cfg, **kw))
+def _solver(cfg: Config, **kw) -> BatchSolver:
+    return BatchSolver(_problems(cfg, **kw))
 
 
 def _z(h: np.ndarray, v: np.ndarray) -> torch.Tensor:
@@ -411,7 +416,7 @@ def test_al_gradient_matches_central_differences(overrides, kw):
     lay = solver.layout
     rho = _t(rng.uniform(0.0, 3.0, (3, lay.n_ineq)) * (rng.random((3, lay.n_ineq)) < 0.5))
     sigma = _t(rng.normal(size=(3, lay.n_eq)))
-    prm = _ALParams(solver.data, rho, sigma, _t([10.0, 30.0, 100.0]))
+    prm = ALParams(solver.data, rho, sigma, _t([10.0, 30.0, 100.0]))
     f, g = solver.value_and_grad(z, prm)
     n = z.shape[1]
     eps = 1e-6
@@ -454,7 +459,7 @@ def test_exact_hessian_matches_dense_autodiff(overrides, kw):
     lay = solver.layout
     rho = _t(rng.uniform(0.0, 3.0, (3, lay.n_ineq)) * (rng.random((3, lay.n_ineq)) < 0.5))
     sigma = _t(rng.normal(size=(3, lay.n_eq)))
-    prm = _ALParams(solver.data, rho, sigma, _t([10.0, 30.0, 100.0]))
+    prm = ALParams(solver.data, rho, sigma, _t([10.0, 30.0, 100.0]))
     f, g, H = solver.exact_derivatives(z, prm)
     f0, g0 = solver.value_and_grad(z, prm)
     assert torch.isfinite(g0).all()

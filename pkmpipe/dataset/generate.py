@@ -57,25 +57,31 @@ from pkmpipe.artifacts import (
     write_manifest,
 )
 from pkmpipe.config import Config
-from pkmpipe.dataset.pairs import check_pairs, dataset_splits, draw_pairs, pairs_hash
+from pkmpipe.dataset.pairs import (
+    admissible_ends,
+    check_pairs,
+    dataset_splits,
+    draw_pairs,
+    pairs_hash,
+)
 from pkmpipe.dataset.schema import (
-    SAMPLES_SCHEMA,
     STATUSES,
-    TRAJECTORIES_SCHEMA,
+    samples_schema,
     samples_table,
     timings_table,
+    trajectories_schema,
     trajectories_table,
     trajectory_row,
 )
 from pkmpipe.exceptions import ArtifactError, ConfigError
+from pkmpipe.run_layout import DATASET, GENERATE_CMD, SAMPLES, TIMINGS, TRAJECTORIES
+from pkmpipe.threads import single_thread
 
 STAGE = "generate"
-COMMAND = "pkm generate"
-DATASET_DIR = "dataset"
+COMMAND = GENERATE_CMD
+DATASET_DIR = DATASET
 PARTS_DIR = "parts"
-SAMPLES_FILE = "samples.parquet"
-TRAJECTORIES_FILE = "trajectories.parquet"
-TIMINGS_FILE = "timings.parquet"
+SAMPLES_FILE, TRAJECTORIES_FILE, TIMINGS_FILE = SAMPLES, TRAJECTORIES, TIMINGS
 OUTPUTS = (SAMPLES_FILE, TRAJECTORIES_FILE, TIMINGS_FILE)
 PART_FORMAT = 1
 BACKENDS = ("loky", "dask")
@@ -95,7 +101,7 @@ class Chunk:
 
     index: int
     first: int
-    pairs: np.ndarray  # (m, 4): x0, y0, xT, yT (m)
+    pairs: np.ndarray  # (m, 2 d): start then goal pose (x0, y0, xT, yT)
     splits: tuple[str, ...]
 
     @property
@@ -150,12 +156,13 @@ def plan_chunk(config: Config, chunk: Chunk, solver: str = DEFAULT_SOLVER) -> Ch
     results: list[Any] = [None] * m
     errors: list[str | None] = [None] * m
     seconds = np.zeros(m)
-    with _SOLVE_LOCK, _single_thread(), warnings.catch_warnings(record=True) as caught:
+    d = config.machine.n_dof
+    with _SOLVE_LOCK, single_thread(), warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         problems: dict[int, PlanningProblem] = {}
         for i, p in enumerate(chunk.pairs):
             try:
-                problems[i] = make_problem(config, p[:2], p[2:])
+                problems[i] = make_problem(config, p[:d], p[d:])
             except Exception as e:
                 errors[i] = _describe(e)
         idx = list(problems)
@@ -182,16 +189,16 @@ def plan_chunk(config: Config, chunk: Chunk, solver: str = DEFAULT_SOLVER) -> Ch
     records: list[dict[str, Any]] = []
     N = config.problem.N
     for i, traj_id in enumerate(chunk.traj_ids):
-        start, goal = chunk.pairs[i, :2], chunk.pairs[i, 2:]
+        start, goal = chunk.pairs[i, :d], chunk.pairs[i, d:]
         split = chunk.splits[i]
         result = results[i]
         try:
             table = samples_table(result, traj_id, split, config.machine, N)
-            row = trajectory_row(result, traj_id, split, start, goal)
+            row = trajectory_row(result, traj_id, split, start, goal, config.machine)
         except Exception as e:  # a malformed result is an error row, not a crash
             result, errors[i] = None, _describe(e)
             table = samples_table(None, traj_id, split, config.machine, N)
-            row = trajectory_row(None, traj_id, split, start, goal)
+            row = trajectory_row(None, traj_id, split, start, goal, config.machine)
         tables.append(table)
         active = {} if result is None else {str(k): int(v) for k, v in result.active.items()}
         records.append(
@@ -215,28 +222,6 @@ def _describe(e: BaseException) -> str:
 #: Chunks solved on threads of one process (a threaded dask worker) take turns: the warning
 #: filters and torch's thread count they set are process-wide. Processes run in parallel.
 _SOLVE_LOCK = threading.Lock()
-
-
-@contextlib.contextmanager
-def _single_thread() -> Iterator[None]:
-    """One compute thread (torch, and BLAS through threadpoolctl where installed) while a chunk
-    is solved: workers do not oversubscribe the cores, and every backend (the in-process one
-    too) computes with the same number of threads, hence the same round-off."""
-    import torch
-
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        try:
-            from threadpoolctl import threadpool_limits
-        except ImportError:
-            limits: contextlib.AbstractContextManager[Any] = contextlib.nullcontext()
-        else:
-            limits = threadpool_limits(1)
-        with limits:
-            yield
-    finally:
-        torch.set_num_threads(previous)
 
 
 def _part_record(
@@ -349,7 +334,7 @@ def generate_dataset(
         sections of later stages (:data:`LATER_SECTIONS`) are ignored (recorded as defaults).
     run_dir : path
         The pipeline's run directory.
-    pairs : (n, 4) array, optional
+    pairs : (n, 2 d) array, optional
         Start/goal pairs (m) to plan instead of random ones
         (:func:`~pkmpipe.dataset.pairs.read_pairs`);
         ``dataset.n_trajectories`` becomes ``n``.
@@ -393,12 +378,15 @@ def generate_dataset(
     config = data_config(config)
     ds = config.dataset
     if pairs is None:
-        pairs = draw_pairs(ds.n_trajectories, ds.seed, config.workspace, ds.min_distance)
+        pairs = draw_pairs(ds.n_trajectories, ds.seed, config.workspace, ds.min_distance,
+                           admissible_ends(config))
         source = "random"
     else:
         source = pairs_source or "array"
         pairs = check_pairs(pairs, config.workspace, ds.min_distance,
-                            "pairs" if pairs_source is None else f"pairs of {pairs_source}")
+                            "pairs" if pairs_source is None else f"pairs of {pairs_source}",
+                            admissible_ends(config),
+                            ", ".join(sorted(set(config.machine.task_units))))
         config = config.replace(dataset=dataclasses.replace(ds, n_trajectories=len(pairs)))
     with stage_lock(dataset_dir(run_dir), COMMAND, wait=wait):
         return _generate(config, run_dir, pairs, source, jobs, backend, scheduler, force,
@@ -581,10 +569,11 @@ def _assemble(
 
     # ParquetFile, not read_table: the latter imports pyarrow.dataset (a quarter second)
     parts = [pq.ParquetFile(out / PARTS_DIR / f"{c.name}.parquet").read() for c in chunks]
-    samples = pa.concat_tables(parts).cast(SAMPLES_SCHEMA)
+    machine = config.machine
+    samples = pa.concat_tables(parts).cast(samples_schema(machine))
     samples = samples.sort_by([("traj_id", "ascending"), ("k", "ascending")])
-    trajectories = trajectories_table([r["row"] for r in records])
-    trajectories = trajectories.cast(TRAJECTORIES_SCHEMA).sort_by("traj_id")
+    trajectories = trajectories_table([r["row"] for r in records], machine)
+    trajectories = trajectories.cast(trajectories_schema(machine)).sort_by("traj_id")
     meta = table_metadata(STAGE, config, config.dataset.seed, inputs)
     atomic_write_table(samples, out / SAMPLES_FILE, meta)
     atomic_write_table(trajectories, out / TRAJECTORIES_FILE, meta)

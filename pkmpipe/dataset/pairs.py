@@ -1,26 +1,29 @@
 """Start/goal pairs of the data set (SPEC §6) and the split by trajectory.
 
-Pairs are an ``(n, 4)`` float64 array, columns ``x0, y0, xT, yT`` (m). Random pairs follow the
-SPEC rule exactly, so any implementation of it draws the same pairs from the same seed; a user
-can instead plan the pairs of a CSV or Parquet file (:func:`read_pairs`).
+Pairs are an ``(n, 2 d)`` float64 array, the start pose then the goal pose in the machine's
+``d`` task coordinates (columns ``x0, y0, xT, yT`` for a planar machine,
+:func:`pkmpipe.machine.names.pair_columns`). Random pairs follow the SPEC rule exactly, so any
+implementation of it draws the same pairs from the same seed; a user can instead plan the pairs
+of a CSV or Parquet file (:func:`read_pairs`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pkmpipe.artifacts import sha256_bytes
-from pkmpipe.config import DatasetConfig, WorkspaceConfig
+from pkmpipe.config import Config, DatasetConfig, WorkspaceConfig
 from pkmpipe.exceptions import DataError, shown
+from pkmpipe.machine import names
 
 if TYPE_CHECKING:
     import pyarrow as pa
 
-PAIR_COLUMNS = ("x0", "y0", "xT", "yT")
 SPLITS = ("train", "test", "check")
 
 #: Spawn key of the split's child seed (``SeedSequence(seed, spawn_key=(SPLIT_KEY,))``); the
@@ -29,33 +32,57 @@ SPLIT_KEY = 0
 
 
 def draw_pairs(
-    n: int, seed: int, workspace: WorkspaceConfig, min_distance: float = 0.2
+    n: int,
+    seed: int,
+    workspace: WorkspaceConfig,
+    min_distance: float = 0.2,
+    admissible: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> np.ndarray:
-    """``n`` random start/goal pairs, ``(n, 4)`` (m), columns ``x0, y0, xT, yT``.
+    """``n`` random start/goal pairs, ``(n, 2 d)``: start then goal pose (``x0, y0, xT, yT``).
 
-    SPEC §6: ``numpy.random.default_rng(seed)``; per pair four uniform draws in the order
-    ``x0, y0, xT, yT`` inside the workspace box; a pair whose start and goal are closer than
-    ``min_distance`` (m) is redrawn whole. The first ``m`` pairs do not depend on ``n``.
+    SPEC §6: ``numpy.random.default_rng(seed)``; per pair ``2 d`` uniform draws in the order of
+    the columns inside the workspace box; a pair whose start and goal are closer than
+    ``min_distance`` (Euclidean in the task coordinates) is redrawn whole, and so is a pair with
+    an end that ``admissible`` (poses ``(2, d)`` -> bool ``(2,)``) refuses: the machine's
+    singular zone (:func:`admissible_ends`). The first ``m`` pairs do not depend on ``n``.
     """
     if n < 0:
         raise DataError(f"n = {n} pairs is not allowed: it must be >= 0")
-    width = math.hypot(workspace.x_max - workspace.x_min, workspace.y_max - workspace.y_min)
+    lower, upper = np.asarray(workspace.lower), np.asarray(workspace.upper)
+    d = lower.size
+    width = math.hypot(*(upper - lower))
     if min_distance >= width:
         raise DataError(
-            f"dataset.min_distance = {min_distance} m cannot be met: the workspace diagonal is "
-            f"{width:.4f} m"
+            f"dataset.min_distance = {min_distance} cannot be met: the workspace diagonal is "
+            f"{width:.4f}"
         )
     rng = np.random.default_rng(seed)
-    low = np.array([workspace.x_min, workspace.y_min] * 2)
-    high = np.array([workspace.x_max, workspace.y_max] * 2)
-    pairs = np.empty((n, 4))
+    low = np.concatenate([lower, lower])
+    high = np.concatenate([upper, upper])
+    pairs = np.empty((n, 2 * d))
     for i in range(n):
         while True:
-            p = rng.uniform(low, high)  # four draws, in the order of the columns
-            if math.hypot(p[2] - p[0], p[3] - p[1]) >= min_distance:
+            p = rng.uniform(low, high)  # 2 d draws, in the order of the columns
+            if math.hypot(*(p[d:] - p[:d])) >= min_distance and (
+                admissible is None or bool(np.all(admissible(p.reshape(2, d))))
+            ):
                 break
         pairs[i] = p
     return pairs
+
+
+def admissible_ends(config: Config) -> Callable[[np.ndarray], np.ndarray]:
+    """The ends of a move ``config`` admits, ``(k, d) -> (k,)`` bool: reachable and conditioned
+    in the machine's assembly mode (:func:`pkmpipe.machine.workspace.admissible`). On the
+    paper's machine at its defaults every pose of the box is, so the pairs are SPEC §6's."""
+    from pkmpipe.machine.workspace import admissible
+
+    machine, kappa_max = config.machine, config.limits.kappa_max
+
+    def check(X: np.ndarray) -> np.ndarray:
+        return np.asarray(admissible(machine, X, kappa_max))
+
+    return check
 
 
 def split_counts(n: int, train_fraction: float, test_fraction: float) -> tuple[int, int, int]:
@@ -95,34 +122,54 @@ def pairs_hash(pairs: np.ndarray) -> str:
 
 
 def check_pairs(
-    pairs: object, workspace: WorkspaceConfig, min_distance: float = 0.0, source: str = "pairs"
+    pairs: object,
+    workspace: WorkspaceConfig,
+    min_distance: float = 0.0,
+    source: str = "pairs",
+    admissible: Callable[[np.ndarray], np.ndarray] | None = None,
+    unit: str = "m",
 ) -> np.ndarray:
-    """``pairs`` as an ``(n, 4)`` float64 array of distinct moves the data set can hold.
+    """``pairs`` as an ``(n, 2 d)`` float64 array of distinct moves the data set can hold
+    (columns ``names.pair_columns`` of the box's coordinates: ``x0, y0, xT, yT``).
 
     Raises :class:`DataError` naming ``source`` and the rows (1-based) for: a shape other than
-    ``(n, 4)`` with ``n >= 1``, a non-finite value or a point outside the workspace, two equal
+    ``(n, 2 d)`` with ``n >= 1``, a non-finite value or a point outside the workspace, two equal
     rows (the same move would be planned twice, and could sit in two splits), or a start and
-    goal closer than ``min_distance`` (m; ``dataset.min_distance``, as random pairs).
+    goal closer than ``min_distance`` (``dataset.min_distance``, as random pairs; ``unit``
+    names the task coordinates' unit in the message), or an end
+    that ``admissible`` (:func:`admissible_ends`) refuses: in the machine's singular zone.
     """
+    columns = names.pair_columns(workspace.names)
+    d = workspace.n
     try:
         a = np.array(pairs, dtype=np.float64)
     except (TypeError, ValueError) as e:
         raise DataError(f"{source}: not an array of numbers ({e})") from e
-    if a.ndim != 2 or a.shape[1] != len(PAIR_COLUMNS) or a.shape[0] == 0:
-        raise DataError(f"{source}: shape {a.shape}; expected (n, 4) with n >= 1, columns "
-                        f"{', '.join(PAIR_COLUMNS)} (m)")
+    if a.ndim != 2 or a.shape[1] != len(columns) or a.shape[0] == 0:
+        raise DataError(f"{source}: shape {a.shape}; expected (n, {len(columns)}) with n >= 1, "
+                        f"columns {', '.join(columns)}")
     bad = ~np.isfinite(a)
     if bad.any():
         i, j = np.argwhere(bad)[0]
-        raise DataError(f"{source}: row {i + 1}, column {PAIR_COLUMNS[j]}: value {a[i, j]} is "
+        raise DataError(f"{source}: row {i + 1}, column {columns[j]}: value {a[i, j]} is "
                         "not a finite number")
-    lo = np.array([workspace.x_min, workspace.y_min] * 2)
-    hi = np.array([workspace.x_max, workspace.y_max] * 2)
+    lo = np.array(list(workspace.lower) * 2)
+    hi = np.array(list(workspace.upper) * 2)
     out = (a < lo) | (a > hi)
     if out.any():
         i, j = np.argwhere(out)[0]
-        raise DataError(f"{source}: row {i + 1}, column {PAIR_COLUMNS[j]}: value {a[i, j]} is "
-                        f"outside the workspace; allowed: {PAIR_COLUMNS[j]} in [{lo[j]}, {hi[j]}] m")
+        raise DataError(f"{source}: row {i + 1}, column {columns[j]}: value {a[i, j]} is "
+                        f"outside the workspace; allowed: {columns[j]} in [{lo[j]}, {hi[j]}]")
+    if admissible is not None:
+        ok = np.asarray(admissible(a.reshape(-1, d))).reshape(-1, 2)
+        if not ok.all():
+            i, end = np.argwhere(~ok)[0]
+            pose = ", ".join(f"{v:g}" for v in a[i, end * d : (end + 1) * d])
+            raise DataError(
+                f"{source}: row {i + 1}: the {('start', 'goal')[end]} ({pose}) lies in the "
+                "machine's singular zone (out of reach, in the other assembly mode, or kappa > "
+                "limits.kappa_max)"
+            )
     _, first, inverse = np.unique(a, axis=0, return_index=True, return_inverse=True)
     dup = np.flatnonzero(first[inverse.ravel()] != np.arange(len(a)))
     if dup.size:
@@ -133,26 +180,30 @@ def check_pairs(
             f"({', '.join(f'{v:g}' for v in a[j])}); each pair must appear once (a duplicate "
             f"is planned twice and may sit in two splits)"
         )
-    dist = np.hypot(a[:, 2] - a[:, 0], a[:, 3] - a[:, 1])
+    dist = np.hypot.reduce(a[:, d:] - a[:, :d], axis=-1)
     short = np.flatnonzero(dist < min_distance)
     if short.size:
         i = int(short[0])
         more = short.size - 1
         rows = "" if not more else f" (and {more} more row{'s' if more > 1 else ''})"
         raise DataError(
-            f"{source}: row {i + 1}: start and goal are {dist[i]:.4g} m apart, closer than "
-            f"dataset.min_distance = {min_distance} m{rows}; lower dataset.min_distance to "
+            f"{source}: row {i + 1}: start and goal are {dist[i]:.4g} {unit} apart, closer than "
+            f"dataset.min_distance = {min_distance} {unit}{rows}; lower dataset.min_distance to "
             "plan such moves"
         )
     return a
 
 
 def read_pairs(
-    path: Path | str, workspace: WorkspaceConfig, min_distance: float = 0.0
+    path: Path | str,
+    workspace: WorkspaceConfig,
+    min_distance: float = 0.0,
+    units: Sequence[str] | None = None,
 ) -> np.ndarray:
-    """Pairs of a CSV or Parquet file with columns ``x0, y0, xT, yT`` (m; others are ignored).
+    """Pairs of a CSV or Parquet file with columns ``names.pair_columns`` (``x0, y0, xT, yT``;
+    others are ignored), in the units ``units`` of the task coordinates (default m).
 
-    Returns ``(n, 4)`` float64. Raises :class:`DataError` naming the file, the row (1-based,
+    Returns ``(n, 2 d)`` float64. Raises :class:`DataError` naming the file, the row (1-based,
     header excluded), the column, the value and the allowed range, for a missing column, a
     non-numeric, missing or NaN value, or a point outside the workspace; and, as
     :func:`check_pairs`, for duplicate rows or a move shorter than ``min_distance`` (m).
@@ -161,21 +212,20 @@ def read_pairs(
     import pyarrow.compute as pc
 
     path = Path(path)
-    table = _read_table(path)
-    missing = [c for c in PAIR_COLUMNS if c not in table.column_names]
+    columns = names.pair_columns(workspace.names)
+    table = _read_table(path, columns)
+    missing = [c for c in columns if c not in table.column_names]
     if missing:
         raise DataError(
             f"--pairs {path}: missing column(s) {', '.join(missing)}; the file needs columns "
-            f"{', '.join(PAIR_COLUMNS)} (found: {', '.join(table.column_names) or 'none'})"
+            f"{', '.join(columns)} (found: {', '.join(table.column_names) or 'none'})"
         )
     if table.num_rows == 0:
         raise DataError(f"--pairs {path}: no rows; at least one pair is needed")
-    ranges = {
-        "x": (workspace.x_min, workspace.x_max),
-        "y": (workspace.y_min, workspace.y_max),
-    }
-    out = np.empty((table.num_rows, 4))
-    for j, name in enumerate(PAIR_COLUMNS):
+    d = workspace.n
+    unit_of = list(units) if units is not None else ["m"] * d
+    out = np.empty((table.num_rows, 2 * d))
+    for j, name in enumerate(columns):
         column = table.column(name)
         values: list[object] = column.to_pylist()
         try:
@@ -184,31 +234,33 @@ def read_pairs(
             numeric = None
         if column.type == pa.bool_():
             numeric = None
-        lo, hi = ranges[name[0]]
+        lo, hi = workspace.lower[j % d], workspace.upper[j % d]
+        unit = unit_of[j % d]
         for i, raw in enumerate(values):
             where = f"--pairs {path}: row {i + 1}, column {name}"
             value = _as_float(raw) if numeric is None else float(numeric[i])
             if value is None:
                 raise DataError(
                     f"{where}: value {shown(raw)} is not a number; expected {name} in "
-                    f"[{lo}, {hi}] m"
+                    f"[{lo}, {hi}] {unit}"
                 )
             if raw is None or math.isnan(value):
                 raise DataError(
-                    f"{where}: value is missing (NaN); expected a number in [{lo}, {hi}] m"
+                    f"{where}: value is missing (NaN); expected a number in [{lo}, {hi}] {unit}"
                 )
             if not lo <= value <= hi:
                 text = value if not isinstance(raw, str) else (
                     raw.strip() if len(raw.strip()) <= 30 else shown(raw.strip(), 30))
                 raise DataError(
                     f"{where}: value {text} is outside the workspace; allowed: "
-                    f"{name} in [{lo}, {hi}] m"
+                    f"{name} in [{lo}, {hi}] {unit}"
                 )
             out[i, j] = value
-    return check_pairs(out, workspace, min_distance, f"--pairs {path}")
+    return check_pairs(out, workspace, min_distance, f"--pairs {path}",
+                       unit=", ".join(sorted(set(unit_of))))
 
 
-def _read_table(path: Path) -> pa.Table:
+def _read_table(path: Path, columns: Sequence[str]) -> pa.Table:
     import pyarrow as pa
     import pyarrow.csv as pacsv
     import pyarrow.parquet as pq
@@ -230,14 +282,14 @@ def _read_table(path: Path) -> pa.Table:
             binary = e.start < len(head) - 4  # not a character cut at the block's end
         if binary:
             raise DataError(f"--pairs {path}: not a text CSV file (binary or not UTF-8 content); "
-                            f"expected a header line {','.join(PAIR_COLUMNS)} and one pair per line")
+                            f"expected a header line {','.join(columns)} and one pair per line")
     try:
         if suffix == ".csv":
             # every column as text: values are parsed (and reported) one by one
             return pacsv.read_csv(
                 path,
                 convert_options=pacsv.ConvertOptions(
-                    column_types={c: pa.string() for c in PAIR_COLUMNS},
+                    column_types={c: pa.string() for c in columns},
                     strings_can_be_null=True,
                 ),
             )

@@ -22,11 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pkmpipe.config import Config, MachineConfig
+from pkmpipe.config import Config
 from pkmpipe.evaluation.rollout import INPUT_KINDS, PlannerFn, acceleration_for_force
 from pkmpipe.exceptions import ConfigError
 from pkmpipe.execution.laws import ComputedTorque, Feedforward
 from pkmpipe.execution.plant import Plant
+from pkmpipe.machine.base import Machine
 from pkmpipe.ocp.transcription import BatchData, Transcription, rollout
 from pkmpipe.result import PlanResult
 
@@ -96,7 +97,7 @@ class StepWise:
 
 
 def true_plant_optima(
-    starts: np.ndarray, goals: np.ndarray, config: Config, plant: MachineConfig
+    starts: np.ndarray, goals: np.ndarray, config: Config, plant: Machine
 ) -> list[PlanResult]:
     """The ALD optimum of every move ``(starts, goals)`` ``(B, n)`` on the machine ``plant``
     (the other sections from ``config``), one batched solve."""

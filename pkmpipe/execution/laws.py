@@ -22,8 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pkmpipe.config import MachineConfig
-from pkmpipe.machine.dynamics import decoupling_force
+from pkmpipe.machine.base import Machine
 
 
 def reference(
@@ -38,7 +37,7 @@ def reference(
 class _Reference:
     """The period's reference: start state ``X0, Xd0`` and acceleration ``v``, ``(B, n)``."""
 
-    model: MachineConfig
+    model: Machine
     X0: np.ndarray
     Xd0: np.ndarray
     v: np.ndarray
@@ -61,7 +60,7 @@ class ComputedTorque(_Reference):
         v = self.v
         if self.kp != 0.0 or self.kd != 0.0:
             v = v + self.kp * (Xr - X) + self.kd * (Xdr - Xd)
-        return np.asarray(decoupling_force(X, Xd, v, self.model))
+        return np.asarray(self.model.decoupling_force(X, Xd, v))
 
 
 @dataclass(frozen=True)
@@ -71,4 +70,4 @@ class Feedforward(_Reference):
     def forces(
         self, Xr: np.ndarray, Xdr: np.ndarray, X: np.ndarray, Xd: np.ndarray
     ) -> np.ndarray:
-        return np.asarray(decoupling_force(Xr, Xdr, self.v, self.model))
+        return np.asarray(self.model.decoupling_force(Xr, Xdr, self.v))

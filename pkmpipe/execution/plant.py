@@ -34,9 +34,9 @@ from typing import Protocol
 
 import numpy as np
 
-from pkmpipe.config import Config, MachineConfig, parse_override
+from pkmpipe.config import Config, parse_override
 from pkmpipe.exceptions import ConfigError
-from pkmpipe.machine.dynamics import forward_dynamics
+from pkmpipe.machine.base import Machine
 
 
 class PeriodLaw(Protocol):
@@ -65,7 +65,7 @@ class Plant:
 
     Attributes
     ----------
-    machine : MachineConfig
+    machine : Machine
         Its true parameters (the model's, with the ``--plant-set`` overrides).
     tau_min, tau_max : tuple of float
         Force limits (N) the drives saturate at, per actuator.
@@ -80,7 +80,7 @@ class Plant:
         on the velocity (m/s) and on each cost integral.
     """
 
-    machine: MachineConfig
+    machine: Machine
     tau_min: tuple[float, ...]
     tau_max: tuple[float, ...]
     force_noise: float = 0.0
@@ -90,7 +90,7 @@ class Plant:
     tolerance: float = 1e-12
 
     @classmethod
-    def of(cls, config: Config, machine: MachineConfig | None = None) -> Plant:
+    def of(cls, config: Config, machine: Machine | None = None) -> Plant:
         """The plant of ``config`` (limits and ``execute`` section) with ``machine``'s
         parameters (default: the model's own, a perfect plant)."""
         ex = config.execute
@@ -110,7 +110,7 @@ class Plant:
         return (self.force_noise, self.sensor_noise_X, self.sensor_noise_Xd) != (0.0, 0.0, 0.0)
 
 
-def plant_machine(config: Config, overrides: Iterable[str]) -> MachineConfig:
+def plant_machine(config: Config, overrides: Iterable[str]) -> Machine:
     """The model's machine (``config.machine``) with ``machine.key=value`` overrides applied.
 
     Raises :class:`ConfigError` naming the item for another section, an unknown key or a value
@@ -136,11 +136,13 @@ def plant_machine(config: Config, overrides: Iterable[str]) -> MachineConfig:
     return Config.from_dict(data).machine
 
 
-def scaled_friction(machine: MachineConfig, factor: float) -> MachineConfig:
-    """``machine`` with both joint-friction coefficients ``F_v``, ``F_c`` times ``factor``."""
+def scaled_friction(machine: Machine, factor: float) -> Machine:
+    """``machine`` with its joint-friction coefficients (``machine.friction_keys``, e.g.
+    ``F_v``, ``F_c``) times ``factor``."""
     if not (math.isfinite(factor) and factor >= 0.0):
         raise ConfigError(f"friction factor = {factor} is not allowed: it must be >= 0")
-    return dataclasses.replace(machine, F_v=machine.F_v * factor, F_c=machine.F_c * factor)
+    scaled = {k: getattr(machine, k) * factor for k in machine.friction_keys}
+    return dataclasses.replace(machine, **scaled)  # type: ignore[type-var]
 
 
 def noise_draws(seed: int, n_moves: int, N: int, n_act: int, n: int) -> np.ndarray:
@@ -265,7 +267,7 @@ def advance(
         cmd = law.forces(Xr, Xdr, Xs + noise.error_X, Xds + noise.error_Xd)
         tau = np.minimum(np.maximum(cmd, tmin), tmax) * noise.gain
         rate = np.concatenate([
-            ed, forward_dynamics(Xs, Xds, tau, plant.machine) - v,
+            ed, plant.machine.forward_dynamics(Xs, Xds, tau) - v,
             ((tau / tmax) ** 2).sum(-1, keepdims=True), (Xds * Xds).sum(-1, keepdims=True),
         ], axis=1)
         return rate, tau, saturation_ratio(cmd, tmin, tmax)

@@ -20,10 +20,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pkmpipe.config import Config, MachineConfig
+from pkmpipe.config import Config
 from pkmpipe.execution.baselines import optimum_costs
 from pkmpipe.execution.plant import Plant, scaled_friction
 from pkmpipe.execution.run import CONTROLLERS, ControllerSummary, Nominal, execute_moves
+from pkmpipe.machine.base import Machine
 
 if TYPE_CHECKING:
     from pkmpipe.fuzzy.planner import OnlinePlanner
@@ -40,24 +41,24 @@ TARGET_PLAN_SECONDS = 1e-3
 
 @dataclass(frozen=True)
 class PlantCase:
-    """One plant of the sweep: ``parameter`` (``m_ee`` or ``friction``) at ``value`` (kg, or
-    the factor on ``F_v`` and ``F_c``), its relative error against the model, the noise."""
+    """One plant of the sweep: ``parameter`` (the machine's ``payload_key``, e.g. ``m_ee``, or
+    ``friction``) at ``value`` (kg, or the factor on the friction coefficients), its relative error against the model, the noise."""
 
     parameter: str
     value: float
     relative_error: float
     force_noise: float
-    machine: MachineConfig
+    machine: Machine
 
     @property
     def label(self) -> str:
-        what = (f"m_ee = {self.value:g} kg" if self.parameter == "m_ee"
+        what = (f"{self.parameter} = {self.value:g} kg" if self.parameter != "friction"
                 else f"friction × {self.value:g}")
         return what + (f", {100 * self.force_noise:g}% force noise" if self.force_noise else "")
 
 
 def sweep_plants(
-    model: MachineConfig,
+    model: Machine,
     masses: Sequence[float] = SWEEP_M_EE,
     friction: Sequence[float] = SWEEP_FRICTION,
     force_noise: Sequence[float] = (0.0,),
@@ -66,8 +67,11 @@ def sweep_plants(
     friction), then every friction factor (the model's mass)."""
     cases = []
     for noise in force_noise:
-        cases += [PlantCase("m_ee", float(m), (float(m) - model.m_ee) / model.m_ee, noise,
-                            dataclasses.replace(model, m_ee=float(m))) for m in masses]
+        key = model.payload_key
+        m0 = float(getattr(model, key))
+        cases += [PlantCase(key, float(m), (float(m) - m0) / m0, noise,
+                            dataclasses.replace(model, **{key: float(m)}))  # type: ignore[type-var]
+                  for m in masses]
         cases += [PlantCase("friction", float(f), float(f) - 1.0, noise,
                             scaled_friction(model, float(f))) for f in friction]
     return cases
@@ -225,7 +229,7 @@ def robustness_sweep(
     names = [c for c in controllers if c != "stepwise" or stepwise is not None]
     rows = []
     inputs = None
-    optima: dict[MachineConfig, tuple[np.ndarray, tuple[str, ...]]] = {}
+    optima: dict[Machine, tuple[np.ndarray, tuple[str, ...]]] = {}
     for case in cases:
         if progress is not None:
             progress(case.label)

@@ -22,12 +22,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pkmpipe.config import Config, MachineConfig
+from pkmpipe.config import Config
 from pkmpipe.exceptions import ConfigError
 from pkmpipe.execution.baselines import OpenLoop, StepWise, optimum_costs
 from pkmpipe.execution.controller import ShrinkingHorizon
 from pkmpipe.execution.loop import Controller, Execution, ExecutionScore, run_controller, score
 from pkmpipe.execution.plant import Plant, noise_draws
+from pkmpipe.machine.base import Machine
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -288,7 +289,7 @@ def execute_moves(
     starts: Any,
     goals: Any,
     config: Config,
-    plant: MachineConfig | None = None,
+    plant: Machine | None = None,
     *,
     planner: MultiStagePlanner | None = None,
     nominal: Nominal | None = None,
@@ -304,7 +305,7 @@ def execute_moves(
     config : Config
         The planner's model (machine, limits, cost, ``problem.N``) and the ``execute`` section
         (gains, noise, integration).
-    plant : MachineConfig, optional
+    plant : Machine, optional
         The plant's true parameters (default: the model's, a perfect plant).
     planner : MultiStagePlanner, optional
         Makes the nominal plans (``replan``, ``open_loop``) unless ``nominal`` is given.

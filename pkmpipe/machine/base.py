@@ -7,6 +7,10 @@ arguments picks the backend (:func:`pkmpipe.machine._array.namespace`). Limits t
 to the problem (workspace box, force limits, velocity limits, conditioning limit) live in the
 configuration, not here; a machine gives the names, units and sizes they are laid out by.
 
+In the configuration, a machine is the ``[machine]`` section: a frozen dataclass whose fields
+are its ``machine.*`` keys (``machine.kind`` picks the class, :mod:`pkmpipe.machine.registry`),
+with a ``validate()`` that raises :class:`~pkmpipe.exceptions.ConfigError` naming the field.
+
 Shapes: ``n = n_dof`` task coordinates ``X``, ``n_act`` actuators (square machines:
 ``n_act == n``). ``X, Xd, Xdd`` are ``(..., n)``; joint vectors ``q, qd`` and actuator forces
 ``tau`` are ``(..., n_act)``; ``J`` is ``(..., n_act, n)`` with ``q̇ = J Ẋ``; ``M`` is
@@ -25,7 +29,7 @@ from __future__ import annotations
 import abc
 from typing import Any, ClassVar
 
-from pkmpipe.machine._array import namespace
+from pkmpipe.machine._array import namespace, solve
 
 
 class Machine(abc.ABC):
@@ -44,6 +48,10 @@ class Machine(abc.ABC):
     #: Actuator forces and their units (``N`` prismatic, ``N·m`` revolute).
     actuator_names: ClassVar[tuple[str, ...]]
     actuator_units: ClassVar[tuple[str, ...]]
+    #: The field holding the payload's mass (kg) and the joint-friction coefficients: what a
+    #: plant that differs from its model varies (SPEC §11, the robustness sweep).
+    payload_key: ClassVar[str] = "m_ee"
+    friction_keys: ClassVar[tuple[str, ...]] = ("F_v", "F_c")
 
     @property
     def n_dof(self) -> int:
@@ -97,6 +105,38 @@ class Machine(abc.ABC):
         """``q̇ = J(X) Ẋ`` ``(..., n_act)``."""
         return (self.jacobian(X) @ Xd[..., None])[..., 0]
 
+    @property
+    def angular_axes(self) -> tuple[bool, ...]:
+        """Which task coordinates are angles (unit ``rad``); their limits are angular ones."""
+        return tuple(u == "rad" for u in self.task_units)
+
+    def box_violation(self, lower: Any, upper: Any) -> tuple[float, Any]:
+        """The least :meth:`reach_margin` over the box ``lower <= X <= upper`` (each ``(n,)``)
+        and a pose ``(n,)`` where it is attained, by sampling a grid of the box (9 points per
+        axis up to ``n = 3``, 5 beyond, corners and faces included). A machine whose reach has a
+        closed form over boxes may override it with the exact minimum."""
+        import numpy as np
+
+        lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+        k = 9 if lo.size <= 3 else 5
+        axes = [np.linspace(a, b, k) for a, b in zip(lo, hi, strict=True)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, lo.size)
+        margin = np.asarray(self.reach_margin(grid), dtype=float)
+        margin = np.where(np.isfinite(margin), margin, -np.inf)
+        worst = int(np.argmin(margin))
+        return float(margin[worst]), grid[worst]
+
+    def task_to_actuator(self, X: Any, F: Any) -> Any:
+        """``J^{-T} F`` ``(..., n_act)``: the actuator forces that balance a task wrench ``F``
+        ``(..., n)`` at ``X`` (friction aside)."""
+        xp = namespace(X, F)
+        return solve(xp, self.jacobian(X).mT, F[..., None])[..., 0]
+
+    def friction_bound(self, qd: Any) -> Any:
+        """An upper bound of ``|tau_f|`` ``(..., n_act)`` at joint speeds up to ``|q̇| <= qd``
+        (``qd >= 0``): ``|tau_f(qd)|`` for a friction law that grows with the speed."""
+        return abs(self.joint_friction(qd))
+
     # --- dynamics -----------------------------------------------------------------------------
 
     @abc.abstractmethod
@@ -124,6 +164,26 @@ class Machine(abc.ABC):
         """``Ẍ = v - C_dec f_c(Ẋ)`` (eq. 19); ``v`` where the machine has no such term."""
         return v
 
+    @property
+    def has_contact(self) -> bool:
+        """Whether :meth:`task_contact_force` may be non-zero (conservatively true unless a
+        machine knows better): the rollout of a non-exact integrator then runs step by step."""
+        return True
+
+    @property
+    def decoupled_contact(self) -> bool:
+        """Whether the decoupled dynamics carry a contact term, ``Ẍ = v - C_dec f_c(Ẋ)`` with
+        ``C_dec f_c`` not identically zero (then no exact step ``X + h Ẋ + ½ h² v`` exists).
+        Default: never where :meth:`decoupled_acceleration` is not overridden; else, for a
+        machine with the gains ``C_dec`` (SPEC §3), where some gain and the contact are
+        non-zero; else always (conservative)."""
+        if type(self).decoupled_acceleration is Machine.decoupled_acceleration:
+            return False
+        gains = getattr(self, "C_dec", None)
+        if gains is not None:
+            return self.has_contact and any(c != 0.0 for c in gains)
+        return True
+
     def kinetic_energy(self, X: Any, Xd: Any) -> Any:
         """``T = ½ Ẋᵀ M Ẋ`` ``(...)``."""
         return 0.5 * ((self.mass_matrix(X) @ Xd[..., None])[..., 0] * Xd).sum(-1)
@@ -143,7 +203,7 @@ class Machine(abc.ABC):
         xp = namespace(X, Xd, Xdd)
         J = self.jacobian(X)
         F = self.task_force(X, Xd, Xdd)
-        tau = xp.linalg.solve(J.mT, F[..., None])[..., 0]
+        tau = solve(xp, J.mT, F[..., None])[..., 0]
         return tau + self.joint_friction((J @ Xd[..., None])[..., 0])
 
     def forward_dynamics(self, X: Any, Xd: Any, tau: Any) -> Any:
@@ -157,9 +217,27 @@ class Machine(abc.ABC):
             - self.gravity(X)
             - self.task_contact_force(Xd)
         )
-        return xp.linalg.solve(self.mass_matrix(X), rhs[..., None])[..., 0]
+        return solve(xp, self.mass_matrix(X), rhs[..., None])[..., 0]
 
     def decoupling_force(self, X: Any, Xd: Any, v: Any) -> Any:
         """Forces of the decoupling law (Theorem 1) for the new control ``v`` ``(..., n_act)``."""
         return self.inverse_dynamics(X, Xd, self.decoupled_acceleration(Xd, v))
+
+    def control_for_force(self, X: Any, Xd: Any, tau: Any) -> Any:
+        """The new control ``v`` ``(..., n)`` whose decoupling law applies ``tau``:
+        ``v = Ẍ + C_dec f_c(Ẋ)`` with ``Ẍ`` the forward dynamics of ``tau``, so that
+        ``decoupling_force(X, Ẋ, v) = tau``."""
+        acc = self.forward_dynamics(X, Xd, tau)
+        if not self.decoupled_contact:
+            return acc
+        return acc - self.decoupled_acceleration(Xd, 0.0 * Xd)
+
+    # --- fast paths -----------------------------------------------------------------------------
+
+    def period_derivatives(self) -> Any:
+        """The machine's closed-form value, gradient and Hessian of ALD's per-period
+        augmented-Lagrangian block (the signature of
+        :func:`pkmpipe.ocp.period_derivatives.period_al_derivatives`), or ``None``: ALD then
+        differentiates the block automatically (:mod:`pkmpipe.ocp.period_autodiff`), exactly."""
+        return None
 

@@ -188,6 +188,7 @@ class Stewart(Machine):
     joint_units: ClassVar[tuple[str, ...]] = ("m",) * 6
     actuator_names: ClassVar[tuple[str, ...]] = tuple(f"tau{i}" for i in range(1, 7))
     actuator_units: ClassVar[tuple[str, ...]] = ("N",) * 6
+    payload_key: ClassVar[str] = "m_p"
     #: Indices of the position and Euler-angle coordinates in ``X``.
     linear: ClassVar[slice] = slice(0, 3)
     angular: ClassVar[slice] = slice(3, 6)

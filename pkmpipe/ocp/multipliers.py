@@ -57,8 +57,8 @@ def kkt_multipliers(
         _, A = final_state_jacobian(h.detach(), v.detach(), data.X0, data.Xd0, data.goal)
     grad = grad_t.numpy()
     (hlo, hhi), (vlo, vhi) = tr.bounds()
-    lo = np.concatenate([np.full(N, hlo), np.full(N * n_task, vlo)])
-    hi = np.concatenate([np.full(N, hhi), np.full(N * n_task, vhi)])
+    lo = np.concatenate([np.full(N, hlo), np.tile(np.asarray(vlo), N)])
+    hi = np.concatenate([np.full(N, hhi), np.tile(np.asarray(vhi), N)])
     zn, An, idx_all = z.numpy(), A.numpy(), order.numpy()
     rho = np.zeros((B, ev.g.shape[1]))
     for b in range(B):

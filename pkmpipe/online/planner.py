@@ -278,7 +278,7 @@ class MultiStagePlanner:
         self.tr = Transcription(config, (), False)
         self._bounds = self.tr.bounds()
         ws = config.workspace
-        self._box = (np.array([ws.x_min, ws.y_min]), np.array([ws.x_max, ws.y_max]))
+        self._box = (np.asarray(ws.lower, dtype=float), np.asarray(ws.upper, dtype=float))
 
     @property
     def models(self) -> tuple[str, ...]:
@@ -490,9 +490,12 @@ class MultiStagePlanner:
             if not ((A >= lo) & (A <= hi)).all():
                 bad = ~((A >= lo) & (A <= hi)).all(axis=1)
                 i = int(np.flatnonzero(bad)[0])
+                box = ", ".join(f"{t} in [{l}, {u}]" for t, l, u in zip(ws.names, ws.lower,
+                                                                        ws.upper, strict=True))
+                units = ", ".join(sorted(set(self.config.machine.task_units)))
                 raise ConfigError(
                     f"{name}[{i}] = {tuple(float(x) for x in A[i])} is outside the workspace "
-                    f"x in [{ws.x_min}, {ws.x_max}], y in [{ws.y_min}, {ws.y_max}] m"
+                    f"{box} {units}"
                 )
             out.append(A)
         S, G = out

@@ -21,6 +21,8 @@ import numpy as np
 from pkmpipe.config import Config
 from pkmpipe.exceptions import DataError
 from pkmpipe.fuzzy.baselines import KNNRegressor, MLPRegressor, RBFRegressor
+from pkmpipe.machine import names
+from pkmpipe.machine.base import Machine
 from pkmpipe.online.encoding import ENCODING, TrajectoryBasis, encode
 from pkmpipe.online.planner import PROPOSAL_DIR, MultiStagePlanner
 from pkmpipe.online.proposal import (
@@ -37,6 +39,7 @@ from pkmpipe.online.proposal import (
     save_basis,
     write_json,
 )
+from pkmpipe.run_layout import DATASET, GENERATE_CMD, SAMPLES, TRAJECTORIES
 
 __all__ = ["MIN_TRAINING_MOVES", "RELEVANCE", "MoveData", "fit_planner", "load_moves",
            "remove_planner", "save_planner"]
@@ -49,7 +52,6 @@ MIN_TRAINING_MOVES = 6
 #: Hidden layers of the MLP proposal.
 MLP_HIDDEN = (32, 32)
 #: Acceleration columns of ``samples.parquet`` (SPEC §9), in task-coordinate order.
-ACCEL_COLUMNS = ("ax", "ay")
 
 
 @dataclass(frozen=True)
@@ -80,16 +82,19 @@ class MoveData:
                         self.h[m], self.v[m], self.cost[m], 0)
 
 
-def load_moves(run_dir: Path | str) -> MoveData:
-    """The converged moves of ``run_dir/dataset``, from bytes checked against its manifest."""
+def load_moves(run_dir: Path | str, machine: Machine) -> MoveData:
+    """The converged moves of ``run_dir/dataset`` (columns named by ``machine``), from bytes
+    checked against its manifest."""
     from pkmpipe.artifacts import check_upstream, read_output_table
 
-    manifest = check_upstream(run_dir, "dataset", "pkm generate")
-    d = Path(run_dir) / "dataset"
-    t = read_output_table(d, manifest, "trajectories.parquet", "pkm generate",
-                          ["traj_id", "split", "status", "x0", "y0", "xT", "yT", "cost"])
-    s = read_output_table(d, manifest, "samples.parquet", "pkm generate",
-                          ["traj_id", "k", "h", *ACCEL_COLUMNS])
+    manifest = check_upstream(run_dir, DATASET, GENERATE_CMD)
+    d = Path(run_dir) / DATASET
+    start_cols, goal_cols = names.start_names(machine), names.goal_names(machine)
+    accel = names.acceleration_names(machine)
+    t = read_output_table(d, manifest, TRAJECTORIES, GENERATE_CMD,
+                          ["traj_id", "split", "status", *start_cols, *goal_cols, "cost"])
+    s = read_output_table(d, manifest, SAMPLES, GENERATE_CMD,
+                          ["traj_id", "k", "h", *accel])
     tid = t.column("traj_id").to_numpy().astype(np.int64)
     status = np.asarray(t.column("status").to_pylist(), dtype=object)
     keep = status == "converged"
@@ -99,7 +104,7 @@ def load_moves(run_dir: Path | str) -> MoveData:
     order = np.lexsort((k, sid))
     sid, k = sid[order], k[order]
     h_all = s.column("h").to_numpy()[order]
-    v_all = np.stack([s.column(c).to_numpy()[order] for c in ACCEL_COLUMNS], -1)
+    v_all = np.stack([s.column(c).to_numpy()[order] for c in accel], -1)
     ids = tid[keep]
     pos = np.searchsorted(sid, ids)  # first row of each kept trajectory
     if N == 0 or sid.size != tid.size * N or np.any(sid[pos] != ids):
@@ -107,13 +112,13 @@ def load_moves(run_dir: Path | str) -> MoveData:
     rows = pos[:, None] + np.arange(N)[None]
     h = h_all[rows]
     v = v_all[rows]
-    col = {c: t.column(c).to_numpy().astype(np.float64)[keep] for c in ("x0", "y0", "xT", "yT",
-                                                                         "cost")}
+    col = {c: t.column(c).to_numpy().astype(np.float64)[keep]
+           for c in (*start_cols, *goal_cols, "cost")}
     out = MoveData(
         traj_id=ids,
         split=np.asarray(t.column("split").to_pylist(), dtype=object)[keep],
-        starts=np.stack([col["x0"], col["y0"]], -1),
-        goals=np.stack([col["xT"], col["yT"]], -1),
+        starts=np.stack([col[c] for c in start_cols], -1),
+        goals=np.stack([col[c] for c in goal_cols], -1),
         h=h, v=v, cost=col["cost"], n_excluded=int((~keep).sum()),
     )
     if not (np.isfinite(out.h).all() and np.isfinite(out.v).all()):
@@ -144,7 +149,7 @@ def fit_planner(moves: MoveData, config: Config) -> MultiStagePlanner:
     rbf = RBFRegressor().fit(X, F)  # also the input relevance of the other models
     t_rbf = time.perf_counter() - t_rbf
     columns = tuple(int(j) for j in np.flatnonzero(rbf.scales_ >= RELEVANCE * rbf.scales_.max()))
-    names = move_input_names(("x", "y"))
+    input_names = move_input_names(config.machine.task_names)
     Xc = move_inputs(check.starts, check.goals) if check.n else None
     Zc = (basis.coefficients(encode(check.h, check.v, check.starts, check.goals, lim.h_max,
                                     lim.v_max)) if check.n else None)
@@ -166,14 +171,14 @@ def fit_planner(moves: MoveData, config: Config) -> MultiStagePlanner:
             mlp.fit(X[:, sel], Z, None if Xc is None else Xc[:, sel], Zc)
             proposals[kind] = MLPProposal(mlp, basis, columns)
         elif kind == "nefumop":
-            proposals[kind] = _fit_nefumop(X, Z, Xc, Zc, columns, names, config, basis)
+            proposals[kind] = _fit_nefumop(X, Z, Xc, Zc, columns, input_names, config, basis)
         seconds[kind] = time.perf_counter() - t + (t_rbf if kind == "rbf" else 0.0)
     meta: dict[str, Any] = {
         "n_training_moves": train.n,
         "n_checking_moves": check.n,
-        "inputs": list(names),
+        "inputs": list(input_names),
         "input_scales": rbf.scales_.tolist(),
-        "relevant_inputs": [names[j] for j in columns],
+        "relevant_inputs": [input_names[j] for j in columns],
         "rbf_smoothing": rbf.smoothing_,
         "rbf_loo_rms": rbf.loo_rms_,
         "basis_components": basis.n_components,
