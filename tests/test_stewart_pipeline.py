@@ -133,3 +133,26 @@ def test_recheck_of_a_stewart_pose_sequence_sees_forces_and_workspace():
                    np.full(N, 0.5), v)
     assert jump.violations["force"] > 0.1
     assert jump.violations["acceleration"] > 1.0
+
+
+def test_the_report_draws_the_platform_its_leg_forces_and_periods():
+    from types import SimpleNamespace
+
+    from pkmpipe.evaluation.recheck import rollout
+    from pkmpipe.evaluation.report import _spatial_figures
+
+    cfg = load_config(STEWART_TOML)
+    m = cfg.machine
+    N = 6
+    h = np.full(N, 0.3)
+    v = np.zeros((N, 6))
+    v[:3, 0], v[3:, 0] = 0.5, -0.5  # a rest-to-rest move along x
+    X, Xd = rollout(m.home, np.zeros(6), h, v)
+    traj = SimpleNamespace(h=h, X=X, tau_start=m.decoupling_force(X[:-1], Xd[:-1], v),
+                           tau_end=m.decoupling_force(X[1:], Xd[1:], v))
+    figs = _spatial_figures(SimpleNamespace(trajectory=traj), cfg, "reference move")
+    assert set(figs) == {"fig06_path_3d.png", "fig06_forces.png", "fig06_periods.png"}
+    forces = figs["fig06_forces.png"][0]
+    assert sum(ax.get_visible() for ax in forces.axes) == m.n_act  # one panel per leg
+    # the 2-DOF report keeps its planar panels only
+    assert _spatial_figures(SimpleNamespace(trajectory=traj), load_config(), "paper case") == {}

@@ -121,6 +121,8 @@ def _ald_cases(r: EvaluationReport) -> list[str]:
     L += [f"## Fig. 6–7: the {case_name.lower()}", "", f"{case_name} at N = " + str(r.N)
           + ": " + case_line(pc), ""]
     L += _figure(r, "fig06_07_paper_case.png") + _figure(r, "fig06_paths_table2.png")
+    for name in ("fig06_path_3d.png", "fig06_forces.png", "fig06_periods.png"):
+        L += _figure(r, name)
 
     te = r.time_energy
     L += ["## Fig. 8: time–energy vs energy-only", "",

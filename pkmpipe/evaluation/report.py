@@ -689,6 +689,7 @@ def _ald_sections(
             f"Fig. 6-7 analogue: the {refs.name} (ALD optimum vs its initial guess): x(t), y(t), "
             "sampling periods, forces against their limits, cumulative electric energy.",
         )
+        figures.update(_spatial_figures(paper, config, refs.name))
         runs = [(f"N = {N}", solved[f"table2_N{N}"][0]) for N in table2_N if f"table2_N{N}" in solved]
         figures["fig06_paths_table2.png"] = (
             plot_path(runs or [("ALD", paper)], config, "Table II runs: EE paths"),
@@ -750,6 +751,38 @@ def _ald_sections(
         circle = CircleCase(circle.ald, float(r.passage_errors.max())
                             if r.passage_errors.size else 0.0)
     return _AldSections(table2, paper_case, time_energy, passages, mass, circle)
+
+
+def _spatial_figures(r: PlanResult, config: Config, name: str) -> dict[str, tuple[Any, str]]:
+    """The reference move of a machine with more than two task coordinates, where the planar
+    Fig. 6-7 panels show only the first two: the platform's path in 3-D (a machine that draws
+    itself: :meth:`~pkmpipe.machine.stewart.Stewart.platform_joints`), every actuator's force
+    against its limits, and the sampling periods."""
+    from pkmpipe.evaluation.figures import plot_leg_forces, plot_periods, plot_stewart_path
+    from pkmpipe.machine.stewart import Stewart
+
+    machine, lim = config.machine, config.limits
+    if machine.n_dof <= 2:
+        return {}
+    tr = r.trajectory
+    t = np.concatenate([[0.0], np.cumsum(tr.h)])
+    out: dict[str, tuple[Any, str]] = {}
+    if isinstance(machine, Stewart):
+        out["fig06_path_3d.png"] = (
+            plot_stewart_path(machine, t, tr.X, title=f"{name}: the platform in 3-D"),
+            f"The {name}'s ALD optimum in 3-D: base, legs and platform at four samples, the "
+            "platform centre's path with the platform's x axis and normal, the Euler angles.",
+        )
+    out["fig06_forces.png"] = (
+        plot_leg_forces(t, tr.tau_start, lim.tau_min, lim.tau_max, tr.tau_end,
+                        title=f"{name}: actuator forces"),
+        f"The {name}'s actuator forces at both ends of every period against their limits.",
+    )
+    out["fig06_periods.png"] = (
+        plot_periods(tr.h, lim.h_min, lim.h_max, title=f"{name}: sampling periods"),
+        f"The {name}'s sampling periods against their bounds h_min, h_max.",
+    )
+    return out
 
 
 # --- conditioning ----------------------------------------------------------------------------
