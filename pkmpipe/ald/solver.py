@@ -421,7 +421,7 @@ class BatchSolver(NewtonMixin, BFGSMixin):
             )
         p = self.problems[r]
         pass_err = (
-            np.hypot(*(traj.X[list(p.passage_indices)] - np.array(p.passages)).T)
+            np.hypot.reduce(traj.X[list(p.passage_indices)] - np.array(p.passages), axis=-1)
             if p.passages
             else np.zeros(0)
         )
