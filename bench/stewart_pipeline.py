@@ -55,16 +55,19 @@ def _generate(n: int, jobs: int, run_dir: Path, extra: list[str]) -> dict[str, f
             "cpu_s": (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)}
 
 
-def _learn(run_dir: Path) -> dict[str, Any]:
-    """NeFuMOP against an MLP of its size on the Stewart data set (testing-split RMS)."""
+def _learn(run_dir: Path, overrides: list[str]) -> dict[str, Any]:
+    """NeFuMOP against an MLP of its size on the Stewart data set (testing-split RMS), with the
+    Stewart configuration's learning settings (``train.inputs = state+goal``); a note instead
+    where a split is empty (too few moves)."""
     from bench.fuzzy import _models
-    from pkmpipe.artifacts import read_manifest
-    from pkmpipe.config import Config
-    from pkmpipe.fuzzy.stages import load_training_data
-    from pkmpipe.run_layout import DATASET
+    from pkmpipe.config import load_config
+    from pkmpipe.fuzzy.stages import SPLITS, load_training_data
 
-    config = Config.from_dict(read_manifest(run_dir / DATASET)["config"])
+    config = load_config(STEWART_CONFIG, overrides)
     data = load_training_data(run_dir, config)
+    empty = [s for s in SPLITS if not data.splits[s].n]
+    if empty:
+        return {"note": f"split(s) {', '.join(empty)} empty: too few moves to compare models"}
     models, _ = _models(data, config, kinds=("tsukamoto",), baselines=("MLP",))
     return models
 
@@ -78,7 +81,9 @@ def run(n: int, jobs: int, overrides: list[str], keep: Path | None, learn: bool)
         target = keep if keep is not None else Path(tmp) / "stewart"
         stewart = _generate(n, jobs, target, ["--config", str(STEWART_CONFIG), *sets])
         chk = recheck_dataset(target)
-        models = _learn(target) if learn else None
+        print(f"generate: 2-DOF {base}, Stewart {stewart}; converged {chk.converged}/{chk.n}, "
+              f"re-checked within {chk.tol:g}: {chk.passed} (worst {chk.worst:.1e})", flush=True)
+        models = _learn(target, overrides) if learn else None
     return {
         "n": n, "jobs": jobs, "overrides": overrides,
         "two_dof": base, "stewart": stewart,
@@ -105,7 +110,9 @@ def render(r: dict[str, Any], console: Console) -> None:
         f"{r['converged']} (worst {r['recheck_worst']:.1e}); wall-time ratio "
         f"{r['wall_ratio']:.1f} (target <= 3)"
     )
-    if r["models"]:
+    if r["models"] and "note" in r["models"]:
+        console.print(f"models: {r['models']['note']}")
+    elif r["models"]:
         m = Table(title="Stewart: learned model vs an MLP of its size (testing split)")
         for col in ("model", "parameters", "RMS (normalized)"):
             m.add_column(col, justify="right")
