@@ -17,6 +17,8 @@ WITH_OPTIONS = {
     # 30 Stewart moves against the IPOPT reference on the same problem
     "bench.planner:stewart": ["--config", "configs/stewart.toml",
                               "--out", "bench/results/planner_stewart.json"],
+    # 200 Stewart moves against 200 2-DOF ones, the re-check and NeFuMOP against an MLP
+    "bench.stewart_pipeline": ["--learn"],
 }
 
 
