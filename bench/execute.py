@@ -41,15 +41,15 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from pkmpipe.artifacts import json_ready
 from pkmpipe.config import Config, load_config
 from pkmpipe.dataset.pairs import draw_pairs
-from pkmpipe.evaluation.metrics import json_ready
 from pkmpipe.execution.robustness import RobustnessResult, robustness_sweep, sweep_plants
 from pkmpipe.execution.run import Nominal, execute_moves
 from pkmpipe.fuzzy.planner import OnlinePlanner
 from pkmpipe.online.planner import PROPOSAL_DIR, MultiStagePlanner
 from pkmpipe.online.training import fit_planner, load_moves
-from pkmpipe.reference import single_thread_blas
+from pkmpipe.threads import single_thread_blas
 
 RESULTS = Path(__file__).parent / "results"
 FRESH_SEED = 7011
