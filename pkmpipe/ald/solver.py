@@ -40,6 +40,12 @@ WarmStart = tuple[np.ndarray, np.ndarray]
 #: Feasibility tolerance of a warm start's first subproblem (the cold start's is ``mu0**-0.1``):
 #: loose enough that the first multiplier update comes after one subproblem.
 WARM_ETA = 1e-2
+#: Weight of a relative change of a period in a warm-started row's trust region: the region is
+#: ``|(WARM_PERIOD_SCALE dh / h_0, dv)|_2 <= radius`` (``h_0`` the warm start's periods, ``dv``
+#: in m/s²) instead of the cold start's ``|(dh, dv)|_2 <= radius``. A proposal's periods are
+#: off by a few percent of each period (its models predict ``log h``), so a short period may
+#: move less, and a long one more, than a step in ``v``.
+WARM_PERIOD_SCALE = 0.7
 
 
 def solve(problem: PlanningProblem, warm_start: WarmStart | None = None) -> PlanResult:
@@ -68,7 +74,8 @@ def solve_batch(
     that point (:func:`~pkmpipe.ocp.multipliers.kkt_multipliers`) instead of zero, and the
     tolerances from their final values (optimality ``solver.omega_star`` from the first
     subproblem, feasibility :data:`WARM_ETA` then the usual tightening), since a point near
-    the optimum needs no loose early subproblems. Raises :class:`ConfigError` for a warm start
+    the optimum needs no loose early subproblems; its trust region measures a change of a
+    period relative to the period (:data:`WARM_PERIOD_SCALE`). Raises :class:`ConfigError` for a warm start
     of the wrong shape or with non-finite values.
     """
     warm = _check_warm_starts(problems, warm_start)
@@ -188,6 +195,7 @@ class BatchSolver(NewtonMixin, BFGSMixin):
         self.period_derivatives = (
             cfg.machine.period_derivatives() or period_al_derivatives_autodiff
         )
+        self.step_scale = None  # the Euclidean trust region unless rows are warm-started
 
     def run(self) -> list[PlanResult]:
         B = len(self.problems)
@@ -232,6 +240,7 @@ class BatchSolver(NewtonMixin, BFGSMixin):
         self.warm_rows = np.asarray([w is not None for w in self.warm], dtype=bool)
         if self.warm_rows.any():
             self.warm_duals(z, duals, rows)
+            self.step_scale = self.warm_step_scale(z)
         if self.structured:
             self.run_newton(z, duals, rows)
         else:
@@ -257,6 +266,15 @@ class BatchSolver(NewtonMixin, BFGSMixin):
         duals.rho[wt] = kkt_multipliers(self.tr, z[wt], self.data.index(wt))
         rows.omega[w] = self.opts.omega_star
         rows.eta[w] = max(WARM_ETA, self.opts.eta_star)
+
+    def warm_step_scale(self, z: Tensor) -> Tensor:
+        """The trust-region scale ``D`` ``(B, n)`` of a batch with warm-started rows: 1 on
+        the cold rows (their steps unchanged, bit for bit), ``WARM_PERIOD_SCALE / h_0`` on the
+        periods of the warm rows (``h_0`` their clipped, projected start)."""
+        D = torch.ones_like(z)
+        w = torch.as_tensor(np.flatnonzero(self.warm_rows))
+        D[w, : self.N] = WARM_PERIOD_SCALE / z[w, : self.N]
+        return D
 
     def run_newton(self, z: Tensor, duals: Duals, rows: _Rows) -> None:
         """The outer loop with Newton inner loops, each row at its own pace: every pass takes

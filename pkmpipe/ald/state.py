@@ -72,6 +72,9 @@ class SolverState:
     period_derivatives: Callable[..., tuple[Tensor, Tensor, Tensor]]
     warm: list[Any]
     warm_rows: np.ndarray
+    #: per-row scale ``D`` ``(B, n)`` of the trust region ``|D d| <= radius``, or ``None``
+    #: (the Euclidean ball, every row)
+    step_scale: Tensor | None
 
     def split(self, z: Tensor) -> tuple[Tensor, Tensor]:
         return z[:, : self.N], z[:, self.N :].reshape(-1, self.N, self.d)

@@ -28,6 +28,17 @@ MAX_RADIUS = 1.0
 MIN_START_RADIUS = 1e-2
 
 
+def scaled_model(
+    g: Tensor, H: Tensor, A: Tensor, D: Tensor | None
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The quadratic model ``gᵀd + ½ dᵀHd``, ``A d = 0`` in the variables ``d̃ = D d``
+    (``D`` ``(b, n)`` positive, ``None`` for none): ``(g / D, H / (D Dᵀ), A / D)``. A step of
+    length ``r`` there is a step in the ellipsoid ``|D d|_2 <= r``."""
+    if D is None:
+        return g, H, A
+    return g / D, H / (D[:, :, None] * D[:, None, :]), A / D[:, None, :]
+
+
 def pinned_step(
     g: Tensor, H: Tensor, A: Tensor, free: Tensor, radius: Tensor, pin: Tensor
 ) -> Tensor:
@@ -191,8 +202,9 @@ class NewtonMixin(LagrangianMixin, ManifoldMixin):
 
         ``z`` ``(B, n)``, ``radius`` ``(B,)`` (trust radii) and ``iters`` (iterations of each
         row's current subproblem) are updated in place for ``rows``, and ``cache`` keeps what
-        was computed at the rows whose step was rejected. Returns ``(chi, stop)``
-        per row of ``rows``: the optimality measure at the iterate before the step, and
+        was computed at the rows whose step was rejected. Where :attr:`step_scale` is set, a
+        row's trust region is the ellipsoid ``|D d|_2 <= radius`` of its scale ``D``
+        (:func:`scaled_model`). Returns ``(chi, stop)`` per row of ``rows``: the optimality measure at the iterate before the step, and
         whether the row's subproblem is finished (``chi <= omega``, ``max_iter`` reached, a
         collapsed radius or a step below ``STEP_TOL``).
         """
@@ -225,9 +237,14 @@ class NewtonMixin(LagrangianMixin, ManifoldMixin):
         fr = free[sel]
         model = cache.model(r_t[sel])
         fresh = torch.as_tensor(~hit[go])
+        # the trust region is the ellipsoid |D d| <= radius where the rows have a step scale
+        D = None if self.step_scale is None else self.step_scale[r_t[sel]]
+        gS, HS, AS = scaled_model(gs, Hs, As, D)
         if bool(fresh.any()):
-            model.put(fresh, ReducedModel.of(gs[fresh], Hs[fresh], As[fresh], fr[fresh]))
+            model.put(fresh, ReducedModel.of(gS[fresh], HS[fresh], AS[fresh], fr[fresh]))
         d = model.step(Rs)
+        if D is not None:
+            d = d / D
         # variables the step pushes out of the box are pinned where it leaves the box (on the
         # bound) and the step re-solved on the others: a variable approaching its bound lands on
         # it, instead of being clamped there (which breaks the model) or creeping towards it
@@ -242,7 +259,10 @@ class NewtonMixin(LagrangianMixin, ManifoldMixin):
                 out[c], torch.clamp(zs[c] + d[c], self.lo, self.hi) - zs[c], pin[c]
             )
             fr = fr * (~out).to(DTYPE)
-            d[c] = pinned_step(gs[c], Hs[c], As[c], fr[c], Rs[c], pin[c])
+            if D is None:
+                d[c] = pinned_step(gs[c], Hs[c], As[c], fr[c], Rs[c], pin[c])
+            else:
+                d[c] = pinned_step(gS[c], HS[c], AS[c], fr[c], Rs[c], pin[c] * D[c]) / D[c]
         zc = torch.clamp(zs + d, self.lo, self.hi)
         ps = pr.index(sel)
         zt = self.restore(zc, ps.data, fr)
@@ -258,7 +278,7 @@ class NewtonMixin(LagrangianMixin, ManifoldMixin):
         noise = 1e-13 * fs.abs().clamp(min=1.0)
         ok = ((ratio > 1e-4) & (actual <= 0)) | ((-pred < noise) & (actual < noise))
         ok &= torch.isfinite(ft)
-        dnorm = d.norm(dim=-1)
+        dnorm = (d if D is None else d * D).norm(dim=-1)
         Rs = torch.where(ratio < 0.25, 0.25 * torch.minimum(Rs, dnorm.clamp(min=1e-16)), Rs)
         Rs = torch.where((ratio > 0.75) & (dnorm >= 0.99 * Rs), 2.0 * Rs, Rs)
         radius[r_t[sel]] = Rs.clamp(max=MAX_RADIUS)
