@@ -245,17 +245,7 @@ class BatchSolver(NewtonMixin, BFGSMixin):
             self.run_newton(z, duals, rows)
         else:
             self.run_bfgs(z, duals, rows)
-        return [
-            self.result(
-                r,
-                rows.best_z[r : r + 1],
-                z_init[r : r + 1],
-                rows,
-                duals.rho[r : r + 1],
-                float(rows.chi[r]),
-            )
-            for r in range(B)
-        ]
+        return self.results(rows, z_init, duals.rho)
 
     def warm_duals(self, z: Tensor, duals: Duals, rows: _Rows) -> None:
         """Multipliers and tolerances of the warm-started rows (see :func:`solve_batch`)."""
@@ -407,57 +397,59 @@ class BatchSolver(NewtonMixin, BFGSMixin):
             if rows.n_outer[r] >= opts.max_outer:
                 rows.done[r] = True  # status stays max_iter
 
-    def trajectory(self, z: Tensor, r: int) -> tuple[Trajectory, Evaluation]:
+    def trajectories(self, z: Tensor) -> tuple[list[Trajectory], Evaluation]:
+        """The trajectory of every row of ``z`` ``(B, n)`` and their evaluation (one batched
+        evaluation; each trajectory owns copies of its rows)."""
         with torch.no_grad():
-            ev = self.evaluate(z, self.data.index(torch.tensor([r])))
+            ev = self.evaluate(z, self.data)
         h, v = self.split(z)
-        traj = Trajectory(
-            h=h[0].numpy().copy(),
-            v=v[0].numpy().copy(),
-            X=ev.X[0].numpy().copy(),
-            Xd=ev.Xd[0].numpy().copy(),
-            tau_start=ev.tau_start[0].numpy().copy(),
-            tau_end=ev.tau_end[0].numpy().copy(),
-            kappa=ev.kappa[0].numpy().copy(),
-        )
-        return traj, ev
+        arrays = [a.numpy() for a in (h, v, ev.X, ev.Xd, ev.tau_start, ev.tau_end, ev.kappa)]
+        trajs = [
+            Trajectory(*(a[r].copy() for a in arrays))
+            for r in range(z.shape[0])
+        ]
+        return trajs, ev
 
-    def result(
-        self, r: int, z: Tensor, z_init: Tensor, rows: _Rows, rho: Tensor, chi: float
-    ) -> PlanResult:
-        traj, ev = self.trajectory(z, r)
-        init, _ = self.trajectory(z_init, r)
-        h, v = self.split(z)
-        scores = score(self.tr, h, v, self.data.index(torch.tensor([r])), ev, rho)
-        violations, active = scores.violations_of(0), scores.active_of(0)
-        status = rows.status[r]
-        max_violation = max(violations.values())
-        if status is not Status.CONVERGED:
-            warn_convergence(
-                f"ALD {status.value} after {rows.n_outer[r]} outer iterations "
-                f"(worst scaled violation {max_violation:.2e})"
+    def results(self, rows: _Rows, z_init: Tensor, rho: Tensor) -> list[PlanResult]:
+        """Every row's result: its best iterate, evaluated and scored for the whole batch at
+        once."""
+        trajs, ev = self.trajectories(rows.best_z)
+        inits, _ = self.trajectories(z_init)
+        h, v = self.split(rows.best_z)
+        scores = score(self.tr, h, v, self.data, ev, rho)
+        costs = [a.numpy() for a in (ev.cost, ev.cost_energy, ev.cost_kinetic, ev.cost_time)]
+        out = []
+        for r, (traj, init) in enumerate(zip(trajs, inits, strict=True)):
+            violations, active = scores.violations_of(r), scores.active_of(r)
+            status = rows.status[r]
+            max_violation = max(violations.values())
+            if status is not Status.CONVERGED:
+                warn_convergence(
+                    f"ALD {status.value} after {rows.n_outer[r]} outer iterations "
+                    f"(worst scaled violation {max_violation:.2e})"
+                )
+            p = self.problems[r]
+            pass_err = (
+                np.hypot(*(traj.X[list(p.passage_indices)] - np.array(p.passages)).T)
+                if p.passages
+                else np.zeros(0)
             )
-        p = self.problems[r]
-        pass_err = (
-            np.hypot(*(traj.X[list(p.passage_indices)] - np.array(p.passages)).T)
-            if p.passages
-            else np.zeros(0)
-        )
-        return PlanResult(
-            status=status,
-            trajectory=traj,
-            initial=init,
-            cost=float(ev.cost[0]),
-            cost_energy=float(ev.cost_energy[0]),
-            cost_kinetic=float(ev.cost_kinetic[0]),
-            cost_time=float(ev.cost_time[0]),
-            max_violation=float(max_violation),
-            violations=violations,
-            active=active,
-            kkt_residual=float(chi),
-            n_outer=int(rows.n_outer[r]),
-            n_inner=int(rows.n_inner[r]),
-            cpu_seconds=float(rows.cpu[r]),
-            history=tuple(rows.history[r]),
-            passage_errors=pass_err,
-        )
+            out.append(PlanResult(
+                status=status,
+                trajectory=traj,
+                initial=init,
+                cost=float(costs[0][r]),
+                cost_energy=float(costs[1][r]),
+                cost_kinetic=float(costs[2][r]),
+                cost_time=float(costs[3][r]),
+                max_violation=float(max_violation),
+                violations=violations,
+                active=active,
+                kkt_residual=float(rows.chi[r]),
+                n_outer=int(rows.n_outer[r]),
+                n_inner=int(rows.n_inner[r]),
+                cpu_seconds=float(rows.cpu[r]),
+                history=tuple(rows.history[r]),
+                passage_errors=pass_err,
+            ))
+        return out
