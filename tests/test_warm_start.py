@@ -154,3 +154,98 @@ def test_bad_warm_starts_are_refused(cold):
         solve(problems[0], warm_start=(h, np.full_like(v, np.nan)))
     with pytest.raises(ConfigError, match="warm_start has 1 entries for 3 problems"):
         solve_batch(problems, warm_start=[(h, v)])
+
+
+def test_scaled_trust_region_step_solves_the_ellipsoid_subproblem():
+    """The step of the scaled model (the trust region ``|D d| <= r`` of warm rows) against
+    SLSQP on the same subproblem: ``min gᵀd + ½ dᵀHd`` s.t. ``A d = 0``, ``|D d|² <= r²``,
+    with an indefinite ``H`` (the step lies on the boundary)."""
+    from scipy.optimize import minimize
+
+    from pkmpipe.ald.trust_region import ReducedModel, scaled_model
+
+    rng = np.random.default_rng(11)
+    n, m, r = 7, 2, 0.3
+    Q = rng.standard_normal((n, n))
+    H = Q @ np.diag(np.linspace(-1.0, 4.0, n)) @ Q.T / n
+    g = rng.standard_normal(n)
+    A = rng.standard_normal((m, n))
+    D = np.exp(rng.uniform(-1.0, 1.0, n))
+    t = lambda a: torch.as_tensor(a[None], dtype=DTYPE)  # noqa: E731
+    gS, HS, AS = scaled_model(t(g), t(H), t(A), t(D))
+    d = (ReducedModel.of(gS, HS, AS, torch.ones((1, n), dtype=DTYPE))
+         .step(torch.tensor([r], dtype=DTYPE)) / t(D))[0].numpy()
+    assert np.abs(A @ d).max() <= 1e-12
+    assert np.linalg.norm(D * d) == pytest.approx(r, rel=1e-8)
+
+    def q(x):
+        return g @ x + 0.5 * x @ H @ x
+
+    best = min(
+        (minimize(q, x0, jac=lambda x: g + H @ x, method="SLSQP", tol=1e-14,
+                  constraints=[{"type": "eq", "fun": lambda x: A @ x},
+                               {"type": "ineq", "fun": lambda x: r * r - np.sum((D * x) ** 2)}])
+         for x0 in rng.standard_normal((8, n)) * 0.05),
+        key=lambda res: res.fun if res.success else np.inf,
+    )
+    assert q(d) <= best.fun + 1e-9
+    np.testing.assert_allclose(d, best.x, atol=1e-5)
+
+
+def test_warm_rows_measure_relative_period_changes(cold):
+    """The trust-region scale of a mixed batch: 1 on the cold row (its steps are the cold
+    start's), ``WARM_PERIOD_SCALE / h_0`` on the periods of the warm row, 1 on its ``v``."""
+    from pkmpipe.ald import WARM_PERIOD_SCALE, BatchSolver
+
+    problems, results = cold
+    h, v = results[0].trajectory.h, results[0].trajectory.v
+    solver = BatchSolver(problems[:2], [(h, v), None])
+    z = torch.as_tensor(np.concatenate([h, v.ravel()])[None].repeat(2, 0), dtype=DTYPE)
+    solver.warm_rows = np.array([True, False])
+    D = solver.warm_step_scale(z).numpy()
+    N = problems[0].N
+    np.testing.assert_array_equal(D[1], 1.0)
+    np.testing.assert_array_equal(D[0, N:], 1.0)
+    np.testing.assert_allclose(D[0, :N] * h, WARM_PERIOD_SCALE, rtol=1e-15)
+
+
+def test_warm_starts_from_learned_plans_reach_the_cold_optimum(online_planner, online_config):
+    """ALD from the learned plans of fresh moves: converged, within 1e-6 of the cold start's
+    cost on most moves (a few land on another local optimum, SPEC §4), in fewer inner
+    iterations (median) than the cold start."""
+    from pkmpipe.dataset.pairs import draw_pairs
+
+    pairs = draw_pairs(12, 515, online_config.workspace)
+    problems = [make_problem(online_config, p[:2], p[2:]) for p in pairs]
+    lb = online_planner.learned(pairs[:, :2], pairs[:, 2:])
+    coldr = _quiet(solve_batch, problems)
+    warm = _quiet(solve_batch, problems, warm_start=[(lb.h[i], lb.v[i]) for i in range(lb.n)])
+    gap = np.array([(w.cost - c.cost) / c.cost for w, c in zip(warm, coldr, strict=True)])
+    assert all(w.success for w in warm)
+    assert all(w.max_violation <= 1e-6 for w in warm)
+    assert np.median(np.abs(gap)) <= 1e-6
+    assert np.mean(np.abs(gap) <= 1e-6) >= 0.6
+    assert np.abs(gap).max() <= 1e-3  # distinct local optima differ by about 1e-3 at most
+    assert np.median([w.n_inner for w in warm]) < np.median([c.n_inner for c in coldr])
+
+
+def test_batched_results_score_each_row_as_alone(cold):
+    """Every row's reported figures against an independent scoring of its own trajectory."""
+    from pkmpipe.ocp.scoring import score
+
+    problems, results = cold
+    for p, r in zip(problems, results, strict=True):
+        tr = Transcription.of(p)
+        data = BatchData.of([p])
+        h = torch.as_tensor(r.trajectory.h[None], dtype=DTYPE)
+        v = torch.as_tensor(r.trajectory.v[None], dtype=DTYPE)
+        ev = evaluate(tr, h, v, data)
+        sc = score(tr, h, v, data, ev)
+        assert r.cost == pytest.approx(float(ev.cost[0]), rel=1e-13)
+        np.testing.assert_allclose(r.trajectory.X, ev.X[0].numpy(), atol=1e-14)
+        np.testing.assert_allclose(r.trajectory.tau_start, ev.tau_start[0].numpy(), rtol=1e-12)
+        for k, val in sc.violations_of(0).items():
+            assert r.violations[k] == pytest.approx(val, abs=1e-14), k
+        init = evaluate(tr, torch.as_tensor(r.initial.h[None], dtype=DTYPE),
+                        torch.as_tensor(r.initial.v[None], dtype=DTYPE), data)
+        np.testing.assert_allclose(r.initial.X, init.X[0].numpy(), atol=1e-14)

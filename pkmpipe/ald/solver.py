@@ -46,6 +46,11 @@ WARM_ETA = 1e-2
 #: off by a few percent of each period (its models predict ``log h``), so a short period may
 #: move less, and a long one more, than a step in ``v``.
 WARM_PERIOD_SCALE = 0.7
+#: A warm start's multipliers are estimated on the constraints within this of their limit
+#: (scaled) at its point, the ones it touches: the learned stage keeps its plans a margin
+#: (``online.speed_margin``, ``force_margin``, 1%) inside the limits, and a positive estimate on
+#: a constraint the optimum leaves inactive costs the first subproblem its accuracy.
+WARM_NEAR_ACTIVE = 1e-3
 
 
 def solve(problem: PlanningProblem, warm_start: WarmStart | None = None) -> PlanResult:
@@ -71,12 +76,13 @@ def solve_batch(
     initial point ``(h, v)``: periods (s, ``(N,)``) and accelerations (m/s², ``(N, n)``), e.g.
     an online planner's proposal. It is clipped into the bounds and projected onto the final
     state like the cold guess; then the multipliers start from least-squares KKT estimates at
-    that point (:func:`~pkmpipe.ocp.multipliers.kkt_multipliers`) instead of zero, and the
-    tolerances from their final values (optimality ``solver.omega_star`` from the first
-    subproblem, feasibility :data:`WARM_ETA` then the usual tightening), since a point near
-    the optimum needs no loose early subproblems; its trust region measures a change of a
-    period relative to the period (:data:`WARM_PERIOD_SCALE`). Raises :class:`ConfigError` for a warm start
-    of the wrong shape or with non-finite values.
+    that point (:func:`~pkmpipe.ocp.multipliers.kkt_multipliers`, on the constraints it
+    touches: :data:`WARM_NEAR_ACTIVE`) instead of zero, and the tolerances from their final
+    values (optimality ``solver.omega_star`` from the first subproblem, feasibility
+    :data:`WARM_ETA` then the usual tightening), since a point near the optimum needs no loose
+    early subproblems; its trust region measures a change of a period relative to the period
+    (:data:`WARM_PERIOD_SCALE`). Raises :class:`ConfigError` for a warm start of the wrong shape
+    or with non-finite values.
     """
     warm = _check_warm_starts(problems, warm_start)
     with torch_single_thread():
@@ -253,7 +259,7 @@ class BatchSolver(NewtonMixin, BFGSMixin):
 
         w = np.flatnonzero(self.warm_rows)
         wt = torch.as_tensor(w)
-        duals.rho[wt] = kkt_multipliers(self.tr, z[wt], self.data.index(wt))
+        duals.rho[wt] = kkt_multipliers(self.tr, z[wt], self.data.index(wt), WARM_NEAR_ACTIVE)
         rows.omega[w] = self.opts.omega_star
         rows.eta[w] = max(WARM_ETA, self.opts.eta_star)
 
