@@ -94,9 +94,10 @@ class PlannerFigures:
 class WarmStartFigures:
     """ALD from the learned plans against its cold start, on the same ``n`` moves: medians of
     inner iterations and of CPU seconds per move (ALD's own accounting), the median wall
-    seconds of ``n_single`` moves solved one at a time (the refinement of one move), the wall
-    seconds of one batched solve of all, the relative cost gap ``(warm - cold) / cold``
-    (median, max of its absolute value) where both converged."""
+    seconds of ``n_single`` moves solved one at a time (the refinement of one move; per move
+    the median of ``repeats``), the wall seconds of one batched solve of all (the median of
+    ``repeats``, cold and warm solves interleaved), the relative cost gap
+    ``(warm - cold) / cold`` (median, max of its absolute value) where both converged."""
 
     n: int
     converged_cold: int
@@ -115,6 +116,7 @@ class WarmStartFigures:
     cost_gap_median: float
     cost_gap_abs_max: float
     share_same_optimum: float
+    repeats: int = 1
 
     @property
     def inner_ratio(self) -> float:
@@ -229,6 +231,7 @@ def evaluate_online(
     n_single: int = 20,
     repeats: int = 5,
     warm: bool = True,
+    warm_repeats: int = 1,
 ) -> OnlineEvaluation:
     """Measure ``planner`` (a :class:`~pkmpipe.online.planner.MultiStagePlanner`) on the moves
     ``starts``, ``goals`` ``(B, n)``.
@@ -239,7 +242,8 @@ def evaluate_online(
     (:class:`~pkmpipe.online.training.MoveData`) for the crude k-NN floor. ``stepwise``: the
     paper's step-wise planners, ``{label: (predict, inputs)}``, run in closed loop.
     Single-call latency: the median over ``n_single`` moves of one call each (each the median
-    of ``repeats``); batch: the median of ``repeats`` calls on all moves, per move.
+    of ``repeats``); batch: the median of ``repeats`` calls on all moves, per move. Warm start
+    against cold start: times are medians of ``warm_repeats`` (:class:`WarmStartFigures`).
     """
     from pkmpipe.ald import solve, solve_batch
     from pkmpipe.ocp.problem import make_problem
@@ -299,8 +303,8 @@ def evaluate_online(
             sc.final_position_error, sc.final_speed, sc.worst_scaled_violation, single, batch))
     for label, (fn, inputs) in (stepwise or {}).items():
         figures.append(_stepwise(label, fn, inputs, cfg, S, G, ref, singles, repeats))
-    warm_figs = (_warm_start(planner, chosen, problems, cold, wall_cold, len(singles))
-                 if warm else None)
+    warm_figs = (_warm_start(planner, chosen, problems, cold, wall_cold, len(singles),
+                             warm_repeats) if warm else None)
     return OnlineEvaluation(
         source=source, n_moves=len(sel),
         n_training_moves=int(planner.metadata.get("n_training_moves", 0)),
@@ -341,24 +345,36 @@ def _stepwise(label: str, fn: Callable[[np.ndarray], np.ndarray], inputs: str, c
 
 
 def _warm_start(planner: Any, lb: Any, problems: list, cold: list, wall_cold: float,
-                n_single: int) -> WarmStartFigures:
+                n_single: int, repeats: int = 1) -> WarmStartFigures:
     """ALD from the planner's learned plans against the cold start (same moves); the cost gap
-    over the moves where both converged."""
+    over the moves where both converged. ``cold``, ``wall_cold``: the cold batched solve
+    already made (one of the ``repeats``)."""
     from pkmpipe.ald import solve, solve_batch
+
+    starts = [(lb.h[i], lb.v[i]) for i in range(lb.n)]
+
+    def wall(fn: Callable[[], Any]) -> tuple[float, Any]:
+        t0 = time.perf_counter()
+        out = fn()
+        return time.perf_counter() - t0, out
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        t0 = time.perf_counter()
-        warm = solve_batch(problems, warm_start=[(lb.h[i], lb.v[i]) for i in range(lb.n)])
-        wall_warm = time.perf_counter() - t0
+        walls_cold, walls_warm = [wall_cold], []
+        for r in range(repeats):
+            if r:
+                walls_cold.append(wall(functools.partial(solve_batch, problems))[0])
+            t, warm = wall(functools.partial(solve_batch, problems, warm_start=starts))
+            walls_warm.append(t)
         single_cold, single_warm = [], []
         for i in range(n_single):
-            t0 = time.perf_counter()
-            solve(problems[i])
-            single_cold.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            solve(problems[i], warm_start=(lb.h[i], lb.v[i]))
-            single_warm.append(time.perf_counter() - t0)
+            c_i, w_i = [], []
+            for _ in range(repeats):
+                c_i.append(wall(functools.partial(solve, problems[i]))[0])
+                w_i.append(wall(functools.partial(solve, problems[i], warm_start=starts[i]))[0])
+            single_cold.append(float(np.median(c_i)))
+            single_warm.append(float(np.median(w_i)))
+        wall_cold, wall_warm = float(np.median(walls_cold)), float(np.median(walls_warm))
     both = np.array([c.success and w.success for c, w in zip(cold, warm, strict=True)])
     cc = np.array([r.cost for r in cold])
     wc = np.array([r.cost for r in warm])
@@ -378,6 +394,7 @@ def _warm_start(planner: Any, lb: Any, problems: list, cold: list, wall_cold: fl
         n_single=n_single, wall_cold=wall_cold, wall_warm=wall_warm,
         cost_gap_median=_q(gap)["median"], cost_gap_abs_max=_q(np.abs(gap))["max"],
         share_same_optimum=float(np.mean(np.abs(gap[both]) <= 1e-6)) if both.any() else np.nan,
+        repeats=repeats,
     )
 
 
