@@ -139,14 +139,14 @@ def score(
     violations["final_state"] = np.abs(final).max(axis=1)
     (hlo, hhi), (_vlo, vhi_axes) = tr.bounds()
     hn = _numpy(h)
-    vn = _numpy(v).reshape(B, -1)
-    vhi = np.tile(np.asarray(vhi_axes), hn.shape[1])  # per entry of v, flattened by period
+    av = np.abs(_numpy(v))  # (B, N, n)
+    vhi = np.asarray(vhi_axes)  # per task axis, broadcast over the periods
     if hhi > hlo:
         active["period"] = ((hn <= hlo + BOUND_TOL) | (hn >= hhi - BOUND_TOL)).sum(axis=1)
-    active["acceleration"] = (np.abs(vn) >= vhi - BOUND_TOL).sum(axis=1)
+    active["acceleration"] = (av >= vhi - BOUND_TOL).sum(axis=(1, 2))
     violations["period"] = np.maximum(0.0, np.maximum(hlo - hn.min(axis=1), hn.max(axis=1) - hhi))
     # (|v| - a_max) / a_max grows with |v|: its largest value is that of the largest |v| per axis
-    violations["acceleration"] = np.maximum(0.0, ((np.abs(vn) - vhi) / vhi).max(axis=1))
+    violations["acceleration"] = np.maximum(0.0, ((av - vhi) / vhi).max(axis=(1, 2)))
     return Scores(
         cost=_numpy(ev.cost),
         cost_energy=_numpy(ev.cost_energy),
