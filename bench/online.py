@@ -115,11 +115,35 @@ def _throughput(planner: Any, fresh: np.ndarray, repeats: int = 5) -> dict[str, 
     return {"batch": BIG_BATCH, "seconds_per_plan": t / BIG_BATCH, "plans_per_second": BIG_BATCH / t}
 
 
+def _single_call(planner: Any, fresh: np.ndarray, n_moves: int = 50, calls: int = 10,
+                 repeats: int = 3) -> dict[str, float]:
+    """The learned stage, one move per call: median over ``n_moves`` moves of the seconds per
+    call (each the best of ``repeats`` loops of ``calls`` calls), as wall time and as this
+    process's CPU time (on a loaded machine the CPU time is what one free core would take),
+    with the 1-minute load average of the machine when it ran."""
+    wall, cpu = [], []
+    for i in range(min(n_moves, len(fresh))):
+        s, g = fresh[i, :2], fresh[i, 2:]
+        planner.learned(s, g)
+        w_i, c_i = [], []
+        for _ in range(repeats):
+            t0, p0 = time.perf_counter(), time.process_time()
+            for _ in range(calls):
+                planner.learned(s, g)
+            w_i.append((time.perf_counter() - t0) / calls)
+            c_i.append((time.process_time() - p0) / calls)
+        wall.append(min(w_i))
+        cpu.append(min(c_i))
+    return {"wall_seconds": float(np.median(wall)), "cpu_seconds": float(np.median(cpu)),
+            "load_average": os.getloadavg()[0]}
+
+
 def _targets(d: dict[str, Any], e2e: dict[str, Any], thr: dict[str, float]) -> list[dict[str, Any]]:
     p = d["planners"][0]
     cr = p["cost_ratio"]
     w = d["warm_start"] or {}
     batched_ald = d["ald_seconds_batch"]
+    one = d["single_call"]
 
     def row(what: str, target: str, value: Any, ok: bool) -> dict[str, Any]:
         return {"target": what, "wanted": target, "measured": value, "met": bool(ok)}
@@ -136,7 +160,11 @@ def _targets(d: dict[str, Any], e2e: dict[str, Any], thr: dict[str, float]) -> l
         row("cost ratio, p95", "<= 1.01", f"{cr['p95']:.5f}", cr["p95"] <= 1.01),
         row("cost ratio, max", "<= 1.03", f"{cr['max']:.5f}", cr["max"] <= 1.03),
         row("learned stage, one call", "<= 0.5 ms per plan",
-            f"{1e3 * p['seconds_single']:.3f} ms", p["seconds_single"] <= 5e-4),
+            f"{1e3 * one['wall_seconds']:.3f} ms wall, {1e3 * one['cpu_seconds']:.3f} ms CPU "
+            f"(load average {one['load_average']:.1f}); batched ALD per plan "
+            f"{batched_ald / one['wall_seconds']:.0f}x that, one ALD solve "
+            f"{d['ald_seconds_single'] / one['wall_seconds']:.0f}x",
+            one["wall_seconds"] <= 5e-4),
         row("learned stage, in a batch", ">= 20 000 plans/s",
             f"{thr['plans_per_second']:.0f} plans/s (batch of {thr['batch']}); "
             f"{1 / p['seconds_batch']:.0f} at {d['n_moves']}", thr["plans_per_second"] >= 2e4),
@@ -146,9 +174,11 @@ def _targets(d: dict[str, Any], e2e: dict[str, Any], thr: dict[str, float]) -> l
         row("warm start: fewer inner iterations", ">= 3x",
             f"{w.get('inner_ratio', float('nan')):.2f}x ({w.get('inner_cold')} -> "
             f"{w.get('inner_warm')})", w.get("inner_ratio", 0) >= 3),
-        row("warm start: less time (one move solved alone, median)", ">= 2x",
-            f"{w.get('time_ratio', float('nan')):.2f}x (CPU per move {w.get('cpu_ratio', 0):.2f}x, "
-            f"one batch of all {w.get('batch_time_ratio', 0):.2f}x)", w.get("time_ratio", 0) >= 2),
+        row("warm start: less time (one move alone; one batch of all)", ">= 2x",
+            f"{w.get('time_ratio', float('nan')):.2f}x alone, {w.get('batch_time_ratio', 0):.2f}x "
+            f"batched (CPU per move {w.get('cpu_ratio', 0):.2f}x; medians of "
+            f"{w.get('repeats', 1)})",
+            min(w.get("time_ratio", 0), w.get("batch_time_ratio", 0)) >= 2),
         row("warm start: same optimum", "|cost gap| median <= 1e-6",
             f"{w.get('cost_gap_median', float('nan')):.1e}",
             abs(w.get("cost_gap_median", 1.0)) <= 1e-6),
@@ -196,7 +226,7 @@ def run(args: argparse.Namespace, console: Console) -> dict[str, Any]:
         step = _stepwise(runs[n], console) if default else None
         ev = evaluate_online(planner, fresh[:, :2], fresh[:, 2:],
                              f"fresh pairs, seed {args.seed}", moves.subset("train"), step,
-                             n_single=20, repeats=args.repeats)
+                             n_single=20, repeats=args.repeats, warm_repeats=args.warm_repeats)
         d = ev.to_dict()
         d["fit_seconds"] = fit
         d["checking"] = planner.metadata.get("checking")
@@ -213,6 +243,7 @@ def run(args: argparse.Namespace, console: Console) -> dict[str, Any]:
         if default:
             e2e = _end_to_end(planner, fresh)
             thr = _throughput(planner, fresh, args.repeats)
+            d["single_call"] = _single_call(planner, fresh)
             d["end_to_end"], d["throughput"] = e2e, thr
             d["targets"] = _targets(d, e2e, thr)
             t = Table(title=f"Targets (issue 10): default data set ({n} trajectories), "
@@ -226,7 +257,7 @@ def run(args: argparse.Namespace, console: Console) -> dict[str, Any]:
         out["sizes"][str(n)] = d
     curve = Table(title="Learning curve: the planner (selected model) on the fresh moves")
     for col in ("trajectories", "selected", "feasible", "ratio median", "p95", "max",
-                "warm inner ratio", "warm time ratio", "fit s"):
+                "warm inner ratio", "warm time ratio alone", "batched", "fit s"):
         curve.add_column(col, justify="right")
     for n, d in out["sizes"].items():
         p = d["planners"][0]
@@ -234,7 +265,8 @@ def run(args: argparse.Namespace, console: Console) -> dict[str, Any]:
         curve.add_row(n, ", ".join(d["selected"]), f"{100 * p['feasible_share']:.1f}%",
                       f"{p['cost_ratio']['median']:.5f}", f"{p['cost_ratio']['p95']:.5f}",
                       f"{p['cost_ratio']['max']:.4f}", f"{w['inner_ratio']:.2f}",
-                      f"{w['time_ratio']:.2f}", f"{d['fit_seconds']:.1f}")
+                      f"{w['time_ratio']:.2f}", f"{w['batch_time_ratio']:.2f}",
+                      f"{d['fit_seconds']:.1f}")
     console.print(curve)
     return out
 
@@ -248,6 +280,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--data", type=Path, default=Path("data") / "bench-online")
     parser.add_argument("--jobs", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--warm-repeats", type=int, default=3,
+                        help="repeats of the cold and warm ALD solves (times: medians)")
     parser.add_argument("--out", type=Path, default=RESULTS / "online.json")
     args = parser.parse_args(argv if argv is not None else sys.argv[1:])
     console = Console() if sys.stdout.isatty() else Console(width=170)
