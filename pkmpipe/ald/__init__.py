@@ -26,6 +26,11 @@ a batch of trajectories of equal structure, and each row runs at its own pace: e
 takes one inner step on every live row, and a row whose subproblem is finished gets its outer
 update at once. Each trajectory keeps its own multipliers, penalty, tolerances and status, so
 its result depends on the batch it is solved in only through round-off (about 1e-13).
+
+A warm-started row (:func:`~pkmpipe.ald.solver.solve_batch`'s ``warm_start``) starts from the
+given point with multipliers estimated there and its final tolerances, and its trust region
+measures a period's change relative to the period (:data:`WARM_PERIOD_SCALE`); the cold rows'
+steps are unchanged.
 """
 
 
