@@ -139,7 +139,7 @@ def score(
     violations["final_state"] = np.abs(final).max(axis=1)
     (hlo, hhi), (_vlo, vhi_axes) = tr.bounds()
     hn = _numpy(h)
-    av = np.abs(_numpy(v))  # (B, N, n)
+    av = np.abs(_numpy(v)).reshape(B, hn.shape[1], -1)  # (B, N, n)
     vhi = np.asarray(vhi_axes)  # per task axis, broadcast over the periods
     if hhi > hlo:
         active["period"] = ((hn <= hlo + BOUND_TOL) | (hn >= hhi - BOUND_TOL)).sum(axis=1)
