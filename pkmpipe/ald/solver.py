@@ -40,6 +40,17 @@ WarmStart = tuple[np.ndarray, np.ndarray]
 #: Feasibility tolerance of a warm start's first subproblem (the cold start's is ``mu0**-0.1``):
 #: loose enough that the first multiplier update comes after one subproblem.
 WARM_ETA = 1e-2
+#: Weight of a relative change of a period in a warm-started row's trust region: the region is
+#: ``|(WARM_PERIOD_SCALE dh / h_0, dv)|_2 <= radius`` (``h_0`` the warm start's periods, ``dv``
+#: in m/s²) instead of the cold start's ``|(dh, dv)|_2 <= radius``. A proposal's periods are
+#: off by a few percent of each period (its models predict ``log h``), so a short period may
+#: move less, and a long one more, than a step in ``v``.
+WARM_PERIOD_SCALE = 0.7
+#: A warm start's multipliers are estimated on the constraints within this of their limit
+#: (scaled) at its point, the ones it touches: the learned stage keeps its plans a margin
+#: (``online.speed_margin``, ``force_margin``, 1%) inside the limits, and a positive estimate on
+#: a constraint the optimum leaves inactive costs the first subproblem its accuracy.
+WARM_NEAR_ACTIVE = 1e-3
 
 
 def solve(problem: PlanningProblem, warm_start: WarmStart | None = None) -> PlanResult:
@@ -65,11 +76,13 @@ def solve_batch(
     initial point ``(h, v)``: periods (s, ``(N,)``) and accelerations (m/s², ``(N, n)``), e.g.
     an online planner's proposal. It is clipped into the bounds and projected onto the final
     state like the cold guess; then the multipliers start from least-squares KKT estimates at
-    that point (:func:`~pkmpipe.ocp.multipliers.kkt_multipliers`) instead of zero, and the
-    tolerances from their final values (optimality ``solver.omega_star`` from the first
-    subproblem, feasibility :data:`WARM_ETA` then the usual tightening), since a point near
-    the optimum needs no loose early subproblems. Raises :class:`ConfigError` for a warm start
-    of the wrong shape or with non-finite values.
+    that point (:func:`~pkmpipe.ocp.multipliers.kkt_multipliers`, on the constraints it
+    touches: :data:`WARM_NEAR_ACTIVE`) instead of zero, and the tolerances from their final
+    values (optimality ``solver.omega_star`` from the first subproblem, feasibility
+    :data:`WARM_ETA` then the usual tightening), since a point near the optimum needs no loose
+    early subproblems; its trust region measures a change of a period relative to the period
+    (:data:`WARM_PERIOD_SCALE`). Raises :class:`ConfigError` for a warm start of the wrong shape
+    or with non-finite values.
     """
     warm = _check_warm_starts(problems, warm_start)
     with torch_single_thread():
@@ -188,6 +201,7 @@ class BatchSolver(NewtonMixin, BFGSMixin):
         self.period_derivatives = (
             cfg.machine.period_derivatives() or period_al_derivatives_autodiff
         )
+        self.step_scale = None  # the Euclidean trust region unless rows are warm-started
 
     def run(self) -> list[PlanResult]:
         B = len(self.problems)
@@ -232,21 +246,12 @@ class BatchSolver(NewtonMixin, BFGSMixin):
         self.warm_rows = np.asarray([w is not None for w in self.warm], dtype=bool)
         if self.warm_rows.any():
             self.warm_duals(z, duals, rows)
+            self.step_scale = self.warm_step_scale(z)
         if self.structured:
             self.run_newton(z, duals, rows)
         else:
             self.run_bfgs(z, duals, rows)
-        return [
-            self.result(
-                r,
-                rows.best_z[r : r + 1],
-                z_init[r : r + 1],
-                rows,
-                duals.rho[r : r + 1],
-                float(rows.chi[r]),
-            )
-            for r in range(B)
-        ]
+        return self.results(rows, z_init, duals.rho)
 
     def warm_duals(self, z: Tensor, duals: Duals, rows: _Rows) -> None:
         """Multipliers and tolerances of the warm-started rows (see :func:`solve_batch`)."""
@@ -254,9 +259,18 @@ class BatchSolver(NewtonMixin, BFGSMixin):
 
         w = np.flatnonzero(self.warm_rows)
         wt = torch.as_tensor(w)
-        duals.rho[wt] = kkt_multipliers(self.tr, z[wt], self.data.index(wt))
+        duals.rho[wt] = kkt_multipliers(self.tr, z[wt], self.data.index(wt), WARM_NEAR_ACTIVE)
         rows.omega[w] = self.opts.omega_star
         rows.eta[w] = max(WARM_ETA, self.opts.eta_star)
+
+    def warm_step_scale(self, z: Tensor) -> Tensor:
+        """The trust-region scale ``D`` ``(B, n)`` of a batch with warm-started rows: 1 on
+        the cold rows (their steps unchanged, bit for bit), ``WARM_PERIOD_SCALE / h_0`` on the
+        periods of the warm rows (``h_0`` their clipped, projected start)."""
+        D = torch.ones_like(z)
+        w = torch.as_tensor(np.flatnonzero(self.warm_rows))
+        D[w, : self.N] = WARM_PERIOD_SCALE / z[w, : self.N]
+        return D
 
     def run_newton(self, z: Tensor, duals: Duals, rows: _Rows) -> None:
         """The outer loop with Newton inner loops, each row at its own pace: every pass takes
@@ -389,57 +403,60 @@ class BatchSolver(NewtonMixin, BFGSMixin):
             if rows.n_outer[r] >= opts.max_outer:
                 rows.done[r] = True  # status stays max_iter
 
-    def trajectory(self, z: Tensor, r: int) -> tuple[Trajectory, Evaluation]:
+    def trajectories(self, z: Tensor) -> tuple[list[Trajectory], Evaluation]:
+        """The trajectory of every row of ``z`` ``(B, n)`` and their evaluation (one batched
+        evaluation; each trajectory owns copies of its rows)."""
         with torch.no_grad():
-            ev = self.evaluate(z, self.data.index(torch.tensor([r])))
+            ev = self.evaluate(z, self.data)
         h, v = self.split(z)
-        traj = Trajectory(
-            h=h[0].numpy().copy(),
-            v=v[0].numpy().copy(),
-            X=ev.X[0].numpy().copy(),
-            Xd=ev.Xd[0].numpy().copy(),
-            tau_start=ev.tau_start[0].numpy().copy(),
-            tau_end=ev.tau_end[0].numpy().copy(),
-            kappa=ev.kappa[0].numpy().copy(),
-        )
-        return traj, ev
+        arrays = [a.numpy() for a in (h, v, ev.X, ev.Xd, ev.tau_start, ev.tau_end, ev.kappa)]
+        trajs = [
+            Trajectory(*(a[r].copy() for a in arrays))
+            for r in range(z.shape[0])
+        ]
+        return trajs, ev
 
-    def result(
-        self, r: int, z: Tensor, z_init: Tensor, rows: _Rows, rho: Tensor, chi: float
-    ) -> PlanResult:
-        traj, ev = self.trajectory(z, r)
-        init, _ = self.trajectory(z_init, r)
-        h, v = self.split(z)
-        scores = score(self.tr, h, v, self.data.index(torch.tensor([r])), ev, rho)
-        violations, active = scores.violations_of(0), scores.active_of(0)
-        status = rows.status[r]
-        max_violation = max(violations.values())
-        if status is not Status.CONVERGED:
-            warn_convergence(
-                f"ALD {status.value} after {rows.n_outer[r]} outer iterations "
-                f"(worst scaled violation {max_violation:.2e})"
+    def results(self, rows: _Rows, z_init: Tensor, rho: Tensor) -> list[PlanResult]:
+        """Every row's result: its best iterate, evaluated and scored for the whole batch at
+        once."""
+        trajs, ev = self.trajectories(rows.best_z)
+        inits, _ = self.trajectories(z_init)
+        h, v = self.split(rows.best_z)
+        scores = score(self.tr, h, v, self.data, ev, rho)
+        costs = [a.numpy() for a in (ev.cost, ev.cost_energy, ev.cost_kinetic, ev.cost_time)]
+        out = []
+        for r, (traj, init) in enumerate(zip(trajs, inits, strict=True)):
+            violations, active = scores.violations_of(r), scores.active_of(r)
+            status = rows.status[r]
+            max_violation = max(violations.values())
+            if status is not Status.CONVERGED:
+                warn_convergence(
+                    f"ALD {status.value} after {rows.n_outer[r]} outer iterations "
+                    f"(worst scaled violation {max_violation:.2e})"
+                )
+            p = self.problems[r]
+            pass_err = (
+                np.hypot.reduce(traj.X[list(p.passage_indices)] - np.array(p.passages),
+                                axis=-1)
+                if p.passages
+                else np.zeros(0)
             )
-        p = self.problems[r]
-        pass_err = (
-            np.hypot.reduce(traj.X[list(p.passage_indices)] - np.array(p.passages), axis=-1)
-            if p.passages
-            else np.zeros(0)
-        )
-        return PlanResult(
-            status=status,
-            trajectory=traj,
-            initial=init,
-            cost=float(ev.cost[0]),
-            cost_energy=float(ev.cost_energy[0]),
-            cost_kinetic=float(ev.cost_kinetic[0]),
-            cost_time=float(ev.cost_time[0]),
-            max_violation=float(max_violation),
-            violations=violations,
-            active=active,
-            kkt_residual=float(chi),
-            n_outer=int(rows.n_outer[r]),
-            n_inner=int(rows.n_inner[r]),
-            cpu_seconds=float(rows.cpu[r]),
-            history=tuple(rows.history[r]),
-            passage_errors=pass_err,
-        )
+            out.append(PlanResult(
+                status=status,
+                trajectory=traj,
+                initial=init,
+                cost=float(costs[0][r]),
+                cost_energy=float(costs[1][r]),
+                cost_kinetic=float(costs[2][r]),
+                cost_time=float(costs[3][r]),
+                max_violation=float(max_violation),
+                violations=violations,
+                active=active,
+                kkt_residual=float(rows.chi[r]),
+                n_outer=int(rows.n_outer[r]),
+                n_inner=int(rows.n_inner[r]),
+                cpu_seconds=float(rows.cpu[r]),
+                history=tuple(rows.history[r]),
+                passage_errors=pass_err,
+            ))
+        return out
