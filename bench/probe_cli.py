@@ -33,9 +33,17 @@ import numpy as np
 
 PKM = str(Path(sys.executable).with_name("pkm"))
 PY = sys.executable
-#: A data set that trains in seconds: 8 trajectories of N = 10, 3 epochs.
-SMALL = ["--set", "problem.N=10", "--set", "dataset.n_trajectories=8", "--set", "train.epochs=3",
-         "--set", "evaluate.table2_N=[10]"]
+#: A data set that trains in seconds: 12 trajectories of N = 10 (enough for the online
+#: planner's proposal models, so that ``pkm plan --model`` and ``pkm execute`` have one), 3 epochs.
+SMALL = ["--set", "problem.N=10", "--set", "dataset.n_trajectories=12", "--set", "train.epochs=3",
+         "--set", "evaluate.table2_N=[10]", "--set", "online.mlp_epochs=50"]
+#: A one-trajectory data set of another machine, generated in seconds (a loose solver).
+TINY = ["--set", "problem.N=5", "--set", "dataset.n_trajectories=1", "--set",
+        "solver.max_outer=2", "--set", "solver.max_inner=10", "--jobs", "1"]
+FIVE_BAR = ["--config", str(Path(__file__).resolve().parents[1] / "configs" / "five_bar.toml")]
+STEWART = ["--set", "machine.kind=stewart"]
+#: The longest one-line message that still reads as one (a list of 40 fields does not).
+MAX_MESSAGE = 400
 #: Generation slow enough to be caught in the act (4 chunks of 2 trajectories, N = 12).
 SLOW = ["--set", "problem.N=12", "--set", "dataset.n_trajectories=8",
         "--set", "solver.batch_size=2"]
@@ -100,6 +108,17 @@ class Probe:
             r = pkm(stage, "--run-dir", str(self.base), *SMALL)
             if r.code != 0:
                 raise SystemExit(f"setup: pkm {stage} failed:\n{r.err}")
+
+    def other_run(self, kind: str) -> Path:
+        """A run directory with the data set of machine ``kind`` (``five_bar``, ``stewart``),
+        made once (:data:`TINY`)."""
+        run = self.root / f"run-{kind}"
+        if not run.exists():
+            r = pkm("generate", "--run-dir", str(run), *(FIVE_BAR if kind == "five_bar"
+                                                        else STEWART), *TINY)
+            if r.code != 0:
+                raise SystemExit(f"setup: pkm generate ({kind}) failed:\n{r.err}")
+        return run
 
     def write(self, name: str, text: str | bytes) -> Path:
         path = self.fresh("file") / name
@@ -317,7 +336,7 @@ def pairs_cases(p: Probe) -> list[Case]:
         Case("--pairs binary junk", "pairs", with_pairs(b"\x00\xff\x10\x80" * 50),
              ("--pairs", "p.csv")),
         Case("--pairs corrupt parquet", "pairs", with_pairs(b"PAR1 not really", "p.parquet"),
-             ("--pairs", "p.parquet", "cannot read")),
+             ("--pairs", "p.parquet", "not a readable Parquet file", "magic bytes")),
         Case("--pairs with --n-trajectories", "pairs",
              with_pairs(ok_rows, "p.csv", "--n-trajectories", "3"), ("exclude each other",)),
     ]
@@ -378,7 +397,7 @@ def generate_cases(p: Probe) -> list[Case]:
              ("dataset.seed = -1",)),
         Case("generate --seed 5000 digits", "generate",
              lambda d: pkm("generate", "--seed", "9" * 5000, "--run-dir", str(d / "r")),
-             ("--seed",), code=2),
+             ("--seed", "5000 digits", "[0, 2**63 - 1]"), code=2),
         Case("generate --jobs 0", "generate",
              lambda d: pkm("generate", "--jobs", "0", "--run-dir", str(d / "r")),
              ("--jobs 0", "at least 1")),
@@ -530,7 +549,7 @@ def stage_cases(p: Probe) -> list[Case]:
              lambda d: pkm("evaluate", "--run-dir", str(_without(p.copy_base(), "model")), *SMALL),
              ("model not found", "pkm train")),
         Case("train: model folder is a file", "fs", model_is_file, ("model", "not a directory")),
-        Case("train: run dir unwritable", "fs", unwritable_model, ("permission denied",)),
+        Case("train: run dir unwritable", "fs", unwritable_model, ("run: permission denied",)),
         Case("evaluate: report folder is a file", "fs", report_is_file,
              ("report", "not a directory")),
         Case("train without checking rows", "stage", no_check_rows, (), code=0),
@@ -610,6 +629,347 @@ def model_cases(p: Probe) -> list[Case]:
         Case("predict: x = 50 m, extrapolate='raise'", "model",
              load("p.predict([50, -1.2, 0, 0], extrapolate='raise')"),
              ("x = 50 m", "extrapolation")),
+    ]
+
+
+def online_cases(p: Probe) -> list[Case]:
+    """``pkm plan --model`` (the multi-stage online planner) and ``--pairs`` with it."""
+    def model_of(edit: Callable[[Path], None] | None = None) -> Path:
+        model = p.copy_base() / "model"
+        if edit is not None:
+            edit(model)
+        return model
+
+    def plan_model(*args: str, edit: Callable[[Path], None] | None = None,
+                   pairs: str | None = None) -> Callable[[Path], Outcome]:
+        def run(d: Path) -> Outcome:
+            extra = []
+            if pairs is not None:
+                (d / "p.csv").write_text(pairs)
+                extra = ["--pairs", str(d / "p.csv")]
+            out = d / "out"
+            r = pkm("plan", "--model", str(model_of(edit)), *extra, *args, "--out",
+                    str(out / "x.parquet"))
+            return nothing_written(out, r) if r.code else r
+        return run
+
+    def tamper_npz(model: Path) -> None:
+        path = model / "proposal" / "mlp.npz"
+        with np.load(path) as f:
+            arrays = dict(f)
+        name = sorted(arrays)[0]
+        arrays[name] = 30 * arrays[name]
+        np.savez(path, **arrays)
+
+    def edit_description(model: Path) -> None:
+        path = model / "proposal" / "proposal.json"
+        doc = json.loads(path.read_text())
+        doc["config"]["limits"]["v_max"] = 5.0  # the planner would plan 25x faster moves
+        path.write_text(json.dumps(doc))
+
+    def half_written(model: Path) -> None:
+        other = p.copy_base()
+        pkm("train", "--run-dir", str(other), *SMALL, "--set", "online.seed=7", "--force")
+        shutil.copy(other / "model" / "proposal" / "mlp.npz", model / "proposal" / "mlp.npz")
+
+    def no_proposal(model: Path) -> None:
+        shutil.rmtree(model / "proposal")
+
+    def no_description(model: Path) -> None:
+        (model / "proposal" / "proposal.json").unlink()
+
+    def missing_dir(d: Path) -> Outcome:
+        return pkm("plan", "--model", str(d / "nope"))
+
+    def model_is_file(d: Path) -> Outcome:
+        (d / "m").write_text("x")
+        return pkm("plan", "--model", str(d / "m"))
+
+    def learned_json(d: Path) -> Outcome:
+        # the learned stage alone may or may not verify on a 3-epoch model: either answer is
+        # right if stdout is the JSON summary of a learned plan and stderr one line
+        r = pkm("plan", "--model", str(p.base), "--no-refine", "--json")
+        try:
+            doc = json.loads(r.out)
+        except ValueError:
+            r.problem = "stdout is not JSON"
+            return r
+        if doc.get("stage") != "learned" or doc.get("n_inner") != 0:
+            r.problem = f"--no-refine planned stage {doc.get('stage')!r}, {doc.get('n_inner')} ALD iterations"
+        if r.code not in (0, 1) or len(r.err.strip().splitlines()) > 1:
+            r.problem = f"exit {r.code}, stderr {r.err.strip()[:80]!r}"
+        return Outcome(0, r.out, "", r.problem)
+
+    def pairs_json(d: Path) -> Outcome:
+        (d / "p.csv").write_text("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0.1,-1.2,-0.4,-1.0\n")
+        r = pkm("plan", "--model", str(p.base), "--pairs", str(d / "p.csv"), "--json", "--out",
+                str(d / "m.parquet"))
+        try:
+            doc = json.loads(r.out)
+        except ValueError:
+            r.problem = "stdout is not JSON"
+            return r
+        if not isinstance(doc, list) or len(doc) != 2:
+            r.problem = f"JSON summary of {len(doc)} moves for 2 rows"
+        elif not (d / "m.parquet").is_file() or not (d / "m.moves.csv").is_file():
+            r.problem = f"wrote {sorted(q.name for q in d.iterdir())}"
+        return r
+
+    rows = "x0,y0,xT,yT\n"
+    return [
+        Case("plan --model: missing directory", "online", missing_dir,
+             ("--model", "nope", "no such directory")),
+        Case("plan --model: a file", "online", model_is_file, ("--model", "is a file")),
+        Case("plan --model: no proposal models", "online", plan_model(edit=no_proposal),
+             ("no proposal models", "pkm train")),
+        Case("plan --model: proposal npz edited", "online", plan_model(edit=tamper_npz),
+             ("mlp.npz", "does not match", "SHA-256")),
+        Case("plan --model: proposal.json edited", "online", plan_model(edit=edit_description),
+             ("proposal.json", "does not match")),
+        Case("plan --model: half-written (npz of another train)", "online",
+             plan_model(edit=half_written), ("mlp.npz", "half-written")),
+        Case("plan --model: proposal.json missing", "online", plan_model(edit=no_description),
+             ("proposal.json is missing",)),
+        Case("plan --model: trained for another problem", "online",
+             plan_model("--set", "problem.N=12"), ("trained for another", "problem.N: 10 -> 12")),
+        Case("plan --model: trained for another machine kind", "online",
+             plan_model("--set", "machine.kind=five_bar"),
+             ("trained for another", "machine.kind: biglide -> five_bar")),
+        Case("plan --model: config of another machine", "online",
+             plan_model(*FIVE_BAR), ("trained for another", "machine.kind: biglide -> five_bar")),
+        Case("plan --model --start outside", "online",
+             plan_model("--start", "0.9", "-1.0", "--goal", "0", "-1.2"),
+             ("start = (0.9, -1.0)", "outside the workspace")),
+        Case("plan --model --goal nan", "online",
+             plan_model("--start", "0", "-1.0", "--goal", "nan", "-1.2"),
+             ("goal = (nan, -1.2)", "finite")),
+        Case("plan --model --start == --goal", "online",
+             plan_model("--start", "0", "-1.0", "--goal", "0", "-1.0"),
+             ("start", "goal", "coincide")),
+        Case("plan --model --pairs duplicate rows", "online",
+             plan_model(pairs=rows + "0,-1,0.3,-1.5\n0.1,-1,0.5,-1.2\n0,-1,0.3,-1.5\n"),
+             ("rows 1 and 3", "same move")),
+        Case("plan --model --pairs start == goal", "online",
+             plan_model(pairs=rows + "0,-1,0.3,-1.5\n0,-1,0,-1\n"), ("row 2", "coincide")),
+        Case("plan --model --pairs non-numeric", "online",
+             plan_model(pairs=rows + "0,-1,x,-1.5\n"), ("row 1, column xT", "not a number")),
+        Case("plan --model --pairs outside", "online",
+             plan_model(pairs=rows + "0,-1,0.3,-7\n"), ("row 1, column yT", "outside")),
+        Case("plan --model --pairs missing column", "online",
+             plan_model(pairs="x0,y0,xT\n0,-1,0.3\n"), ("missing column(s) yT",)),
+        Case("plan --model --pairs --start together", "online",
+             plan_model("--start", "0", "-1", pairs=rows + "0,-1,0.3,-1.5\n"),
+             ("--pairs", "--start")),
+        Case("plan --model --passage", "online", plan_model("--passage", "0", "-1.4"),
+             ("--model", "--passage")),
+        Case("plan --no-refine --refine-all", "online", plan_model("--no-refine", "--refine-all"),
+             ("--no-refine", "--refine-all", "contradict")),
+        Case("plan --no-refine without --model", "online",
+             lambda d: pkm("plan", "--no-refine"), ("--no-refine", "--model")),
+        Case("plan --model --out x.csv", "online",
+             lambda d: nothing_written(d, pkm("plan", "--model", str(p.base), "--out",
+                                              str(d / "x.csv"))), ("--out", "x.csv", ".parquet")),
+        Case("plan --model --plot x.jpg", "online",
+             lambda d: nothing_written(d, pkm("plan", "--model", str(p.base), "--plot",
+                                              str(d / "x.jpg"))), ("--plot", "x.jpg", ".png")),
+        Case("plan --model --no-refine --json", "online", learned_json, (), code=0),
+        Case("plan --model --pairs --json --out (2 moves)", "online", pairs_json, (), code=0),
+    ]
+
+
+def execute_cases(p: Probe) -> list[Case]:
+    """``pkm execute``: plant keys, noise, the moves, the model, the output."""
+    one = ["--start", "0", "-1", "--goal", "0.3", "-1.5"]
+
+    def execute(*args: str, model: Path | None = None, pairs: str | None = None,
+                small: bool = True) -> Callable[[Path], Outcome]:
+        def run(d: Path) -> Outcome:
+            extra = []
+            if pairs is not None:
+                (d / "p.csv").write_text(pairs)
+                extra = ["--pairs", str(d / "p.csv")]
+            out = d / "out"
+            r = pkm("execute", "--model", str(model or p.base / "model"), *extra, *args,
+                    *(SMALL if small else []), "--no-optimum", "--out", str(out / "x.parquet"))
+            return nothing_written(out, r) if r.code else r
+        return run
+
+    def tampered(d: Path) -> Outcome:
+        run = p.copy_base()
+        with np.load(run / "model" / "params.npz") as f:
+            arrays = dict(f)
+        arrays["p"] = 30 * arrays["p"]
+        np.savez(run / "model" / "params.npz", **arrays)
+        return execute(*one, model=run / "model")(d)
+
+    def run_dir_model(d: Path) -> Outcome:
+        r = execute(*one, model=p.base)(d)
+        if r.code == 0 and not (d / "out" / "x.parquet").is_file():
+            r.problem = "no --out written"
+        return r
+
+    def model_config(d: Path) -> Outcome:
+        """Without --config/--set, the model's own configuration (as `pkm plan --model`)."""
+        return execute(*one, "--controller", "replan", small=False)(d)
+
+    rows = "x0,y0,xT,yT\n"
+    return [
+        Case("execute --plant-set machine.foo=1", "execute",
+             execute(*one, "--plant-set", "machine.foo=1"),
+             ("--plant-set", "machine.foo", "unknown key", "allowed")),
+        Case("execute --plant-set machine.m_ee=-1", "execute",
+             execute(*one, "--plant-set", "machine.m_ee=-1"),
+             ("--plant-set", "machine.m_ee", "-1", "> 0")),
+        Case("execute --plant-set machine.m_ee=inf", "execute",
+             execute(*one, "--plant-set", "machine.m_ee=inf"),
+             ("--plant-set", "machine.m_ee", "inf", "finite")),
+        Case("execute --plant-set machine.m_ee=1e400", "execute",
+             execute(*one, "--plant-set", "machine.m_ee=1e400"),
+             ("--plant-set", "machine.m_ee", "finite")),
+        Case("execute --plant-set problem.N=5", "execute",
+             execute(*one, "--plant-set", "problem.N=5"),
+             ("--plant-set", "problem", "only machine.*")),
+        Case("execute --plant-set machine.kind=five_bar", "execute",
+             execute(*one, "--plant-set", "machine.kind=five_bar"),
+             ("--plant-set", "machine.kind", "biglide")),
+        Case("execute --plant-set machine.m_ee (no value)", "execute",
+             execute(*one, "--plant-set", "machine.m_ee"),
+             ("--plant-set", "machine.m_ee", "expected section.key=value")),
+        Case("execute --plant-set machine.L=0.3", "execute",
+             execute(*one, "--plant-set", "machine.L=0.3"), ("--plant-set", "machine.L", "reach")),
+        Case("execute --noise 0.7", "execute", execute(*one, "--noise", "0.7"),
+             ("--noise", "0.7", "[0, 0.5]")),
+        Case("execute --noise -0.1", "execute", execute(*one, "--noise", "-0.1"),
+             ("--noise", "-0.1", "[0, 0.5]")),
+        Case("execute --noise inf", "execute", execute(*one, "--noise", "inf"),
+             ("--noise", "inf", "finite")),
+        Case("execute --seed -3", "execute", execute(*one, "--seed", "-3"), ("--seed", "-3")),
+        Case("execute --seed 5000 digits", "execute", execute(*one, "--seed", "9" * 5000),
+             ("--seed", "5000 digits", "[0, 2**63 - 1]"), code=2),
+        Case("execute without --model", "execute",
+             lambda d: pkm("execute", *one), ("--model",), code=2),
+        Case("execute --model missing", "execute", execute(*one, model=Path("/nonexistent/m")),
+             ("--model", "/nonexistent/m", "no such directory")),
+        Case("execute --model a run directory", "execute", run_dir_model, (), code=0),
+        Case("execute: the model's own configuration", "execute", model_config, (), code=0),
+        Case("execute --model of another problem", "execute",
+             execute(*one, "--set", "problem.N=12"), ("trained for another", "problem.N: 10 -> 12")),
+        Case("execute --model: params.npz edited", "execute", tampered,
+             ("params.npz", "does not match", "content hash")),
+        Case("execute --pairs and --start/--goal", "execute",
+             execute(*one, pairs=rows + "0,-1,0.3,-1.5\n"), ("--pairs", "--start", "not both")),
+        Case("execute without moves", "execute", execute(), ("--pairs", "--start", "--goal")),
+        Case("execute --start without --goal", "execute", execute("--start", "0", "-1"),
+             ("--goal",)),
+        Case("execute --start outside", "execute",
+             execute("--start", "0.9", "-1", "--goal", "0.3", "-1.5"),
+             ("start = (0.9, -1.0)", "outside the workspace")),
+        Case("execute --start == --goal", "execute",
+             execute("--start", "0", "-1", "--goal", "0", "-1"), ("start", "goal", "coincide")),
+        Case("execute --pairs start == goal", "execute",
+             execute(pairs=rows + "0,-1,0,-1\n"), ("row 1", "coincide")),
+        Case("execute --pairs duplicate rows", "execute",
+             execute(pairs=rows + "0,-1,0.3,-1.5\n0,-1,0.3,-1.5\n"), ("rows 1 and 2", "same move")),
+        Case("execute --pairs non-numeric", "execute", execute(pairs=rows + "0,-1,a,-1.5\n"),
+             ("row 1, column xT", "not a number")),
+        Case("execute --controller foo", "execute", execute(*one, "--controller", "foo"),
+             ("--controller", "foo", "replan, open_loop, stepwise")),
+        Case("execute --out x.csv", "execute",
+             lambda d: nothing_written(d, pkm("execute", "--model", str(p.base / "model"), *one,
+                                              *SMALL, "--out", str(d / "x.csv"))),
+             ("--out", "x.csv", ".parquet")),
+        Case("execute --out existing directory", "execute",
+             lambda d: (d / "x.parquet").mkdir() or pkm(
+                 "execute", "--model", str(p.base / "model"), *one, *SMALL, "--out",
+                 str(d / "x.parquet")), ("--out", "x.parquet", "directory")),
+    ]
+
+
+def machine_cases(p: Probe) -> list[Case]:
+    """The other machines (SPEC §12 five-bar, the Stewart platform) through ``pkm plan`` and
+    their run directories read with the default (biglide) configuration."""
+    stewart_cols = "x0,y0,z0,phi0,theta0,psi0,xT,yT,zT,phiT,thetaT,psiT\n"
+
+    def pairs_plan(text: str, *args: str, command: str = "plan") -> Callable[[Path], Outcome]:
+        def run(d: Path) -> Outcome:
+            (d / "p.csv").write_text(text)
+            extra = (["--run-dir", str(d / "run")] if command == "generate"
+                     else ["--out", str(d / "run" / "x.parquet")])
+            return nothing_written(d / "run", pkm(command, "--pairs", str(d / "p.csv"), *args,
+                                                  *extra))
+        return run
+
+    def read_with_biglide(kind: str, stage: str) -> Callable[[Path], Outcome]:
+        def run(d: Path) -> Outcome:
+            src = p.other_run(kind)
+            run_dir = d / "run"
+            shutil.copytree(src, run_dir)
+            r = pkm(stage, "--run-dir", str(run_dir), "--set", "problem.N=5")
+            if r.code and sorted(q.name for q in run_dir.iterdir()) != ["dataset"]:
+                r.problem = f"wrote {sorted(q.name for q in run_dir.iterdir())}"
+            return r
+        return run
+
+    return [
+        Case("--set machine.kind=foo", "machine",
+             lambda d: pkm("plan", "--set", "machine.kind=foo"),
+             ("machine.kind", "foo", "biglide, five_bar, stewart")),
+        Case("--set machine.kind=five_bar, a biglide key", "machine",
+             lambda d: pkm("plan", "--set", "machine.kind=five_bar", "--set", "machine.r=0.5"),
+             ("machine.r", "five_bar", "allowed")),
+        Case("five-bar --start in the singular zone", "machine",
+             lambda d: pkm("plan", *FIVE_BAR, "--start", "0", "0.05", "--goal", "0.3", "0.5"),
+             ("start = (0.0, 0.05)", "singular zone", "assembly mode")),
+        Case("five-bar --goal beyond kappa_max", "machine",
+             lambda d: pkm("plan", *FIVE_BAR, "--start", "0.3", "0.5", "--goal", "0", "0.45"),
+             ("goal = (0.0, 0.45)", "singular zone", "limits.kappa_max")),
+        Case("five-bar --start outside the box", "machine",
+             lambda d: pkm("plan", *FIVE_BAR, "--start", "0", "1.5", "--goal", "0.3", "0.5"),
+             ("start = (0.0, 1.5)", "outside the workspace")),
+        Case("five-bar --passage in the singular zone", "machine",
+             lambda d: pkm("plan", *FIVE_BAR, "--passage", "0", "0.05"),
+             ("passage 1 = (0.0, 0.05)", "singular zone")),
+        Case("five-bar plan --pairs singular row", "machine",
+             pairs_plan("x0,y0,xT,yT\n0.3,0.5,-0.3,0.5\n0,0.05,0.3,0.5\n", *FIVE_BAR),
+             ("--pairs", "row 2", "start", "singular zone", "assembly mode")),
+        Case("five-bar generate --pairs singular row", "machine",
+             pairs_plan("x0,y0,xT,yT\n0,0.05,0.3,0.5\n", *FIVE_BAR, command="generate"),
+             ("--pairs", "row 1", "start", "singular zone", "assembly mode")),
+        Case("five-bar workspace beyond reach", "machine",
+             lambda d: pkm("plan", *FIVE_BAR, "--set", "workspace.y_max=5"),
+             ("workspace", "y_max", "5", "not reachable")),
+        Case("stewart --start X Y", "machine",
+             lambda d: pkm("plan", *STEWART, "--start", "0", "0"), ("--start", "stewart", "6")),
+        Case("stewart --passage outside the box", "machine",
+             lambda d: pkm("plan", *STEWART, "--passage", "0 0 2.5 0 0 0"),
+             ("passage 1 = (0.0, 0.0, 2.5, 0.0, 0.0, 0.0)", "outside the workspace", "z in [1.9, 2.1]")),
+        Case("stewart --passage of 2 numbers", "machine",
+             lambda d: pkm("plan", *STEWART, "--passage", "0", "0"), ("--passage", "6 numbers")),
+        Case("stewart --pairs pose outside the box", "machine",
+             pairs_plan(stewart_cols + "0,0,2.5,0,0,0,0.1,0.1,2,0,0,0\n", *STEWART),
+             ("row 1, column z0", "2.5", "outside the workspace", "[1.9, 2.1]")),
+        Case("stewart --pairs of a planar machine", "machine",
+             pairs_plan("x0,y0,xT,yT\n0,0,0.1,0.1\n", *STEWART), ("missing column(s)", "z0")),
+        Case("stewart box beyond the tilt limit", "machine",
+             lambda d: pkm("plan", *STEWART, "--set", "workspace.phi_min=-0.5", "--set",
+                           "workspace.phi_max=0.5"),
+             ("workspace", "tilt", "machine.tilt_max")),
+        Case("stewart legs out of stroke (l_max)", "machine",
+             lambda d: pkm("plan", *STEWART, "--set", "machine.l_max=3.6"),
+             ("leg", "machine.l_max = 3.6", "stroke")),
+        Case("stewart legs out of stroke (z box)", "machine",
+             lambda d: pkm("plan", *STEWART, "--set", "workspace.z_min=0.5"),
+             ("z in [0.5, 2.1]", "pose X = (-0.25, -0.25, 0.5,", "leg", "stroke",
+              "machine.l_min")),
+        Case("five-bar run dir: cluster with biglide config", "machine",
+             read_with_biglide("five_bar", "cluster"),
+             ("generated for another problem", "machine.kind: five_bar -> biglide", "--force")),
+        Case("stewart run dir: cluster with biglide config", "machine",
+             read_with_biglide("stewart", "cluster"),
+             ("generated for another problem", "machine.kind: stewart -> biglide", "--force")),
+        Case("stewart run dir: evaluate with biglide config", "machine",
+             read_with_biglide("stewart", "evaluate"),
+             ("machine.kind: stewart -> biglide",)),
     ]
 
 
@@ -807,7 +1167,7 @@ def judge(case: Case, r: Outcome) -> str:
     message = " ".join(lines).lower()
     if not all(f.lower() in message for f in case.expect):
         return "vague"
-    if case.code == 1 and len(lines) != 1:
+    if case.code == 1 and (len(lines) != 1 or len(lines[0]) > MAX_MESSAGE):
         return "vague"
     return "ok"
 
@@ -834,7 +1194,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     probe.build_base()
     cases = [*config_cases(), *plan_cases(probe), *pairs_cases(probe), *generate_cases(probe),
-             *stage_cases(probe), *model_cases(probe), *fault_cases(probe)]
+             *stage_cases(probe), *model_cases(probe), *online_cases(probe),
+             *execute_cases(probe), *machine_cases(probe), *fault_cases(probe)]
     if args.only:
         cases = [c for c in cases if args.only in c.name or args.only == c.kind]
     print(f"{'case':<48} {'kind':<8} {'exit':>4} {'tb':<3} {'verdict':<9} message")

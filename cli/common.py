@@ -5,16 +5,19 @@ from __future__ import annotations
 import errno
 import functools
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 
-from pkmpipe.config import Config, load_config
-from pkmpipe.exceptions import PkmpipeError
+from pkmpipe.config import MAX_SEED, Config, load_config
+from pkmpipe.exceptions import PkmpipeError, shown
+
+if TYPE_CHECKING:
+    import numpy as np
 
 console = Console()
 err_console = Console(stderr=True)
@@ -42,6 +45,20 @@ WaitOption = Annotated[
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+
+def seed_value(text: str) -> int:
+    """A seed option's integer (the ``parser`` of ``--seed``): refused at parsing, with the
+    allowed range, when it is not an integer or has more digits than any allowed seed (the
+    range itself is the configuration's check, :data:`pkmpipe.config.MAX_SEED`)."""
+    text = str(text).strip()
+    allowed = "seeds are integers in [0, 2**63 - 1]"
+    digits = text.lstrip("+-")
+    if not digits.isdigit():
+        raise typer.BadParameter(f"{shown(text)} is not an integer; {allowed}")
+    if len(digits) > len(str(MAX_SEED)):
+        raise typer.BadParameter(f"an integer of {len(digits)} digits; {allowed}")
+    return int(text)
 
 
 def config_from(config_path: Path | None, overrides: list[str] | None) -> Config:
@@ -121,3 +138,43 @@ def output_file(path: Path | None, option: str, suffixes: tuple[str, ...]) -> Pa
     if parent is not None and not parent.is_dir():
         raise fail(f"{option} {path}: {parent} is a file, not a directory")
     return path
+
+
+def model_folder(path: Path, option: str = "--model") -> Path:
+    """The trained model folder ``option`` names, checked before any work: ``path`` itself, or
+    ``path/model`` when ``path`` is a run directory (the layout of `pkm train`)."""
+    from pkmpipe.run_layout import MODEL, PLANNER_FILES
+
+    if not path.exists():
+        raise fail(f"{option} {path}: no such directory; give the model folder of `pkm train` "
+                   f"(RUN_DIR/{MODEL}) or its run directory")
+    if not path.is_dir():
+        raise fail(f"{option} {path}: is a file; give the model folder of `pkm train` "
+                   f"(RUN_DIR/{MODEL}) or its run directory")
+    if not any((path / f).exists() for f in PLANNER_FILES) and (path / MODEL).is_dir():
+        return path / MODEL
+    return path
+
+
+def user_moves(cfg: Config, pairs: Path | None, start: Sequence[float] | None,
+               goal: Sequence[float] | None, distinct: bool) -> np.ndarray:
+    """The moves a user asks for, ``(B, 2 d)``, checked before any planning: the rows of
+    ``pairs``, or the one move ``start`` -> ``goal`` (default: the reference move), every end
+    inside the box and admissible; with ``distinct`` (a learned planner), no start equal to its
+    goal. A bad row or pose is a :class:`ConfigError` / :class:`DataError` naming it."""
+    import numpy as np
+
+    from pkmpipe.dataset.pairs import admissible_ends, read_pairs
+    from pkmpipe.ocp.cases import reference_cases
+    from pkmpipe.ocp.problem import check_pose
+
+    if pairs is not None:
+        return read_pairs(pairs, cfg.workspace, units=cfg.machine.task_units,
+                          admissible=admissible_ends(cfg), distinct=distinct)
+    ref = reference_cases(cfg)
+    s = check_pose(cfg, "start", ref.start if start is None else start)
+    g = check_pose(cfg, "goal", ref.goal if goal is None else goal)
+    if distinct and s == g:
+        raise fail(f"start = goal = {s}: the start and goal coincide; a move needs two distinct "
+                   "poses")
+    return np.asarray([[*s, *g]], dtype=np.float64)

@@ -7,7 +7,6 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
-import numpy as np
 import typer
 from rich.table import Table
 
@@ -17,9 +16,13 @@ from cli.common import (
     config_from,
     console,
     fail,
+    model_folder,
     output_file,
+    seed_value,
     user_errors,
+    user_moves,
 )
+from pkmpipe.exceptions import PkmpipeError
 
 if TYPE_CHECKING:
     from pkmpipe.config import Config
@@ -34,7 +37,8 @@ MAX_MOVE_ROWS = 20
 @user_errors
 def execute_command(
     model: Annotated[
-        Path, typer.Option(help="The trained model folder (DIR/model of `pkm train`).")
+        Path, typer.Option(help="The trained model folder (DIR/model of `pkm train`, or the run "
+                           "directory DIR); without --config/--set, its settings are used.")
     ],
     pairs: Annotated[
         Path | None,
@@ -64,7 +68,8 @@ def execute_command(
                      show_default=False),
     ] = None,
     seed: Annotated[
-        int | None, typer.Option(help="Noise seed (execute.seed).", show_default=False)
+        int | None, typer.Option(help="Noise seed (execute.seed).", show_default=False,
+                                 parser=seed_value)
     ] = None,
     controller: Annotated[
         list[str] | None,
@@ -85,28 +90,31 @@ def execute_command(
     """Execute moves with the re-planning controller and its baselines on a plant."""
     import dataclasses
 
-    from pkmpipe.dataset.pairs import read_pairs
     from pkmpipe.execution.plant import plant_machine
     from pkmpipe.execution.run import CONTROLLERS, execute_moves
 
+    model = model_folder(model)
     cfg = config_from(config, set_)
-    overrides = []
-    if noise is not None:
-        overrides.append(f"execute.force_noise={noise!r}")
-    if seed is not None:
-        overrides.append(f"execute.seed={seed}")
-    cfg = cfg.with_overrides(overrides) if overrides else cfg
+    if config is None and not set_:
+        cfg = trained_config(model) or cfg  # as `pkm plan --model`: the model's own settings
+    for option, value, key in (("--noise", noise, "execute.force_noise"),
+                               ("--seed", seed, "execute.seed")):
+        if value is not None:
+            try:
+                cfg = cfg.with_overrides([f"{key}={value!r}"])
+            except PkmpipeError as e:
+                raise fail(f"{option} {value}: {e}") from None
+    names = tuple(dict.fromkeys(controller or CONTROLLERS))
+    for name in names:
+        if name not in CONTROLLERS:
+            raise fail(f"--controller {name}: not a controller; allowed: {', '.join(CONTROLLERS)}")
     plant = plant_machine(cfg, plant_set or [])
     out = output_file(out, "--out", (".parquet",))
-    names = tuple(dict.fromkeys(controller or CONTROLLERS))
-    if pairs is not None:
-        if start is not None or goal is not None:
-            raise fail("give either --pairs FILE or --start X Y --goal X Y, not both")
-        moves = read_pairs(pairs, cfg.workspace)
-    else:
-        if start is None or goal is None:
-            raise fail("give the moves: --pairs FILE, or --start X Y and --goal X Y")
-        moves = np.array([[*start, *goal]], dtype=float)
+    if pairs is not None and (start is not None or goal is not None):
+        raise fail("give either --pairs FILE or --start X Y --goal X Y, not both")
+    if pairs is None and (start is None or goal is None):
+        raise fail("give the moves: --pairs FILE, or --start X Y and --goal X Y")
+    moves = user_moves(cfg, pairs, start, goal, distinct=True)
     n = moves.shape[1] // 2
     starts, goals = moves[:, :n], moves[:, n:]
     planner, stepwise = _load_models(model, cfg, names)
@@ -129,6 +137,19 @@ def execute_command(
     console.print(summary_table(report))
     if out is not None:
         console.print(f"wrote {out}")
+
+
+def trained_config(model: Path) -> Config | None:
+    """The configuration the model folder's train stage recorded (its manifest), if any."""
+    from pkmpipe.artifacts import MANIFEST, read_manifest
+    from pkmpipe.config import Config
+
+    if not (model / MANIFEST).is_file():
+        return None
+    try:
+        return Config.from_dict(read_manifest(model)["config"])
+    except (KeyError, PkmpipeError):
+        return None  # the planners' own checks name what is wrong with the folder
 
 
 def _load_models(

@@ -22,6 +22,7 @@ from cli.common import (
     config_from,
     console,
     err_console,
+    seed_value,
     user_errors,
 )
 from pkmpipe.exceptions import ConfigError
@@ -43,7 +44,7 @@ def generate_command(
     seed: Annotated[
         int | None,
         typer.Option("--seed", help="Seed of the pairs and the split [default: dataset.seed].",
-                     show_default=False),
+                     show_default=False, parser=seed_value),
     ] = None,
     jobs: Annotated[
         int | None,
@@ -77,7 +78,7 @@ def generate_command(
     """
     from pkmpipe.artifacts import ArtifactWarning
     from pkmpipe.dataset.generate import generate_dataset
-    from pkmpipe.dataset.pairs import read_pairs
+    from pkmpipe.dataset.pairs import admissible_ends, read_pairs
 
     overrides = list(set_ or [])
     if n_trajectories is not None:
@@ -90,7 +91,7 @@ def generate_command(
     cfg = config_from(config, overrides)
     pair_array = (None if pairs is None
                   else read_pairs(pairs, cfg.workspace, cfg.dataset.min_distance,
-                                  cfg.machine.task_units))
+                                  cfg.machine.task_units, admissible_ends(cfg)))
 
     with _terminate_as_interrupt(), warnings.catch_warnings(), _ProgressBar() as bar:
         warnings.simplefilter("always", ArtifactWarning)

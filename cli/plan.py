@@ -9,7 +9,6 @@ import warnings
 from pathlib import Path
 from typing import Annotated, Any
 
-import numpy as np
 import typer
 
 from cli.common import (
@@ -18,8 +17,10 @@ from cli.common import (
     config_from,
     console,
     fail,
+    model_folder,
     output_file,
     user_errors,
+    user_moves,
 )
 from cli.render import history_table, move_table, moves_table, summary_table
 from pkmpipe.config import Config
@@ -95,6 +96,9 @@ def plan_command(
                        "--energy-only and --circle")
         if no_refine and refine_all:
             raise fail("--no-refine and --refine-all contradict each other: give one")
+        if pairs is not None and (start is not None or goal is not None):
+            raise fail("give either --pairs FILE or --start/--goal, not both")
+        model = None if model is None else model_folder(model)
         explicit = config is not None or bool(set_)
         _plan_moves(cfg, explicit, start, goal, model, pairs, no_refine, refine_all, out, plot,
                     as_json)
@@ -154,14 +158,7 @@ def _plan_moves(
         planner = MultiStagePlanner.load(model, cfg if explicit else None)
         cfg = planner.config
     d = cfg.machine.n_dof
-    if pairs is not None:
-        from pkmpipe.dataset.pairs import read_pairs
-
-        P = read_pairs(pairs, cfg.workspace, units=cfg.machine.task_units)
-    else:
-        ref = reference_cases(cfg)
-        P = np.asarray([[*(ref.start if start is None else start),
-                         *(ref.goal if goal is None else goal)]], dtype=np.float64)
+    P = user_moves(cfg, pairs, start, goal, distinct=planner is not None)
     with contextlib.nullcontext() if as_json else console.status(
         f"planning {P.shape[0]} move(s) " + ("online" if planner else "with ALD") + "…"
     ):

@@ -95,6 +95,17 @@ def canonical_json(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"))
 
 
+#: The key of a JSON description that holds the hash of the rest of it (:func:`description_hash`).
+DESCRIPTION_HASH = "description_sha256"
+
+
+def description_hash(doc: Mapping[str, Any]) -> str:
+    """SHA-256 of a JSON description without its own :data:`DESCRIPTION_HASH` key (canonical
+    JSON): written into the description last, it shows an edited one on reading."""
+    return sha256_bytes(canonical_json({k: v for k, v in doc.items() if k != DESCRIPTION_HASH})
+                        .encode())
+
+
 def json_ready(obj: Any) -> Any:
     """``obj`` with numpy scalars/arrays as Python values, tuples as lists, NaN/inf as ``None``
     (strict JSON: every artifact's JSON is written with ``allow_nan=False`` semantics)."""
@@ -314,7 +325,12 @@ def damaged_outputs(directory: Path | str, manifest: Mapping[str, Any]) -> list[
 
 
 def config_differences(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
-    """``section.key: old -> new`` for every key that differs between two configuration dicts."""
+    """``section.key: old -> new`` for every key that differs between two configuration dicts;
+    only ``machine.kind: old -> new`` when the machines are of different kinds (their machine,
+    workspace and limits sections differ as a whole, and listing every key buries the cause)."""
+    kinds = (old.get("machine", {}).get("kind"), new.get("machine", {}).get("kind"))
+    if None not in kinds and kinds[0] != kinds[1]:
+        return [f"machine.kind: {kinds[0]} -> {kinds[1]} (another machine)"]
     diffs: list[str] = []
     for section in sorted(set(old) | set(new)):
         a, b = old.get(section, {}), new.get(section, {})
@@ -444,7 +460,11 @@ def stage_lock(directory: Path | str, command: str, *, wait: bool = False) -> It
 
     path = lock_path(directory)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as e:
+        # name the folder the user gave (the run directory), not the lock file inside it
+        raise OSError(e.errno, e.strerror, str(path.parent)) from e
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

@@ -610,15 +610,16 @@ def load_config(path: Path | str | None = None, overrides: Iterable[str] = ()) -
     return Config.from_dict(data)
 
 
-def parse_override(item: str) -> tuple[str, str, Any]:
-    """Split ``section.key=value``; the value is read as a TOML literal, else as a string."""
+def parse_override(item: str, option: str = "--set") -> tuple[str, str, Any]:
+    """Split ``section.key=value``; the value is read as a TOML literal, else as a string.
+    Errors name ``option``, the command-line option that gave ``item``."""
     name, sep, raw = item.partition("=")
     section, dot, key = name.strip().partition(".")
     if not sep or not dot or not section or not key:
-        raise ConfigError(f"--set {item!r}: expected section.key=value, e.g. limits.T_max=8")
+        raise ConfigError(f"{option} {item!r}: expected section.key=value, e.g. limits.T_max=8")
     raw = raw.strip()
     try:
-        value = _toml_loads(f"v = {raw}", f"--set {name.strip()}")["v"]
+        value = _toml_loads(f"v = {raw}", f"{option} {name.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw
     return section, key.strip(), value
@@ -920,8 +921,11 @@ def _check_machine(config: Config) -> None:
     changed = [f"machine.{f.name} = {getattr(machine, f.name)}" for f in _init_fields(type(machine))
                if getattr(machine, f.name) != getattr(default, f.name)]
     how = f" with {', '.join(changed)}" if changed else ""
+    from pkmpipe.machine.workspace import reach_reason
+
+    # the machine's own words name the limit passed (a leg's stroke, the tilt limit) and the pose
+    why = reach_reason(machine, worst) or f"reach margin {margin:.4g} at {pose}"
     raise ConfigError(
         f"the workspace box ({box}) is not reachable by machine.kind = {machine.kind}{how} in "
-        f"its working mode: reach margin {margin:.4g} at {pose}; shrink workspace.* or change "
-        "machine.*"
+        f"its working mode: {why}; shrink workspace.* or change machine.*"
     )

@@ -261,13 +261,93 @@ def test_plan_pairs_without_a_model_uses_ald(runner, tmp_path):
 @pytest.mark.parametrize(("args", "fragments"), [
     (["--set", "limits.v_max=0.3"], ["another machine or problem", "limits.v_max: 0.2 -> 0.3"]),
     (["--passage", "0 -1.4"], ["--passage"]),
-    (["--start", "0.9", "-1.2"], ["starts[0] = (0.9, -1.2) is outside the workspace"]),
+    (["--start", "0.9", "-1.2"], ["start = (0.9, -1.2) is outside the workspace"]),
+    (["--start", "0", "-1", "--goal", "0", "-1"], ["start = goal = (0.0, -1.0)", "coincide"]),
+    (["--set", "machine.kind=five_bar"], ["machine.kind: biglide -> five_bar"]),
     (["--no-refine", "--refine-all"], ["contradict"]),
 ])
 def test_plan_with_a_model_bad_input_is_a_one_line_error(runner, online_model_dir, args,
                                                          fragments):
     res = runner.invoke(app, ["plan", "--model", str(online_model_dir), *args])
     _assert_one_line_error(res, *fragments)
+
+
+def test_plan_with_a_model_of_another_machine_names_the_kind_only(runner, online_model_dir):
+    """Not the 20 keys in which two machines' sections differ: the kind, in one short line."""
+    res = runner.invoke(app, ["plan", "--model", str(online_model_dir), "--set",
+                              "machine.kind=stewart"])
+    _assert_one_line_error(res, "machine.kind: biglide -> stewart")
+    assert len(res.stderr) < 300, res.stderr
+
+
+def _copy_model(src, dst):
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_plan_refuses_an_edited_proposal_description(runner, online_model_dir, tmp_path):
+    """``proposal.json`` holds the other files' hashes and its own: an edit (here the limits
+    the planner would plan to, 25x the speed) is refused, and nothing is written."""
+    model = _copy_model(online_model_dir, tmp_path / "model")
+    path = model / "proposal" / "proposal.json"
+    doc = json.loads(path.read_text())
+    doc["config"]["limits"]["v_max"] = 5.0
+    path.write_text(json.dumps(doc))
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["plan", "--model", str(model), "--out", str(out / "x.parquet")])
+    _assert_one_line_error(res, "proposal.json does not match its own content hash",
+                           "pkm train --force")
+    assert not out.exists()
+
+
+def test_plan_refuses_an_old_description_its_stage_manifest_disowns(runner, online_model_dir,
+                                                                    tmp_path):
+    """A description without its own hash (written before it existed) is checked against the
+    train stage's manifest beside it, when there is one."""
+    from pkmpipe.artifacts import DESCRIPTION_HASH, sha256_bytes
+
+    model = _copy_model(online_model_dir, tmp_path / "model")
+    path = model / "proposal" / "proposal.json"
+    doc = json.loads(path.read_text())
+    del doc[DESCRIPTION_HASH]
+    path.write_text(json.dumps(doc))
+    good = sha256_bytes(path.read_bytes())
+    manifest = {"outputs": {"proposal/proposal.json": {"sha256": good, "bytes": 1}}}
+    (model / "manifest.json").write_text(json.dumps(manifest))
+    res = runner.invoke(app, ["plan", "--model", str(model), "--no-refine", "--json"])
+    assert res.exit_code in (0, 1), res.output
+    assert "does not match" not in res.stderr, res.output
+    manifest["outputs"]["proposal/proposal.json"]["sha256"] = "0" * 64
+    (model / "manifest.json").write_text(json.dumps(manifest))
+    res = runner.invoke(app, ["plan", "--model", str(model)])
+    _assert_one_line_error(res, "proposal.json does not match the SHA-256", "manifest.json")
+
+
+def test_plan_model_folder_is_checked_first(runner, tmp_path):
+    _assert_one_line_error(runner.invoke(app, ["plan", "--model", str(tmp_path / "nope")]),
+                           "--model", "nope: no such directory")
+    (tmp_path / "f").write_text("x")
+    _assert_one_line_error(runner.invoke(app, ["plan", "--model", str(tmp_path / "f")]),
+                           "--model", "f: is a file")
+
+
+def test_plan_model_pairs_rows_are_checked_before_planning(runner, online_model_dir, tmp_path):
+    """A learned planner needs two distinct poses per move: a start equal to its goal is named
+    by its row, and so is a duplicate; --pairs with --start is refused."""
+    out = tmp_path / "out"
+    pairs = tmp_path / "p.csv"
+    pairs.write_text("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0,-1,0,-1\n")
+    args = ["plan", "--model", str(online_model_dir), "--out", str(out / "x.parquet")]
+    _assert_one_line_error(runner.invoke(app, [*args, "--pairs", str(pairs)]),
+                           "row 2: start and goal coincide (0, -1)")
+    pairs.write_text("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0,-1,0.3,-1.5\n")
+    _assert_one_line_error(runner.invoke(app, [*args, "--pairs", str(pairs)]),
+                           "rows 1 and 2 are the same move")
+    _assert_one_line_error(runner.invoke(app, [*args, "--pairs", str(pairs), "--start", "0",
+                                               "-1"]), "--pairs", "--start", "not both")
+    assert not out.exists()
 
 
 def test_plan_bad_pairs_file_and_model_folder(runner, online_model_dir, tmp_path):

@@ -169,7 +169,7 @@ def test_read_pairs_bad_files(tmp_path: Path) -> None:
     with pytest.raises(DataError, match=r"unknown format '.txt'; allowed: .csv, .parquet"):
         read_pairs(write_csv(tmp_path / "p.txt", "x0\n"), WS)
     (tmp_path / "bad.parquet").write_bytes(b"not parquet at all")
-    with pytest.raises(DataError, match=r"cannot read the file"):
+    with pytest.raises(DataError, match=r"not a readable Parquet file \(Parquet magic bytes"):
         read_pairs(tmp_path / "bad.parquet", WS)
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -71,18 +72,34 @@ def draw_pairs(
     return pairs
 
 
-def admissible_ends(config: Config) -> Callable[[np.ndarray], np.ndarray]:
-    """The ends of a move ``config`` admits, ``(k, d) -> (k,)`` bool: reachable and conditioned
-    in the machine's assembly mode (:func:`pkmpipe.machine.workspace.admissible`). On the
+@dataclass(frozen=True)
+class AdmissibleEnds:
+    """The ends of a move ``config`` admits: called on poses ``(k, d)``, bool ``(k,)``:
+    reachable and conditioned in the machine's assembly mode
+    (:func:`pkmpipe.machine.workspace.admissible`); :meth:`reason` says why one is not. On the
     paper's machine at its defaults every pose of the box is, so the pairs are SPEC §6's."""
-    from pkmpipe.machine.workspace import admissible
 
-    machine, kappa_max = config.machine, config.limits.kappa_max
+    config: Config
 
-    def check(X: np.ndarray) -> np.ndarray:
-        return np.asarray(admissible(machine, X, kappa_max))
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        from pkmpipe.machine.workspace import admissible
 
-    return check
+        return np.asarray(admissible(self.config.machine, X, self.config.limits.kappa_max))
+
+    def reason(self, x: np.ndarray) -> str:
+        """Why pose ``x`` ``(d,)`` is refused, as the end of a sentence about it."""
+        from pkmpipe.machine.workspace import inadmissible_reason
+
+        lim = self.config.limits
+        # the kappa_min of a problem's poses does not apply to the pairs of a data set
+        return inadmissible_reason(self.config.machine, x, 0.0, lim.kappa_max) or (
+            "lies in the machine's singular zone"
+        )
+
+
+def admissible_ends(config: Config) -> AdmissibleEnds:
+    """The ends of a move ``config`` admits (:class:`AdmissibleEnds`)."""
+    return AdmissibleEnds(config)
 
 
 def split_counts(n: int, train_fraction: float, test_fraction: float) -> tuple[int, int, int]:
@@ -128,6 +145,7 @@ def check_pairs(
     source: str = "pairs",
     admissible: Callable[[np.ndarray], np.ndarray] | None = None,
     unit: str = "m",
+    distinct: bool = False,
 ) -> np.ndarray:
     """``pairs`` as an ``(n, 2 d)`` float64 array of distinct moves the data set can hold
     (columns ``names.pair_columns`` of the box's coordinates: ``x0, y0, xT, yT``).
@@ -137,7 +155,8 @@ def check_pairs(
     rows (the same move would be planned twice, and could sit in two splits), or a start and
     goal closer than ``min_distance`` (``dataset.min_distance``, as random pairs; ``unit``
     names the task coordinates' unit in the message), or an end
-    that ``admissible`` (:func:`admissible_ends`) refuses: in the machine's singular zone.
+    that ``admissible`` (:func:`admissible_ends`) refuses: in the machine's singular zone; with
+    ``distinct``, a start equal to its goal (a planner of moves between two poses needs two).
     """
     columns = names.pair_columns(workspace.names)
     d = workspace.n
@@ -164,11 +183,19 @@ def check_pairs(
         ok = np.asarray(admissible(a.reshape(-1, d))).reshape(-1, 2)
         if not ok.all():
             i, end = np.argwhere(~ok)[0]
-            pose = ", ".join(f"{v:g}" for v in a[i, end * d : (end + 1) * d])
+            x = a[i, end * d : (end + 1) * d]
+            pose = ", ".join(f"{v:g}" for v in x)
+            why = (admissible.reason(x) if isinstance(admissible, AdmissibleEnds) else
+                   "lies in the machine's singular zone (out of reach, in the other assembly "
+                   "mode, or kappa > limits.kappa_max)")
+            raise DataError(f"{source}: row {i + 1}: the {('start', 'goal')[end]} ({pose}) {why}")
+    if distinct:
+        same = np.flatnonzero((a[:, :d] == a[:, d:]).all(axis=1))
+        if same.size:
+            i = int(same[0])
             raise DataError(
-                f"{source}: row {i + 1}: the {('start', 'goal')[end]} ({pose}) lies in the "
-                "machine's singular zone (out of reach, in the other assembly mode, or kappa > "
-                "limits.kappa_max)"
+                f"{source}: row {i + 1}: start and goal coincide "
+                f"({', '.join(f'{v:g}' for v in a[i, :d])}); a move needs two distinct poses"
             )
     _, first, inverse = np.unique(a, axis=0, return_index=True, return_inverse=True)
     dup = np.flatnonzero(first[inverse.ravel()] != np.arange(len(a)))
@@ -178,7 +205,7 @@ def check_pairs(
         raise DataError(
             f"{source}: rows {i + 1} and {j + 1} are the same move "
             f"({', '.join(f'{v:g}' for v in a[j])}); each pair must appear once (a duplicate "
-            f"is planned twice and may sit in two splits)"
+            f"is planned twice, and in a data set may sit in two splits)"
         )
     dist = np.hypot.reduce(a[:, d:] - a[:, :d], axis=-1)
     short = np.flatnonzero(dist < min_distance)
@@ -199,6 +226,8 @@ def read_pairs(
     workspace: WorkspaceConfig,
     min_distance: float = 0.0,
     units: Sequence[str] | None = None,
+    admissible: Callable[[np.ndarray], np.ndarray] | None = None,
+    distinct: bool = False,
 ) -> np.ndarray:
     """Pairs of a CSV or Parquet file with columns ``names.pair_columns`` (``x0, y0, xT, yT``;
     others are ignored), in the units ``units`` of the task coordinates (default m).
@@ -206,7 +235,8 @@ def read_pairs(
     Returns ``(n, 2 d)`` float64. Raises :class:`DataError` naming the file, the row (1-based,
     header excluded), the column, the value and the allowed range, for a missing column, a
     non-numeric, missing or NaN value, or a point outside the workspace; and, as
-    :func:`check_pairs`, for duplicate rows or a move shorter than ``min_distance`` (m).
+    :func:`check_pairs`, for duplicate rows, a move shorter than ``min_distance`` (m), an end
+    ``admissible`` refuses, or (``distinct``) a start equal to its goal.
     """
     import pyarrow as pa
     import pyarrow.compute as pc
@@ -256,8 +286,8 @@ def read_pairs(
                     f"{name} in [{lo}, {hi}] {unit}"
                 )
             out[i, j] = value
-    return check_pairs(out, workspace, min_distance, f"--pairs {path}",
-                       unit=", ".join(sorted(set(unit_of))))
+    return check_pairs(out, workspace, min_distance, f"--pairs {path}", admissible,
+                       unit=", ".join(sorted(set(unit_of))), distinct=distinct)
 
 
 def _read_table(path: Path, columns: Sequence[str]) -> pa.Table:
@@ -295,7 +325,11 @@ def _read_table(path: Path, columns: Sequence[str]) -> pa.Table:
             )
         return pq.read_table(path)
     except (pa.ArrowInvalid, OSError) as e:
-        raise DataError(f"--pairs {path}: cannot read the file ({e})") from e
+        if suffix == ".csv":
+            raise DataError(f"--pairs {path}: cannot read the file ({e})") from e
+        # pyarrow's text repeats the path: keep its reason only
+        reason = str(e).rsplit("': ", 1)[-1]
+        raise DataError(f"--pairs {path}: not a readable Parquet file ({reason})") from e
 
 
 def _as_float(raw: object) -> float | None:

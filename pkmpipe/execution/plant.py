@@ -118,11 +118,16 @@ def plant_machine(config: Config, overrides: Iterable[str]) -> Machine:
     """
     data = config.to_dict()
     for item in overrides:
-        section, key, value = parse_override(item)
         where = f"--plant-set {item}"
+        section, key, value = parse_override(item, "--plant-set")
         if section != "machine":
             raise ConfigError(
                 f"{where}: only machine.* keys set the plant (got section {section!r})"
+            )
+        if key == "kind":
+            raise ConfigError(
+                f"{where}: the plant is the model's machine (machine.kind = "
+                f"{config.machine.kind}) with other parameters; machine.kind cannot change"
             )
         if key not in data["machine"]:
             raise ConfigError(

@@ -48,10 +48,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pkmpipe.artifacts import (
+    DESCRIPTION_HASH,
     MANIFEST,
     atomic_write_bytes,
     atomic_write_text,
-    canonical_json,
+    description_hash,
     npz_bytes,
     sha256_bytes,
 )
@@ -501,7 +502,7 @@ class OnlinePlanner:
         }
         params = npz_bytes(arrays)
         meta["params_sha256"] = sha256_bytes(params)
-        meta["description_sha256"] = _description_hash(meta)
+        meta[DESCRIPTION_HASH] = description_hash(meta)
         atomic_write_bytes(out / PARAMS_FILE, params)
         atomic_write_text(out / DESCRIPTION_FILE, json.dumps(meta, indent=2, sort_keys=True) + "\n")
         return out
@@ -693,12 +694,6 @@ def _default_outputs(m: int) -> tuple[str, ...]:
     return names if m == len(names) else tuple(f"y{i}" for i in range(m))
 
 
-def _description_hash(meta: Mapping[str, Any]) -> str:
-    """SHA-256 of ``model.json``'s content without its own hash (canonical JSON)."""
-    return sha256_bytes(canonical_json(
-        {k: v for k, v in meta.items() if k != "description_sha256"}).encode())
-
-
 def _verify(src: Path, meta: Mapping[str, Any], text: bytes, params: bytes) -> None:
     """Check the content hashes of a saved planner (see :meth:`OnlinePlanner.load`)."""
     meta_path, params_path = src / DESCRIPTION_FILE, src / PARAMS_FILE
@@ -709,7 +704,7 @@ def _verify(src: Path, meta: Mapping[str, Any], text: bytes, params: bytes) -> N
                 f"{params_path} does not match the content hash in {meta_path}: the model is "
                 f"half-written (interrupted save) or was edited; {retrain}"
             )
-        if meta.get("description_sha256") != _description_hash(meta):
+        if meta.get(DESCRIPTION_HASH) != description_hash(meta):
             raise ArtifactError(
                 f"{meta_path} does not match its own content hash: it was edited; {retrain}"
             )

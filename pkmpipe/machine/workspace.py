@@ -45,6 +45,44 @@ def admissible(machine: Machine, X: np.ndarray, kappa_max: float) -> np.ndarray:
     return ok & (s >= 1.0 / kappa_max)
 
 
+def reach_reason(machine: Machine, x: Sequence[float] | np.ndarray) -> str:
+    """Why pose ``x`` ``(n,)`` is out of reach, in the words of the machine's inverse kinematics
+    (the limit it passes: a leg's stroke, the tilt limit, the arms' reach); ``""`` if it is in
+    reach or the machine gives no reason."""
+    from pkmpipe.exceptions import KinematicsError
+
+    try:
+        with np.errstate(all="ignore"):
+            machine.inverse_kinematics(np.asarray(x, dtype=float))
+    except KinematicsError as e:
+        return str(e)
+    return ""
+
+
+def inadmissible_reason(
+    machine: Machine, x: Sequence[float] | np.ndarray, kappa_min: float, kappa_max: float
+) -> str | None:
+    """Why pose ``x`` ``(n,)`` is not admissible (:func:`admissible`, and ``kappa >=
+    kappa_min``), as the end of a sentence about it ("is out of reach …", "lies in the singular
+    zone: …"); ``None`` if it is admissible."""
+    P = np.asarray([x], dtype=float)
+    with np.errstate(all="ignore"):
+        margin = float(np.asarray(machine.reach_margin(P))[0])
+        if not margin > 0.0:
+            why = reach_reason(machine, P[0])
+            return (f"is out of reach of machine.kind = {machine.kind} in its working mode "
+                    f"(reach margin {margin:.4g}{'; ' + why if why else ''})")
+        kappa = float(np.asarray(machine.condition_number(P))[0])
+        signed = float(np.asarray(machine.inverse_condition_number(P))[0])
+    if not signed >= 1.0 / kappa_max:
+        where = (f"kappa = {kappa:.4g} > limits.kappa_max = {kappa_max}" if signed > 0.0
+                 else "the other assembly mode, beyond the type-2 singularity")
+        return f"lies in the singular zone: {where}"
+    if kappa < kappa_min:
+        return f"has kappa = {kappa:.4g}, below limits.kappa_min = {kappa_min}"
+    return None
+
+
 def path_admissible(machine: Machine, P: np.ndarray, kappa_max: float) -> np.ndarray:
     """Whether every pose of paths ``P`` ``(..., k, 2)`` is admissible; bool, ``P.shape[:-2]``."""
     return np.asarray(admissible(machine, P, kappa_max).all(-1))

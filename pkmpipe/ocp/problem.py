@@ -33,6 +33,7 @@ __all__ = [
     "PAPER_START",
     "PlanningProblem",
     "arc_length_indices",
+    "check_pose",
     "circle_passages",
     "make_problem",
 ]
@@ -142,31 +143,10 @@ def make_problem(
         ref = reference_cases(config)
         start = ref.start if start is None else start
         goal = ref.goal if goal is None else goal
-    ws = config.workspace
-    machine = config.machine
     N = config.problem.N
-    n = machine.n_dof
-    names = " ".join(name.upper() if len(name) == 1 else name for name in machine.task_names)
-    units = ", ".join(sorted(set(machine.task_units)))
-
-    def point(name: str, p: Sequence[float]) -> Point:
-        if len(p) != n:
-            count = {2: "two", 3: "three", 6: "six"}.get(n, str(n))
-            raise ConfigError(f"{name} = {list(p)} must be {count} numbers {names} ({units})")
-        X = tuple(float(c) for c in p)
-        text = "(" + ", ".join(str(c) for c in X) + ")"
-        if not all(math.isfinite(c) for c in X):
-            raise ConfigError(f"{name} = {text} must be finite")
-        if not ws.contains(X):
-            box = ", ".join(f"{t} in [{lo}, {hi}]" for t, lo, hi in zip(ws.names, ws.lower,
-                                                                        ws.upper, strict=True))
-            raise ConfigError(f"{name} = {text} is outside the workspace {box} {units}")
-        _check_admissible(config, name, text, X)
-        return X
-
-    s = point("start", start)
-    g = point("goal", goal)
-    pts = tuple(point(f"passage {i + 1}", p) for i, p in enumerate(passages))
+    s = check_pose(config, "start", start)
+    g = check_pose(config, "goal", goal)
+    pts = tuple(check_pose(config, f"passage {i + 1}", p) for i, p in enumerate(passages))
     if passage_indices is None:
         idx = arc_length_indices(s, pts, g, N)
     else:
@@ -189,25 +169,29 @@ def make_problem(
     return PlanningProblem(config, s, g, pts, idx, energy_only)
 
 
-def _check_admissible(config: Config, name: str, text: str, X: Point) -> None:
-    """A pose the machine reaches in its working mode, conditioned within
-    ``[kappa_min, kappa_max]`` in its assembly mode (else a :class:`ConfigError` naming it)."""
-    machine, lim = config.machine, config.limits
-    P = np.asarray([X], dtype=float)
-    with np.errstate(all="ignore"):
-        margin = float(np.asarray(machine.reach_margin(P))[0])
-        if not margin > 0.0:
-            raise ConfigError(
-                f"{name} = {text} is out of reach of machine.kind = {machine.kind} in its "
-                f"working mode (reach margin {margin:.4g})"
-            )
-        kappa = float(np.asarray(machine.condition_number(P))[0])
-        signed = float(np.asarray(machine.inverse_condition_number(P))[0])
-    if not signed >= 1.0 / lim.kappa_max:
-        where = (f"kappa = {kappa:.4g} > limits.kappa_max = {lim.kappa_max}" if signed > 0.0
-                 else "the other assembly mode, beyond the type-2 singularity")
-        raise ConfigError(f"{name} = {text} lies in the singular zone: {where}")
-    if kappa < lim.kappa_min:
-        raise ConfigError(
-            f"{name} = {text}: kappa = {kappa:.4g} is below limits.kappa_min = {lim.kappa_min}"
-        )
+def check_pose(config: Config, name: str, p: Sequence[float]) -> Point:
+    """Pose ``p`` ``(n,)`` as a tuple if a move may start, end or pass there: ``n`` finite task
+    coordinates inside the workspace box that the machine reaches in its working mode,
+    conditioned within ``[kappa_min, kappa_max]`` in its assembly mode; else a
+    :class:`ConfigError` naming it (``name``, e.g. ``start``), the value and what is allowed."""
+    from pkmpipe.machine.workspace import inadmissible_reason
+
+    machine, ws, lim = config.machine, config.workspace, config.limits
+    n = machine.n_dof
+    names = " ".join(t.upper() if len(t) == 1 else t for t in machine.task_names)
+    units = ", ".join(sorted(set(machine.task_units)))
+    if len(p) != n:
+        count = {2: "two", 3: "three", 6: "six"}.get(n, str(n))
+        raise ConfigError(f"{name} = {list(p)} must be {count} numbers {names} ({units})")
+    X = tuple(float(c) for c in p)
+    text = "(" + ", ".join(str(c) for c in X) + ")"
+    if not all(math.isfinite(c) for c in X):
+        raise ConfigError(f"{name} = {text} must be finite")
+    if not ws.contains(X):
+        box = ", ".join(f"{t} in [{lo}, {hi}]" for t, lo, hi in zip(ws.names, ws.lower,
+                                                                    ws.upper, strict=True))
+        raise ConfigError(f"{name} = {text} is outside the workspace {box} {units}")
+    why = inadmissible_reason(machine, X, lim.kappa_min, lim.kappa_max)
+    if why is not None:
+        raise ConfigError(f"{name} = {text} {why}")
+    return X

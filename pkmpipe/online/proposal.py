@@ -40,7 +40,16 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from pkmpipe.artifacts import atomic_write_bytes, npz_bytes, sha256_bytes, sha256_file
+from pkmpipe.artifacts import (
+    DESCRIPTION_HASH,
+    MANIFEST,
+    atomic_write_bytes,
+    description_hash,
+    npz_bytes,
+    read_manifest,
+    sha256_bytes,
+    sha256_file,
+)
 from pkmpipe.exceptions import ArtifactError, DataError
 from pkmpipe.fuzzy.baselines import KNNRegressor, MLPRegressor, RBFRegressor
 from pkmpipe.fuzzy.planner import OnlinePlanner
@@ -205,6 +214,7 @@ def load_proposal(kind: str, directory: Path, basis: TrajectoryBasis,
 
 
 def write_json(directory: Path, doc: Mapping[str, Any]) -> str:
+    doc = {**doc, DESCRIPTION_HASH: description_hash(doc)}  # last: the files' hashes are in doc
     text = json.dumps(doc, indent=2, sort_keys=True) + "\n"
     atomic_write_bytes(directory / PROPOSAL_JSON, text.encode())
     return PROPOSAL_JSON
@@ -217,11 +227,13 @@ def read_json(directory: Path) -> dict[str, Any]:
             f"{path} is missing: {directory.parent} has no proposal models (run `pkm train`)"
         )
     try:
-        doc = json.loads(path.read_text())
+        text = path.read_bytes()
+        doc = json.loads(text)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ArtifactError(f"{path} is not valid JSON: {e}") from e
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise ArtifactError(f"{path} is not a {FORMAT} description")
+    _verify_description(directory, doc, text)
     if doc.get("version") != FORMAT_VERSION:
         raise ArtifactError(
             f"{path} has format version {doc.get('version')!r}; this pkmpipe reads {FORMAT_VERSION}"
@@ -232,6 +244,26 @@ def read_json(directory: Path) -> dict[str, Any]:
             f"{ENCODING!r}: run `pkm train --force`"
         )
     return doc
+
+
+def _verify_description(directory: Path, doc: Mapping[str, Any], text: bytes) -> None:
+    """``proposal.json`` against its own content hash (it holds the other files' hashes, so an
+    edited or mixed model is refused); one written before that hash existed, against the SHA-256
+    that the train stage's manifest beside ``directory`` recorded for it, if there is one."""
+    path = directory / PROPOSAL_JSON
+    retrain = "a half-written or edited model: run `pkm train --force`"
+    if DESCRIPTION_HASH in doc:
+        if doc[DESCRIPTION_HASH] != description_hash(doc):
+            raise ArtifactError(f"{path} does not match its own content hash ({retrain})")
+        return
+    if not (directory.parent / MANIFEST).is_file():
+        return  # saved from Python, outside a run directory
+    record = read_manifest(directory.parent)["outputs"].get(f"{directory.name}/{PROPOSAL_JSON}")
+    if isinstance(record, dict) and record.get("sha256") != sha256_bytes(text):
+        raise ArtifactError(
+            f"{path} does not match the SHA-256 that {directory.parent / MANIFEST} recorded for "
+            f"it ({retrain})"
+        )
 
 
 def save_basis(directory: Path, basis: TrajectoryBasis) -> str:
