@@ -904,9 +904,12 @@ def machine_cases(p: Probe) -> list[Case]:
             src = p.other_run(kind)
             run_dir = d / "run"
             shutil.copytree(src, run_dir)
+            before = sorted(q.relative_to(run_dir) for q in run_dir.rglob("*"))
             r = pkm(stage, "--run-dir", str(run_dir), "--set", "problem.N=5")
-            if r.code and sorted(q.name for q in run_dir.iterdir()) != ["dataset"]:
-                r.problem = f"wrote {sorted(q.name for q in run_dir.iterdir())}"
+            after = sorted(q.relative_to(run_dir) for q in run_dir.rglob("*"))
+            new = [str(q) for q in after if q not in before and not q.name.startswith(".")]
+            if r.code and new:  # the stages' lock files (.NAME.lock) are not artifacts
+                r.problem = f"wrote {new}"
             return r
         return run
 
@@ -967,9 +970,9 @@ def machine_cases(p: Probe) -> list[Case]:
         Case("stewart run dir: cluster with biglide config", "machine",
              read_with_biglide("stewart", "cluster"),
              ("generated for another problem", "machine.kind: stewart -> biglide", "--force")),
-        Case("stewart run dir: evaluate with biglide config", "machine",
-             read_with_biglide("stewart", "evaluate"),
-             ("machine.kind: stewart -> biglide",)),
+        Case("stewart run dir: generate with biglide config", "machine",
+             read_with_biglide("stewart", "generate"),
+             ("different configuration", "machine.kind: stewart -> biglide", "--force")),
     ]
 
 
@@ -1034,7 +1037,7 @@ def fault_cases(p: Probe) -> list[Case]:
         proc = subprocess.Popen([PKM, "generate", "--run-dir", str(d / "run"), *SLOW, "--jobs",
                                  "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         wait_for_lock(d / "run" / ".dataset.lock")
-        time.sleep(1.0)
+        time.sleep(0.3)
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=60)
         return Outcome(proc.returncode, out, err)
@@ -1066,7 +1069,7 @@ def fault_cases(p: Probe) -> list[Case]:
         proc = subprocess.Popen([PKM, "generate", "--run-dir", str(d / "run"), *SLOW, "--jobs",
                                  "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         wait_for_lock(d / "run" / ".dataset.lock")
-        time.sleep(1.0)
+        time.sleep(0.3)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)
         r = Outcome(proc.returncode, out, err)

@@ -87,9 +87,11 @@ def plan_command(
     d = cfg.machine.n_dof
     for option, value in (("--start", start), ("--goal", goal)):
         if value is not None and d != 2:
+            from pkmpipe.machine.names import pair_columns
+
             raise fail(f"{option} takes X Y; machine.kind = {cfg.machine.kind} has {d} task "
-                       f"coordinates ({', '.join(cfg.machine.task_names)}): plan it from Python "
-                       "(pkmpipe.ocp.problem.make_problem)")
+                       f"coordinates ({', '.join(cfg.machine.task_names)}): give the move as a "
+                       f"row of --pairs FILE (columns {', '.join(pair_columns(cfg.machine))})")
     if model is not None or pairs is not None:
         if passage or energy_only or circle:
             raise fail("--model and --pairs plan moves from rest to rest: drop --passage, "
