@@ -136,3 +136,44 @@ def test_output_file_checks_the_extension_and_the_place(tmp_path: Path) -> None:
                            (tmp_path / "f" / "x.png", (".png",))):
         with pytest.raises(typer.Exit):
             output_file(path, "--plot", suffixes)
+
+
+def test_an_unwritable_lock_names_the_run_directory(tmp_path: Path) -> None:
+    """A run directory one may read but not write: the error names it (what the user gave),
+    not the stage's lock file inside it."""
+    prefix = _unprivileged()
+    if prefix is None:
+        pytest.skip("root without setpriv: permissions cannot deny")
+    tmp_path.chmod(0o755)
+    run = tmp_path / "run"
+    (run / "dataset").mkdir(parents=True)
+    for p in (run, run / "dataset"):
+        p.chmod(0o555)
+    code = "from cli.main import main; main()"
+    proc = subprocess.run(
+        [*prefix, sys.executable, "-c", code, "generate", "--run-dir", str(run), *FAST],
+        capture_output=True, text=True, timeout=120, cwd=Path(__file__).parents[1],
+        env={**os.environ, "MPLCONFIGDIR": str(tmp_path)},
+    )
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr == f"error: {run}: permission denied\n"
+    assert sorted(p.name for p in run.iterdir()) == ["dataset"]
+
+
+@pytest.mark.parametrize(("value", "text"), [
+    ("9" * 5000, "an integer of 5000 digits; seeds are integers in [0, 2**63 - 1]"),
+    ("abc", "'abc' is not an integer; seeds are integers in [0, 2**63 - 1]"),
+    ("1" * 20, "an integer of 20 digits"),
+])
+def test_a_seed_is_refused_at_parsing_with_the_allowed_range(value: str, text: str,
+                                                             tmp_path: Path) -> None:
+    from cli.common import seed_value
+
+    assert seed_value(" 42 ") == 42
+    res = runner.invoke(app, ["generate", "--seed", value, "--run-dir", str(tmp_path / "r")])
+    assert res.exit_code == 2, res.output
+    assert "Traceback" not in res.output
+    assert "--seed" in res.stderr
+    assert text in " ".join(line.strip(" │") for line in res.stderr.splitlines()), res.stderr
+    assert len(res.stderr) < 1000  # not the 5000 digits echoed back
+    assert not (tmp_path / "r").exists()
