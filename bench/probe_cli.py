@@ -941,7 +941,7 @@ def machine_cases(p: Probe) -> list[Case]:
              ("--pairs", "row 1", "start", "singular zone", "assembly mode")),
         Case("five-bar workspace beyond reach", "machine",
              lambda d: pkm("plan", *FIVE_BAR, "--set", "workspace.y_max=5"),
-             ("workspace", "y_max", "5", "not reachable")),
+             ("y in [-0.3, 5.0]", "not reachable", "out of the five-bar's reach", "l1 + l2")),
         Case("stewart --start X Y", "machine",
              lambda d: pkm("plan", *STEWART, "--start", "0", "0"), ("--start", "stewart", "6")),
         Case("stewart --passage outside the box", "machine",
@@ -1022,7 +1022,10 @@ def fault_cases(p: Probe) -> list[Case]:
                 kids = descendants(proc.pid)
             os.kill(proc.pid, signal.SIGKILL)
             proc.wait()
-            time.sleep(3)
+            # dask's workers (behind their nannies) may take seconds to go on a loaded machine
+            deadline = time.monotonic() + 15
+            while time.monotonic() < deadline and any(alive_pid(k) for k in kids):
+                time.sleep(0.5)
             alive = [k for k in kids if alive_pid(k)]
             for k in alive:
                 os.kill(k, signal.SIGKILL)
@@ -1067,8 +1070,11 @@ def fault_cases(p: Probe) -> list[Case]:
         return out
 
     def sigint(d: Path) -> Outcome:
+        # as from a terminal: a probe started in the background (`cmd &`) ignores SIGINT, and
+        # its children would inherit that
         proc = subprocess.Popen([PKM, "generate", "--run-dir", str(d / "run"), *SLOW, "--jobs",
-                                 "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                 "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=_default_sigint)
         wait_for_lock(d / "run" / ".dataset.lock")
         time.sleep(0.3)
         proc.send_signal(signal.SIGINT)
@@ -1089,6 +1095,10 @@ def fault_cases(p: Probe) -> list[Case]:
              code=130),
         Case("SIGKILL train at random points, then load", "fault", kill_train, (), code=0),
     ]
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def descendants(pid: int) -> list[int]:

@@ -924,8 +924,9 @@ def _check_machine(config: Config) -> None:
     from pkmpipe.machine.workspace import reach_reason
 
     # the machine's own words name the limit passed (a leg's stroke, the tilt limit) and the pose
-    why = reach_reason(machine, worst) or f"reach margin {margin:.4g} at {pose}"
+    why = reach_reason(machine, worst)
+    where = why or f"in its working mode: reach margin {margin:.4g} at {pose}"
     raise ConfigError(
-        f"the workspace box ({box}) is not reachable by machine.kind = {machine.kind}{how} in "
-        f"its working mode: {why}; shrink workspace.* or change machine.*"
+        f"the workspace box ({box}) is not reachable by machine.kind = {machine.kind}{how}: "
+        f"{where}; shrink workspace.* or change machine.*"
     )
