@@ -497,8 +497,9 @@ def stage_cases(p: Probe) -> list[Case]:
 
     def evaluate_while_training(d: Path) -> Outcome:
         run = p.copy_base()
+        # long enough to be still running when evaluate reads (killed right after)
         first = subprocess.Popen([PKM, "train", "--run-dir", str(run), *SMALL, "--set",
-                                  "train.epochs=40", "--force"], stdout=subprocess.DEVNULL,
+                                  "train.epochs=2000", "--force"], stdout=subprocess.DEVNULL,
                                  stderr=subprocess.DEVNULL)
         try:
             wait_for_lock(run / ".model.lock")
