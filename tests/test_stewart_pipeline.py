@@ -72,7 +72,7 @@ def test_join_poses_reads_six_numbers_and_leaves_the_rest():
          ["--start '0 0 2 0 0'", "expected 6 numbers"]),
         # a box that reaches beyond the tilt limit, or legs beyond their stroke
         (["--set", "workspace.phi_max=0.4", "--set", "workspace.theta_max=0.4"],
-         ["workspace", "not reachable", "phi = 0.4"]),
+         ["workspace", "phi in [-0.12, 0.4]", "tilt limit machine.tilt_max"]),
         (["--set", "machine.l_max=3.0"], ["machine.l_max = 3.0", "not reachable"]),
         (["--set", "machine.tilt_max=2.0"], ["machine.tilt_max = 2.0"]),
     ],
