@@ -21,6 +21,7 @@ install: $(BIN)/pkm
 
 lint: install
 	$(BIN)/ruff check pkmpipe cli tests bench
+	$(BIN)/ruff format --check pkmpipe cli tests bench
 	$(BIN)/mypy
 
 test: install lint

@@ -64,14 +64,24 @@ def _prepare(run_dir: Path, n_trajectories: int, console: Console) -> tuple[Path
         return run_dir, f"{run_dir} (existing)", None
     tmp = tempfile.TemporaryDirectory(prefix="pkm-bench-execute-")
     out = Path(tmp.name)
-    console.print(f"no data set and model at {run_dir}: generating {n_trajectories} "
-                  f"trajectories, clustering and training into {out} …")
+    console.print(
+        f"no data set and model at {run_dir}: generating {n_trajectories} "
+        f"trajectories, clustering and training into {out} …"
+    )
     t0 = time.perf_counter()
     env = {**os.environ, "COLUMNS": "120"}
     for cmd in (["generate", "--n-trajectories", str(n_trajectories)], ["cluster"], ["train"]):
-        subprocess.run([sys.executable, "-m", "cli.main", *cmd, "--run-dir", str(out)],
-                       check=True, stdout=subprocess.DEVNULL, env=env)
-    return out, f"{n_trajectories} trajectories made for this run ({time.perf_counter() - t0:.0f} s)", tmp
+        subprocess.run(
+            [sys.executable, "-m", "cli.main", *cmd, "--run-dir", str(out)],
+            check=True,
+            stdout=subprocess.DEVNULL,
+            env=env,
+        )
+    return (
+        out,
+        f"{n_trajectories} trajectories made for this run ({time.perf_counter() - t0:.0f} s)",
+        tmp,
+    )
 
 
 def _planner(run_dir: Path, config: Config) -> tuple[MultiStagePlanner, str]:
@@ -83,8 +93,9 @@ def _planner(run_dir: Path, config: Config) -> tuple[MultiStagePlanner, str]:
     return planner, f"fitted here on {run_dir}/dataset ({time.perf_counter() - t0:.1f} s)"
 
 
-def _timing(starts: np.ndarray, goals: np.ndarray, config: Config, nominal: Nominal,
-            n: int) -> dict[str, Any]:
+def _timing(
+    starts: np.ndarray, goals: np.ndarray, config: Config, nominal: Nominal, n: int
+) -> dict[str, Any]:
     """Re-planning per sample, one move at a time, and one ALD solve per move (same moves)."""
     import dataclasses
 
@@ -96,10 +107,22 @@ def _timing(starts: np.ndarray, goals: np.ndarray, config: Config, nominal: Nomi
     per_move: list[float] = []
     travel: list[float] = []
     for i in range(n):
-        one = Nominal(nominal.h[i : i + 1], nominal.v[i : i + 1], nominal.stage[i : i + 1],
-                      nominal.status[i : i + 1], nominal.cost[i : i + 1])
-        rep = execute_moves(starts[i : i + 1], goals[i : i + 1], config, plant, nominal=one,
-                            controllers=("replan",), optimum=False)
+        one = Nominal(
+            nominal.h[i : i + 1],
+            nominal.v[i : i + 1],
+            nominal.stage[i : i + 1],
+            nominal.status[i : i + 1],
+            nominal.cost[i : i + 1],
+        )
+        rep = execute_moves(
+            starts[i : i + 1],
+            goals[i : i + 1],
+            config,
+            plant,
+            nominal=one,
+            controllers=("replan",),
+            optimum=False,
+        )
         e = rep.executions["replan"]
         per_sample += e.plan_seconds.tolist()
         per_move.append(float(e.plan_seconds.sum()))
@@ -112,9 +135,14 @@ def _timing(starts: np.ndarray, goals: np.ndarray, config: Config, nominal: Nomi
         ald.append(time.perf_counter() - t0)
     a = np.asarray(per_sample)
     return {
-        "n_moves": n, "plant_m_ee": TIMING_M_EE,
-        "per_sample": {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
-                       "max": float(a.max()), "n": int(a.size)},
+        "n_moves": n,
+        "plant_m_ee": TIMING_M_EE,
+        "per_sample": {
+            "median": float(np.median(a)),
+            "p95": float(np.percentile(a, 95)),
+            "max": float(a.max()),
+            "n": int(a.size),
+        },
         "per_move": {"median": float(np.median(per_move)), "max": float(np.max(per_move))},
         "travel_time_median": float(np.median(travel)),
         "ald_solve": {"median": float(np.median(ald)), "max": float(np.max(ald))},
@@ -123,8 +151,15 @@ def _timing(starts: np.ndarray, goals: np.ndarray, config: Config, nominal: Nomi
     }
 
 
-def run(run_dir: Path, source: str, config: Config, fresh: int, seed: int,
-        timing_moves: int, console: Console) -> dict[str, Any]:
+def run(
+    run_dir: Path,
+    source: str,
+    config: Config,
+    fresh: int,
+    seed: int,
+    timing_moves: int,
+    console: Console,
+) -> dict[str, Any]:
     """Every measurement; prints the tables, returns the JSON."""
     planner, planner_source = _planner(run_dir, config)
     stepwise = OnlinePlanner.load(run_dir / "model")
@@ -132,8 +167,10 @@ def run(run_dir: Path, source: str, config: Config, fresh: int, seed: int,
     pairs = draw_pairs(fresh, seed, config.workspace, config.dataset.min_distance)
     starts = np.concatenate([test.starts, pairs[:, :2]])
     goals = np.concatenate([test.goals, pairs[:, 2:]])
-    console.print(f"{test.n} testing moves + {fresh} fresh pairs (seed {seed}); planner: "
-                  f"{planner_source}; step-wise NeFuMOP: {stepwise.n_inputs} inputs")
+    console.print(
+        f"{test.n} testing moves + {fresh} fresh pairs (seed {seed}); planner: "
+        f"{planner_source}; step-wise NeFuMOP: {stepwise.n_inputs} inputs"
+    )
     t0 = time.perf_counter()
     nominal = Nominal.of(planner, starts, goals)
     nominal_seconds = time.perf_counter() - t0
@@ -141,28 +178,51 @@ def run(run_dir: Path, source: str, config: Config, fresh: int, seed: int,
     t0 = time.perf_counter()
     with single_thread_blas():
         sweep = robustness_sweep(
-            starts, goals, config, cases, nominal,
+            starts,
+            goals,
+            config,
+            cases,
+            nominal,
             "the online planner's plan (learned; ALD where verification fails)",
-            stepwise=stepwise, progress=lambda label: console.print(f"  plant: {label}"),
+            stepwise=stepwise,
+            progress=lambda label: console.print(f"  plant: {label}"),
         )
         sweep_seconds = time.perf_counter() - t0
         timing = _timing(starts, goals, config, nominal, min(timing_moves, len(starts)))
-    sweep = RobustnessResult(sweep.rows, sweep.n_moves, sweep.kp, sweep.kd, sweep.nominal_source,
-                             sweep.stepwise_inputs, timing["per_sample"])
+    sweep = RobustnessResult(
+        sweep.rows,
+        sweep.n_moves,
+        sweep.kp,
+        sweep.kd,
+        sweep.nominal_source,
+        sweep.stepwise_inputs,
+        timing["per_sample"],
+    )
     console.print(_sweep_table(sweep))
     console.print(_timing_table(timing))
     console.print(_targets_table(sweep))
     return {
-        "source": source, "planner": planner_source, "fresh_seed": seed,
-        "n_testing_moves": test.n, "n_fresh": fresh,
-        "nominal": {"stages": {s: nominal.stage.count(s) for s in set(nominal.stage)},
-                    "statuses": {s: nominal.status.count(s) for s in set(nominal.status)},
-                    "seconds": nominal_seconds},
-        "sweep": sweep.to_dict(), "sweep_seconds": sweep_seconds, "timing": timing,
+        "source": source,
+        "planner": planner_source,
+        "fresh_seed": seed,
+        "n_testing_moves": test.n,
+        "n_fresh": fresh,
+        "nominal": {
+            "stages": {s: nominal.stage.count(s) for s in set(nominal.stage)},
+            "statuses": {s: nominal.status.count(s) for s in set(nominal.status)},
+            "seconds": nominal_seconds,
+        },
+        "sweep": sweep.to_dict(),
+        "sweep_seconds": sweep_seconds,
+        "timing": timing,
         "targets": sweep.targets(),
         "config": config.to_dict(),
-        "host": {"node": platform.node(), "python": platform.python_version(),
-                 "cpu_count": os.cpu_count(), "load_average": os.getloadavg()},
+        "host": {
+            "node": platform.node(),
+            "python": platform.python_version(),
+            "cpu_count": os.cpu_count(),
+            "load_average": os.getloadavg(),
+        },
     }
 
 
@@ -172,16 +232,28 @@ def _e(x: float) -> str:
 
 def _sweep_table(sweep: RobustnessResult) -> Table:
     table = Table(title=f"Execution on perturbed plants ({sweep.n_moves} moves)")
-    for col in ("plant", "controller", "within", "error med", "error max (m)",
-                "speed max (m/s)", "worst force/limit", "sat.", "cost ratio med / max"):
+    for col in (
+        "plant",
+        "controller",
+        "within",
+        "error med",
+        "error max (m)",
+        "speed max (m/s)",
+        "worst force/limit",
+        "sat.",
+        "cost ratio med / max",
+    ):
         table.add_column(col, justify="right")
     for r in sweep.rows:
         for name, s in r.summaries.items():
             table.add_row(
-                r.label, name, f"{s.n_within}/{s.n_moves}" + (f" ({s.n_diverged} div.)"
-                                                              if s.n_diverged else ""),
-                _e(s.final_position_error["median"]), _e(s.final_position_error["max"]),
-                _e(s.final_speed["max"]), f"{s.worst_saturation['max']:.3f}",
+                r.label,
+                name,
+                f"{s.n_within}/{s.n_moves}" + (f" ({s.n_diverged} div.)" if s.n_diverged else ""),
+                _e(s.final_position_error["median"]),
+                _e(s.final_position_error["max"]),
+                _e(s.final_speed["max"]),
+                f"{s.worst_saturation['max']:.3f}",
                 f"{100 * s.saturated_share:.2f}%",
                 f"{s.cost_ratio['median']:.4f} / {s.cost_ratio['max']:.4f}",
             )
@@ -189,8 +261,10 @@ def _sweep_table(sweep: RobustnessResult) -> Table:
 
 
 def _timing_table(t: dict[str, Any]) -> Table:
-    table = Table(title=f"Re-planning time, one move at a time ({t['n_moves']} moves, "
-                        f"m_ee = {t['plant_m_ee']:g} kg plant), against ALD in the same run")
+    table = Table(
+        title=f"Re-planning time, one move at a time ({t['n_moves']} moves, "
+        f"m_ee = {t['plant_m_ee']:g} kg plant), against ALD in the same run"
+    )
     table.add_column("what")
     table.add_column("median", justify="right")
     table.add_column("max", justify="right")
@@ -215,8 +289,11 @@ def _targets_table(sweep: RobustnessResult) -> Table:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m bench.execute", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m bench.execute",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--run-dir", type=Path, default=Path("data"))
     parser.add_argument("--n-trajectories", type=int, default=200)
     parser.add_argument("--fresh", type=int, default=100)

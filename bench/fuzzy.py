@@ -102,13 +102,21 @@ TUNED: dict[str, dict[str, dict[str, Any]]] = {
     # mean checking RMS 0.0511 (reproduce 0.0579, 2025 0.0505, 2026 0.0449) vs the
     # defaults' 0.0564 (0.0617, 0.0544, 0.0531)
     "state+goal": {
-        "cluster": {"radius": 0.55, "squash_factor": 1.25, "accept_ratio": 0.5,
-                    "reject_ratio": 0.15},
+        "cluster": {
+            "radius": 0.55,
+            "squash_factor": 1.25,
+            "accept_ratio": 0.5,
+            "reject_ratio": 0.15,
+        },
         "train": {"epochs": 50, "ridge": 1e-6},
     },
     "state+goal (absolute goal)": {
-        "cluster": {"radius": 0.7, "squash_factor": 1.25, "accept_ratio": 0.5,
-                    "reject_ratio": 0.15},
+        "cluster": {
+            "radius": 0.7,
+            "squash_factor": 1.25,
+            "accept_ratio": 0.5,
+            "reject_ratio": 0.15,
+        },
         "train": {"epochs": 150, "ridge": 1e-5},
     },
 }
@@ -134,16 +142,30 @@ def main(argv: list[str] | None = None) -> None:
     else:
         tmp = tempfile.TemporaryDirectory(prefix="pkm-bench-fuzzy-")
         run_dir = Path(tmp.name)
-        console.print(f"no data set at {args.run_dir}: planning {args.n_trajectories} "
-                      f"trajectories with `pkm generate` into {run_dir} …")
+        console.print(
+            f"no data set at {args.run_dir}: planning {args.n_trajectories} "
+            f"trajectories with `pkm generate` into {run_dir} …"
+        )
         t0 = time.perf_counter()
         subprocess.run(
-            [sys.executable, "-m", "cli.main", "generate", "--n-trajectories",
-             str(args.n_trajectories), "--run-dir", str(run_dir)],
-            check=True, stdout=subprocess.DEVNULL, env={**os.environ, "COLUMNS": "120"},
+            [
+                sys.executable,
+                "-m",
+                "cli.main",
+                "generate",
+                "--n-trajectories",
+                str(args.n_trajectories),
+                "--run-dir",
+                str(run_dir),
+            ],
+            check=True,
+            stdout=subprocess.DEVNULL,
+            env={**os.environ, "COLUMNS": "120"},
         )
-        source = (f"{args.n_trajectories} trajectories generated for this run "
-                  f"({time.perf_counter() - t0:.0f} s)")
+        source = (
+            f"{args.n_trajectories} trajectories generated for this run "
+            f"({time.perf_counter() - t0:.0f} s)"
+        )
     try:
         results = run(run_dir, source, args.epochs, args.big_rows, console)
     finally:
@@ -224,8 +246,9 @@ def run(run_dir: Path, source: str, epochs: int, big_rows: int, console: Console
         config = _tuned_config(base, variant)
         label = _tuned_label(variant)
         console.print(f"training NeFuMOP ({variant}) {label} …")
-        entry, _ = _models(datasets[VARIANTS[variant][0]], config, kinds=("tsukamoto",),
-                           baselines=("MLP",))
+        entry, _ = _models(
+            datasets[VARIANTS[variant][0]], config, kinds=("tsukamoto",), baselines=("MLP",)
+        )
         entry["settings"] = TUNED[variant]
         results["tuned"][variant] = entry
         console.print(_rms_table(variant, entry, note=label))
@@ -290,9 +313,7 @@ def _time_clustering(label: str, Zn: np.ndarray, config: Config, repeat: bool) -
     }
 
 
-def _label_ambiguity(
-    run_dir: Path, data: TrainingData, manifest: dict[str, Any]
-) -> dict[str, Any]:
+def _label_ambiguity(run_dir: Path, data: TrainingData, manifest: dict[str, Any]) -> dict[str, Any]:
     """RMS between the data set's labels (ALD) and those of IPOPT on the same pairs, per split.
 
     Normalized by the training split's output range, as the models' errors. Also: how many
@@ -304,11 +325,22 @@ def _label_ambiguity(
     from pkmpipe.reference.ipopt import IpoptPlanner
 
     config = Config.from_dict(manifest["config"])
-    table = pq.read_table(run_dir / "dataset" / "trajectories.parquet",
-                          columns=["traj_id", "x0", "y0", "xT", "yT", "cost"]).to_pydict()
-    pairs = {int(i): (x0, y0, xT, yT, c) for i, x0, y0, xT, yT, c in zip(
-        table["traj_id"], table["x0"], table["y0"], table["xT"], table["yT"], table["cost"],
-        strict=True)}
+    table = pq.read_table(
+        run_dir / "dataset" / "trajectories.parquet",
+        columns=["traj_id", "x0", "y0", "xT", "yT", "cost"],
+    ).to_pydict()
+    pairs = {
+        int(i): (x0, y0, xT, yT, c)
+        for i, x0, y0, xT, yT, c in zip(
+            table["traj_id"],
+            table["x0"],
+            table["y0"],
+            table["xT"],
+            table["yT"],
+            table["cost"],
+            strict=True,
+        )
+    }
     span = data.train.Y.max(axis=0) - data.train.Y.min(axis=0)
     planner = IpoptPlanner(config)
     out: dict[str, Any] = {"reference": "CasADi + IPOPT", "per_split": {}}
@@ -333,11 +365,16 @@ def _label_ambiguity(
             ipopt_lower += int(gap > 1e-6)
         D = np.vstack(diffs) if diffs else np.zeros((0, len(OUTPUTS)))
         out["per_split"][split] = {
-            "trajectories": len(diffs), "ipopt_failed": failed,
-            "rms_normalized": {**dict(zip(OUTPUTS, np.sqrt(np.mean(D**2, 0)).tolist(),
-                                          strict=True)),
-                               "all": float(np.sqrt(np.mean(D**2)))} if D.size else None,
-            "periods_differ": shifted, "ald_lower_cost": ald_lower,
+            "trajectories": len(diffs),
+            "ipopt_failed": failed,
+            "rms_normalized": {
+                **dict(zip(OUTPUTS, np.sqrt(np.mean(D**2, 0)).tolist(), strict=True)),
+                "all": float(np.sqrt(np.mean(D**2))),
+            }
+            if D.size
+            else None,
+            "periods_differ": shifted,
+            "ald_lower_cost": ald_lower,
             "ipopt_lower_cost": ipopt_lower,
         }
     out["seconds"] = time.perf_counter() - t0
@@ -386,8 +423,11 @@ def _models(
     Xt, Yt = xn.transform(feat(data.train.X)), yn.transform(data.train.Y)
     Xc, Yc = xn.transform(feat(data.check.X)), yn.transform(data.check.Y)
 
-    out: dict[str, Any] = {"rules": k, "features": list(features),
-                           "rows": {s: data.splits[s].n for s in SPLITS}}
+    out: dict[str, Any] = {
+        "rules": k,
+        "features": list(features),
+        "rows": {s: data.splits[s].n for s in SPLITS},
+    }
     planner: OnlinePlanner | None = None
     tsuk_params = 0
     for kind in kinds:
@@ -395,12 +435,16 @@ def _models(
         t0, c0 = time.perf_counter(), time.process_time()
         model = fit_nefumop(Xt, Yt, Xc, Yc, sc.centers_, sc.sigmas_, cfg)
         seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-        p = OnlinePlanner.from_estimator(model, xn, yn, data.input_names, data.output_names,
-                                         transform=T, feature_names=features)
+        p = OnlinePlanner.from_estimator(
+            model, xn, yn, data.input_names, data.output_names, transform=T, feature_names=features
+        )
         n_params = 2 * k * d + (2 * k * m if kind == "tsukamoto" else k * (d + 1) * m)
         out[f"NeFuMOP ({kind})"] = {
-            "train_seconds": seconds, "train_cpu_seconds": cpu, "epochs": int(model.n_epochs_),
-            "best_epoch": int(model.best_epoch_), "n_params": n_params,
+            "train_seconds": seconds,
+            "train_cpu_seconds": cpu,
+            "epochs": int(model.n_epochs_),
+            "best_epoch": int(model.best_epoch_),
+            "n_params": n_params,
             "rms": _rms(p.predict, data, yn),
         }
         if kind == "tsukamoto":
@@ -412,9 +456,12 @@ def _models(
 
     hidden = max(2, round((tsuk_params - m) / (d + 1 + m)))
     candidates: list[tuple[str, str, Any, int]] = [
-        ("MLP", f"MLP (tanh, {hidden})",
-         MLPRegressor(hidden=(hidden,), epochs=MLP_STEPS, lr=1e-2),
-         (d + 1) * hidden + (hidden + 1) * m),
+        (
+            "MLP",
+            f"MLP (tanh, {hidden})",
+            MLPRegressor(hidden=(hidden,), epochs=MLP_STEPS, lr=1e-2),
+            (d + 1) * hidden + (hidden + 1) * m,
+        ),
         ("k-NN", "k-NN (k=5)", KNNRegressor(n_neighbors=5), Xt.size + Yt.size),
         ("ridge", "ridge", RidgeRegressor(alpha=1e-8), (d + 1) * m),
     ]
@@ -427,8 +474,12 @@ def _models(
         else:
             model.fit(Xt, Yt)
         seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-        out[name] = {"train_seconds": seconds, "train_cpu_seconds": cpu, "n_params": n_params,
-                     "rms": _rms(via_norm(model), data, yn)}
+        out[name] = {
+            "train_seconds": seconds,
+            "train_cpu_seconds": cpu,
+            "n_params": n_params,
+            "rms": _rms(via_norm(model), data, yn),
+        }
         if isinstance(model, MLPRegressor):
             out[name]["best_step"] = int(model.best_step_)
     if planner is None:  # pragma: no cover - the loop above sets it
@@ -447,9 +498,10 @@ def _rms(predict: Predict, data: TrainingData, yn: Any) -> dict[str, Any]:
             continue
         err = predict(part.X) - part.Y
         out[split] = {
-            "normalized": {**dict(zip(names, np.sqrt(np.mean((err / span) ** 2, 0)).tolist(),
-                                      strict=True)),
-                           "all": float(np.sqrt(np.mean((err / span) ** 2)))},
+            "normalized": {
+                **dict(zip(names, np.sqrt(np.mean((err / span) ** 2, 0)).tolist(), strict=True)),
+                "all": float(np.sqrt(np.mean((err / span) ** 2))),
+            },
             "physical": dict(zip(names, np.sqrt(np.mean(err**2, 0)).tolist(), strict=True)),
         }
     return out
@@ -463,12 +515,19 @@ def _inference(planner: OnlinePlanner, data: TrainingData) -> dict[str, Any]:
     planner.predict(one)
     number = 20_000
     per_call = min(timeit.repeat(lambda: planner.predict(one), number=number, repeat=5)) / number
-    per_call_cpu = min(timeit.repeat(lambda: planner.predict(one), number=number, repeat=5,
-                                     timer=time.process_time)) / number
+    per_call_cpu = (
+        min(
+            timeit.repeat(
+                lambda: planner.predict(one), number=number, repeat=5, timer=time.process_time
+            )
+        )
+        / number
+    )
     planner.predict(batch)
     batch_s = min(timeit.repeat(lambda: planner.predict(batch), number=1, repeat=5))
-    batch_cpu = min(timeit.repeat(lambda: planner.predict(batch), number=1, repeat=5,
-                                  timer=time.process_time))
+    batch_cpu = min(
+        timeit.repeat(lambda: planner.predict(batch), number=1, repeat=5, timer=time.process_time)
+    )
     return {
         "inputs": list(planner.input_names),
         "rules": planner.n_rules,
@@ -483,22 +542,33 @@ def _inference(planner: OnlinePlanner, data: TrainingData) -> dict[str, Any]:
 
 def _targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
-    test_labels = (results.get("label_ambiguity", {}).get("per_split", {}).get("test") or {})
+    test_labels = results.get("label_ambiguity", {}).get("per_split", {}).get("test") or {}
     labels = (test_labels.get("rms_normalized") or {}).get("all")
     beside = "" if labels is None else f" (the two optimal planners differ by {labels:.4f})"
-    timed = [(f"{inputs}, Tsukamoto, {results['models'][inputs]['rules']} rules",
-              results["models"][inputs]["NeFuMOP (tsukamoto)"]) for inputs in INPUT_SETS]
-    timed += [(f"{inputs}, Tsukamoto, tuned, {entry['rules']} rules",
-               entry["NeFuMOP (tsukamoto)"])
-              for inputs, entry in results.get("tuned", {}).items() if inputs in INPUT_SETS]
+    timed = [
+        (
+            f"{inputs}, Tsukamoto, {results['models'][inputs]['rules']} rules",
+            results["models"][inputs]["NeFuMOP (tsukamoto)"],
+        )
+        for inputs in INPUT_SETS
+    ]
+    timed += [
+        (f"{inputs}, Tsukamoto, tuned, {entry['rules']} rules", entry["NeFuMOP (tsukamoto)"])
+        for inputs, entry in results.get("tuned", {}).items()
+        if inputs in INPUT_SETS
+    ]
     for label, st in timed:
         if st["epochs"] != 50:  # the target is for 50 epochs
             continue
-        rows.append({"what": f"training, 50 epochs ({label})",
-                     "target": f"<= {TARGET_TRAIN_S} s",
-                     "measured": f"{st['train_seconds']:.2f} s wall, "
-                                 f"{st['train_cpu_seconds']:.2f} s CPU",
-                     "met": st["train_seconds"] <= TARGET_TRAIN_S})
+        rows.append(
+            {
+                "what": f"training, 50 epochs ({label})",
+                "target": f"<= {TARGET_TRAIN_S} s",
+                "measured": f"{st['train_seconds']:.2f} s wall, "
+                f"{st['train_cpu_seconds']:.2f} s CPU",
+                "met": st["train_seconds"] <= TARGET_TRAIN_S,
+            }
+        )
     for inputs in INPUT_SETS:
         models = results["models"][inputs]
         mlp = next(v for k, v in models.items() if k.startswith("MLP"))
@@ -506,28 +576,46 @@ def _targets(results: dict[str, Any]) -> list[dict[str, Any]]:
         for name in ("NeFuMOP (tsukamoto)", "NeFuMOP (sugeno)"):
             rms = _test_all(models[name])
             ref = _test_all(mlp)
-            rows.append({"what": f"test RMS, normalized ({inputs}), {name}",
-                         "target": f"<= {limit} and <= MLP {ref:.4f}",
-                         "measured": f"{rms:.4f}{beside}",
-                         "met": rms <= limit and rms <= ref})
+            rows.append(
+                {
+                    "what": f"test RMS, normalized ({inputs}), {name}",
+                    "target": f"<= {limit} and <= MLP {ref:.4f}",
+                    "measured": f"{rms:.4f}{beside}",
+                    "met": rms <= limit and rms <= ref,
+                }
+            )
         tuned = results.get("tuned", {}).get(inputs)
         if tuned is not None:
             t_mlp = next(v for k, v in tuned.items() if k.startswith("MLP"))
             rms, ref = _test_all(tuned["NeFuMOP (tsukamoto)"]), _test_all(t_mlp)
-            rows.append({"what": f"test RMS, normalized ({inputs}), NeFuMOP (tsukamoto), "
-                                 f"{_tuned_label(inputs)}",
-                         "target": f"<= {limit} and <= MLP of its size {ref:.4f}",
-                         "measured": f"{rms:.4f}{beside}",
-                         "met": rms <= limit and rms <= ref})
+            rows.append(
+                {
+                    "what": f"test RMS, normalized ({inputs}), NeFuMOP (tsukamoto), "
+                    f"{_tuned_label(inputs)}",
+                    "target": f"<= {limit} and <= MLP of its size {ref:.4f}",
+                    "measured": f"{rms:.4f}{beside}",
+                    "met": rms <= limit and rms <= ref,
+                }
+            )
     for inputs in INPUT_SETS:
         inf = results["inference"][inputs]
-        rows.append({"what": f"one query ({inputs})", "target": f"<= {TARGET_ONE_QUERY_US} us",
-                     "measured": f"{inf['one_query_us']:.1f} us wall, "
-                                 f"{inf['one_query_cpu_us']:.1f} us CPU",
-                     "met": inf["one_query_us"] <= TARGET_ONE_QUERY_US})
-        rows.append({"what": f"batch of 1e5 ({inputs})", "target": ">= 1e6 queries/s",
-                     "measured": f"{inf['batch_queries_per_s']:.3g} /s",
-                     "met": inf["batch_queries_per_s"] >= TARGET_BATCH_QPS})
+        rows.append(
+            {
+                "what": f"one query ({inputs})",
+                "target": f"<= {TARGET_ONE_QUERY_US} us",
+                "measured": f"{inf['one_query_us']:.1f} us wall, "
+                f"{inf['one_query_cpu_us']:.1f} us CPU",
+                "met": inf["one_query_us"] <= TARGET_ONE_QUERY_US,
+            }
+        )
+        rows.append(
+            {
+                "what": f"batch of 1e5 ({inputs})",
+                "target": ">= 1e6 queries/s",
+                "measured": f"{inf['batch_queries_per_s']:.3g} /s",
+                "met": inf["batch_queries_per_s"] >= TARGET_BATCH_QPS,
+            }
+        )
     return rows
 
 
@@ -541,21 +629,31 @@ def _test_all(entry: dict[str, Any]) -> float:
 
 def _clustering_table(rows: list[dict[str, Any]], config: Config) -> Table:
     c = config.cluster
-    table = Table(title=f"Subtractive clustering (radius {c.radius}, squash {c.squash_factor}, "
-                        f"accept {c.accept_ratio}, reject {c.reject_ratio}, block {c.block_size})")
+    table = Table(
+        title=f"Subtractive clustering (radius {c.radius}, squash {c.squash_factor}, "
+        f"accept {c.accept_ratio}, reject {c.reject_ratio}, block {c.block_size})"
+    )
     for col in ("case", "rows", "dims", "rules", "time (s)", "CPU (s)", "peak traced (MiB)"):
         table.add_column(col, justify="right" if col != "case" else "left")
     for r in rows:
         star = " *" if r["timed_under_tracemalloc"] else ""
-        table.add_row(r["case"], str(r["rows"]), str(r["dims"]), str(r["rules"]),
-                      f"{r['seconds']:.3f}{star}", f"{r['cpu_seconds']:.3f}",
-                      f"{r['peak_traced_mib']:.1f}")
+        table.add_row(
+            r["case"],
+            str(r["rows"]),
+            str(r["dims"]),
+            str(r["rules"]),
+            f"{r['seconds']:.3f}{star}",
+            f"{r['cpu_seconds']:.3f}",
+            f"{r['peak_traced_mib']:.1f}",
+        )
     return table
 
 
 def _rms_table(inputs: str, entry: dict[str, Any], note: str = "paper defaults") -> Table:
-    table = Table(title=f"RMS per split, {inputs} inputs ({entry['rules']} rules; {note}); "
-                        "normalized by the training split's range, and physical")
+    table = Table(
+        title=f"RMS per split, {inputs} inputs ({entry['rules']} rules; {note}); "
+        "normalized by the training split's range, and physical"
+    )
     table.add_column("model")
     table.add_column("params", justify="right")
     table.add_column("fit s (CPU)", justify="right")
@@ -575,38 +673,67 @@ def _rms_table(inputs: str, entry: dict[str, Any], note: str = "paper defaults")
             if r is None:
                 table.add_row(*head, split, *(["–"] * 7))
                 continue
-            table.add_row(*head, split, f"{r['normalized']['all']:.4f}",
-                          *(f"{r['normalized'][o]:.4f}" for o in OUTPUTS),
-                          *(f"{r['physical'][o]:.4g}" for o in OUTPUTS),
-                          end_section=i == len(SPLITS) - 1)
+            table.add_row(
+                *head,
+                split,
+                f"{r['normalized']['all']:.4f}",
+                *(f"{r['normalized'][o]:.4f}" for o in OUTPUTS),
+                *(f"{r['physical'][o]:.4g}" for o in OUTPUTS),
+                end_section=i == len(SPLITS) - 1,
+            )
     return table
 
 
 def _inference_table(inference: dict[str, Any]) -> Table:
     table = Table(title="Online planner (numpy) inference")
-    for col in ("inputs", "rules", "one query (us)", "CPU (us)", "batch 1e5 (ms)", "CPU (ms)",
-                "queries/s"):
+    for col in (
+        "inputs",
+        "rules",
+        "one query (us)",
+        "CPU (us)",
+        "batch 1e5 (ms)",
+        "CPU (ms)",
+        "queries/s",
+    ):
         table.add_column(col, justify="right")
     for inputs, r in inference.items():
-        table.add_row(inputs, str(r["rules"]), f"{r['one_query_us']:.1f}",
-                      f"{r['one_query_cpu_us']:.1f}", f"{r['batch_seconds'] * 1e3:.1f}",
-                      f"{r['batch_cpu_seconds'] * 1e3:.1f}", f"{r['batch_queries_per_s']:.3g}")
+        table.add_row(
+            inputs,
+            str(r["rules"]),
+            f"{r['one_query_us']:.1f}",
+            f"{r['one_query_cpu_us']:.1f}",
+            f"{r['batch_seconds'] * 1e3:.1f}",
+            f"{r['batch_cpu_seconds'] * 1e3:.1f}",
+            f"{r['batch_queries_per_s']:.3g}",
+        )
     return table
 
 
 def _ambiguity_table(amb: dict[str, Any]) -> Table:
-    table = Table(title="How well the labels are defined: RMS between the data set's optimal "
-                        f"plans (ALD) and {amb['reference']}'s on the same pairs (normalized "
-                        "as the models' errors)")
-    for col in ("split", "trajectories", "all (norm.)", *(f"{o} (norm.)" for o in OUTPUTS),
-                "periods differ > 0.01 s", "lower cost: ALD / IPOPT"):
+    table = Table(
+        title="How well the labels are defined: RMS between the data set's optimal "
+        f"plans (ALD) and {amb['reference']}'s on the same pairs (normalized "
+        "as the models' errors)"
+    )
+    for col in (
+        "split",
+        "trajectories",
+        "all (norm.)",
+        *(f"{o} (norm.)" for o in OUTPUTS),
+        "periods differ > 0.01 s",
+        "lower cost: ALD / IPOPT",
+    ):
         table.add_column(col, justify="right" if col != "split" else "left")
     for split, r in amb["per_split"].items():
         rms = r["rms_normalized"]
-        cells = ([f"{rms['all']:.4f}", *(f"{rms[o]:.4f}" for o in OUTPUTS)] if rms
-                 else ["–"] * 4)
-        table.add_row(split, str(r["trajectories"]), *cells, str(r["periods_differ"]),
-                      f"{r['ald_lower_cost']} / {r['ipopt_lower_cost']}")
+        cells = [f"{rms['all']:.4f}", *(f"{rms[o]:.4f}" for o in OUTPUTS)] if rms else ["–"] * 4
+        table.add_row(
+            split,
+            str(r["trajectories"]),
+            *cells,
+            str(r["periods_differ"]),
+            f"{r['ald_lower_cost']} / {r['ipopt_lower_cost']}",
+        )
     return table
 
 
@@ -615,11 +742,10 @@ def _targets_table(rows: list[dict[str, Any]]) -> Table:
     for col in ("what", "target", "measured", "met"):
         table.add_column(col)
     for r in rows:
-        table.add_row(r["what"], r["target"], r["measured"],
-                      "[green]yes[/]" if r["met"] else "[red]no[/]")
+        table.add_row(
+            r["what"], r["target"], r["measured"], "[green]yes[/]" if r["met"] else "[red]no[/]"
+        )
     return table
-
-
 
 
 if __name__ == "__main__":

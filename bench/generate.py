@@ -70,16 +70,41 @@ def main(argv: list[str] | None = None) -> None:
             runs = [_run(n, jobs, Path(tmp) / f"run-{n}-{jobs}") for _ in range(times)]
             walls = sorted(r["wall_s"] for r in runs)
             median = runs[[r["wall_s"] for r in runs].index(walls[len(walls) // 2])]
-            rows.append({**median, "runs": len(runs), "wall_min_s": walls[0],
-                         "wall_max_s": walls[-1], "wall_all_s": walls})
-        rerun = _median_wall([sys.executable, "-m", "cli.main", "generate", "--n-trajectories",
-                              "200", "--run-dir", str(Path(tmp) / "run-200-2")], repeat)
+            rows.append(
+                {
+                    **median,
+                    "runs": len(runs),
+                    "wall_min_s": walls[0],
+                    "wall_max_s": walls[-1],
+                    "wall_all_s": walls,
+                }
+            )
+        rerun = _median_wall(
+            [
+                sys.executable,
+                "-m",
+                "cli.main",
+                "generate",
+                "--n-trajectories",
+                "200",
+                "--run-dir",
+                str(Path(tmp) / "run-200-2"),
+            ],
+            repeat,
+        )
         startup = _median_wall([sys.executable, "-m", "cli.main", "config"], repeat)
     one = next(r for r in rows if r["jobs"] == 1 and r["n"] == 200)
     two = next(r for r in rows if r["jobs"] == 2 and r["n"] == 200)
     table = Table(title=f"pkm generate ({os.cpu_count()} cores)")
-    for col in ("trajectories", "jobs", "runs", "wall (s), median [min, max]", "CPU (s)",
-                "traj/s", "peak RSS (MB)"):
+    for col in (
+        "trajectories",
+        "jobs",
+        "runs",
+        "wall (s), median [min, max]",
+        "CPU (s)",
+        "traj/s",
+        "peak RSS (MB)",
+    ):
         table.add_column(col, justify="right")
     for r in rows:
         table.add_row(
@@ -104,8 +129,15 @@ def main(argv: list[str] | None = None) -> None:
     )
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "generate.json").write_text(
-        json.dumps({"runs": rows, "parallel_efficiency": eff, "up_to_date_rerun_s": rerun,
-                    "cli_startup_s": startup}, indent=2)
+        json.dumps(
+            {
+                "runs": rows,
+                "parallel_efficiency": eff,
+                "up_to_date_rerun_s": rerun,
+                "cli_startup_s": startup,
+            },
+            indent=2,
+        )
     )
 
 

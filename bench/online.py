@@ -48,9 +48,11 @@ def _dataset(n: int, data: Path, jobs: int | None, console: Console) -> Path:
     cfg = Config().with_overrides([f"dataset.n_trajectories={n}"])
     t0 = time.perf_counter()
     rep = generate_dataset(cfg, run_dir, jobs=jobs)
-    console.print(f"data set of {n} trajectories in {run_dir}: "
-                  f"{'reused' if rep.up_to_date else 'planned'} "
-                  f"({time.perf_counter() - t0:.0f} s)")
+    console.print(
+        f"data set of {n} trajectories in {run_dir}: "
+        f"{'reused' if rep.up_to_date else 'planned'} "
+        f"({time.perf_counter() - t0:.0f} s)"
+    )
     return run_dir
 
 
@@ -80,7 +82,9 @@ def _stepwise(run_dir: Path, console: Console) -> dict[str, Any]:
         run_cluster(sub, cfg)
         res = run_train(sub, cfg)
         out[f"NeFuMOP step-wise ({inputs})"] = (
-            functools.partial(res.planner.predict, extrapolate="ignore"), inputs)
+            functools.partial(res.planner.predict, extrapolate="ignore"),
+            inputs,
+        )
     console.print("step-wise NeFuMOP trained (both input variants)")
     return out
 
@@ -93,16 +97,23 @@ def _end_to_end(planner: Any, fresh: np.ndarray) -> dict[str, Any]:
     plans = planner.plan(fresh[:, :2], fresh[:, 2:], refine=True)
     wall = time.perf_counter() - t0
     ok = [p.success for p in plans]
-    honest = [p.success or p.status in (PlanStatus.MAX_ITER, PlanStatus.INFEASIBLE)
-              for p in plans]
-    verified = [p.worst_violation <= 1e-6 and p.final_position_error <= 1e-9
-                and p.final_speed <= 1e-9 for p in plans if p.success]
+    honest = [p.success or p.status in (PlanStatus.MAX_ITER, PlanStatus.INFEASIBLE) for p in plans]
+    verified = [
+        p.worst_violation <= 1e-6 and p.final_position_error <= 1e-9 and p.final_speed <= 1e-9
+        for p in plans
+        if p.success
+    ]
     stages: dict[str, int] = {}
     for p in plans:
         stages[f"{p.stage}/{p.status.value}"] = stages.get(f"{p.stage}/{p.status.value}", 0) + 1
-    return {"n": len(plans), "successful": int(sum(ok)), "verified_of_successful":
-            int(sum(verified)), "honest_status": int(sum(honest)), "stages": stages,
-            "wall_seconds": wall}
+    return {
+        "n": len(plans),
+        "successful": int(sum(ok)),
+        "verified_of_successful": int(sum(verified)),
+        "honest_status": int(sum(honest)),
+        "stages": stages,
+        "wall_seconds": wall,
+    }
 
 
 def _throughput(planner: Any, fresh: np.ndarray, repeats: int = 5) -> dict[str, float]:
@@ -112,11 +123,16 @@ def _throughput(planner: Any, fresh: np.ndarray, repeats: int = 5) -> dict[str, 
     reps = int(np.ceil(BIG_BATCH / len(fresh)))
     big = np.tile(fresh, (reps, 1))[:BIG_BATCH]
     t = timed(lambda: planner.learned(big[:, :2], big[:, 2:]), repeats)
-    return {"batch": BIG_BATCH, "seconds_per_plan": t / BIG_BATCH, "plans_per_second": BIG_BATCH / t}
+    return {
+        "batch": BIG_BATCH,
+        "seconds_per_plan": t / BIG_BATCH,
+        "plans_per_second": BIG_BATCH / t,
+    }
 
 
-def _single_call(planner: Any, fresh: np.ndarray, n_moves: int = 50, calls: int = 10,
-                 repeats: int = 3) -> dict[str, float]:
+def _single_call(
+    planner: Any, fresh: np.ndarray, n_moves: int = 50, calls: int = 10, repeats: int = 3
+) -> dict[str, float]:
     """The learned stage, one move per call: median over ``n_moves`` moves of the seconds per
     call (each the best of ``repeats`` loops of ``calls`` calls), as wall time and as this
     process's CPU time (on a loaded machine the CPU time is what one free core would take),
@@ -134,8 +150,11 @@ def _single_call(planner: Any, fresh: np.ndarray, n_moves: int = 50, calls: int 
             c_i.append((time.process_time() - p0) / calls)
         wall.append(min(w_i))
         cpu.append(min(c_i))
-    return {"wall_seconds": float(np.median(wall)), "cpu_seconds": float(np.median(cpu)),
-            "load_average": os.getloadavg()[0]}
+    return {
+        "wall_seconds": float(np.median(wall)),
+        "cpu_seconds": float(np.median(cpu)),
+        "load_average": os.getloadavg()[0],
+    }
 
 
 def _targets(d: dict[str, Any], e2e: dict[str, Any], thr: dict[str, float]) -> list[dict[str, Any]]:
@@ -149,56 +168,104 @@ def _targets(d: dict[str, Any], e2e: dict[str, Any], thr: dict[str, float]) -> l
         return {"target": what, "wanted": target, "measured": value, "met": bool(ok)}
 
     return [
-        row("every plan feasible and at the goal, or a non-converged status", "100% of moves",
+        row(
+            "every plan feasible and at the goal, or a non-converged status",
+            "100% of moves",
             f"{e2e['honest_status']} / {e2e['n']} (verified {e2e['verified_of_successful']} of "
             f"{e2e['successful']} successful)",
-            e2e["honest_status"] == e2e["n"] and e2e["verified_of_successful"] == e2e["successful"]),
-        row("learned stage feasible (no ALD)", ">= 98%", f"{100 * p['feasible_share']:.1f}%",
-            p["feasible_share"] >= 0.98),
-        row("cost ratio to the optimum, median", "<= 1.003", f"{cr['median']:.5f}",
-            cr["median"] <= 1.003),
+            e2e["honest_status"] == e2e["n"] and e2e["verified_of_successful"] == e2e["successful"],
+        ),
+        row(
+            "learned stage feasible (no ALD)",
+            ">= 98%",
+            f"{100 * p['feasible_share']:.1f}%",
+            p["feasible_share"] >= 0.98,
+        ),
+        row(
+            "cost ratio to the optimum, median",
+            "<= 1.003",
+            f"{cr['median']:.5f}",
+            cr["median"] <= 1.003,
+        ),
         row("cost ratio, p95", "<= 1.01", f"{cr['p95']:.5f}", cr["p95"] <= 1.01),
         row("cost ratio, max", "<= 1.03", f"{cr['max']:.5f}", cr["max"] <= 1.03),
-        row("learned stage, one call", "<= 0.5 ms per plan",
+        row(
+            "learned stage, one call",
+            "<= 0.5 ms per plan",
             f"{1e3 * one['wall_seconds']:.3f} ms wall, {1e3 * one['cpu_seconds']:.3f} ms CPU "
             f"(load average {one['load_average']:.1f}); batched ALD per plan "
             f"{batched_ald / one['wall_seconds']:.0f}x that, one ALD solve "
             f"{d['ald_seconds_single'] / one['wall_seconds']:.0f}x",
-            one["wall_seconds"] <= 5e-4),
-        row("learned stage, in a batch", ">= 20 000 plans/s",
+            one["wall_seconds"] <= 5e-4,
+        ),
+        row(
+            "learned stage, in a batch",
+            ">= 20 000 plans/s",
             f"{thr['plans_per_second']:.0f} plans/s (batch of {thr['batch']}); "
-            f"{1 / p['seconds_batch']:.0f} at {d['n_moves']}", thr["plans_per_second"] >= 2e4),
-        row("faster per plan than batched ALD (same run)", ">= 100x",
-            f"{batched_ald * thr['plans_per_second']:.0f}x", batched_ald * thr["plans_per_second"]
-            >= 100),
-        row("warm start: fewer inner iterations", ">= 3x",
+            f"{1 / p['seconds_batch']:.0f} at {d['n_moves']}",
+            thr["plans_per_second"] >= 2e4,
+        ),
+        row(
+            "faster per plan than batched ALD (same run)",
+            ">= 100x",
+            f"{batched_ald * thr['plans_per_second']:.0f}x",
+            batched_ald * thr["plans_per_second"] >= 100,
+        ),
+        row(
+            "warm start: fewer inner iterations",
+            ">= 3x",
             f"{w.get('inner_ratio', float('nan')):.2f}x ({w.get('inner_cold')} -> "
-            f"{w.get('inner_warm')})", w.get("inner_ratio", 0) >= 3),
-        row("warm start: less time (one move alone; one batch of all)", ">= 2x",
+            f"{w.get('inner_warm')})",
+            w.get("inner_ratio", 0) >= 3,
+        ),
+        row(
+            "warm start: less time (one move alone; one batch of all)",
+            ">= 2x",
             f"{w.get('time_ratio', float('nan')):.2f}x alone, {w.get('batch_time_ratio', 0):.2f}x "
             f"batched (CPU per move {w.get('cpu_ratio', 0):.2f}x; medians of "
             f"{w.get('repeats', 1)})",
-            min(w.get("time_ratio", 0), w.get("batch_time_ratio", 0)) >= 2),
-        row("warm start: same optimum", "|cost gap| median <= 1e-6",
+            min(w.get("time_ratio", 0), w.get("batch_time_ratio", 0)) >= 2,
+        ),
+        row(
+            "warm start: same optimum",
+            "|cost gap| median <= 1e-6",
             f"{w.get('cost_gap_median', float('nan')):.1e}",
-            abs(w.get("cost_gap_median", 1.0)) <= 1e-6),
+            abs(w.get("cost_gap_median", 1.0)) <= 1e-6,
+        ),
     ]
 
 
 def _planner_table(d: dict[str, Any], title: str) -> Table:
     t = Table(title=title)
-    for col in ("planner", "feasible", "ratio median", "p95", "max", "final err max (m)",
-                "worst viol. max", "one call (ms)", "batch (µs/plan)", "x one ALD", "x batched ALD"):
+    for col in (
+        "planner",
+        "feasible",
+        "ratio median",
+        "p95",
+        "max",
+        "final err max (m)",
+        "worst viol. max",
+        "one call (ms)",
+        "batch (µs/plan)",
+        "x one ALD",
+        "x batched ALD",
+    ):
         t.add_column(col, justify="left" if col == "planner" else "right")
     for p in d["planners"]:
         cr = p["cost_ratio"]
-        t.add_row(p["name"] + (f" [{p['note']}]" if p["note"] else ""),
-                  f"{100 * p['feasible_share']:.1f}%", f"{cr['median']:.5f}", f"{cr['p95']:.5f}",
-                  f"{cr['max']:.4f}", f"{p['final_position_error']['max']:.1e}",
-                  f"{p['worst_violation']['max']:.1e}", f"{1e3 * p['seconds_single']:.3f}",
-                  f"{1e6 * p['seconds_batch']:.1f}",
-                  f"{d['ald_seconds_single'] / p['seconds_single']:.0f}",
-                  f"{d['ald_seconds_batch'] / p['seconds_batch']:.0f}")
+        t.add_row(
+            p["name"] + (f" [{p['note']}]" if p["note"] else ""),
+            f"{100 * p['feasible_share']:.1f}%",
+            f"{cr['median']:.5f}",
+            f"{cr['p95']:.5f}",
+            f"{cr['max']:.4f}",
+            f"{p['final_position_error']['max']:.1e}",
+            f"{p['worst_violation']['max']:.1e}",
+            f"{1e3 * p['seconds_single']:.3f}",
+            f"{1e6 * p['seconds_batch']:.1f}",
+            f"{d['ald_seconds_single'] / p['seconds_single']:.0f}",
+            f"{d['ald_seconds_batch'] / p['seconds_batch']:.0f}",
+        )
     return t
 
 
@@ -212,8 +279,12 @@ def run(args: argparse.Namespace, console: Console) -> dict[str, Any]:
     default_n = Config().dataset.n_trajectories
     sizes = sorted(set(args.sizes) | {default_n})
     runs = {n: _dataset(n, data, args.jobs, console) for n in sizes}
-    known = np.vstack([np.hstack([m.starts, m.goals]) for m in
-                       (load_moves(r, Config().machine) for r in runs.values())])
+    known = np.vstack(
+        [
+            np.hstack([m.starts, m.goals])
+            for m in (load_moves(r, Config().machine) for r in runs.values())
+        ]
+    )
     fresh = _fresh(args.fresh, args.seed, known)
     console.print(f"{len(fresh)} fresh pairs (seed {args.seed}), none in the data sets")
     out: dict[str, Any] = {"fresh_pairs": len(fresh), "fresh_seed": args.seed, "sizes": {}}
@@ -224,49 +295,87 @@ def run(args: argparse.Namespace, console: Console) -> dict[str, Any]:
         fit = time.perf_counter() - t0
         default = n == default_n
         step = _stepwise(runs[n], console) if default else None
-        ev = evaluate_online(planner, fresh[:, :2], fresh[:, 2:],
-                             f"fresh pairs, seed {args.seed}", moves.subset("train"), step,
-                             n_single=20, repeats=args.repeats, warm_repeats=args.warm_repeats)
+        ev = evaluate_online(
+            planner,
+            fresh[:, :2],
+            fresh[:, 2:],
+            f"fresh pairs, seed {args.seed}",
+            moves.subset("train"),
+            step,
+            n_single=20,
+            repeats=args.repeats,
+            warm_repeats=args.warm_repeats,
+        )
         d = ev.to_dict()
         d["fit_seconds"] = fit
         d["checking"] = planner.metadata.get("checking")
-        console.print(_planner_table(d, f"{n} trajectories ({moves.subset('train').n} training "
-                                        f"moves), {len(fresh)} fresh moves"))
+        console.print(
+            _planner_table(
+                d,
+                f"{n} trajectories ({moves.subset('train').n} training "
+                f"moves), {len(fresh)} fresh moves",
+            )
+        )
         w = d["warm_start"]
-        console.print(f"warm start: inner {w['inner_cold']} -> {w['inner_warm']} "
-                      f"({w['inner_ratio']:.2f}x), one move alone {w['single_cold']:.3f} -> "
-                      f"{w['single_warm']:.3f} s ({w['time_ratio']:.2f}x), CPU per move "
-                      f"{w['cpu_ratio']:.2f}x, batched wall {w['wall_cold']:.2f} -> "
-                      f"{w['wall_warm']:.2f} s ({w['batch_time_ratio']:.2f}x), cost gap median "
-                      f"{w['cost_gap_median']:.1e}, same optimum on "
-                      f"{100 * w['share_same_optimum']:.0f}%")
+        console.print(
+            f"warm start: inner {w['inner_cold']} -> {w['inner_warm']} "
+            f"({w['inner_ratio']:.2f}x), one move alone {w['single_cold']:.3f} -> "
+            f"{w['single_warm']:.3f} s ({w['time_ratio']:.2f}x), CPU per move "
+            f"{w['cpu_ratio']:.2f}x, batched wall {w['wall_cold']:.2f} -> "
+            f"{w['wall_warm']:.2f} s ({w['batch_time_ratio']:.2f}x), cost gap median "
+            f"{w['cost_gap_median']:.1e}, same optimum on "
+            f"{100 * w['share_same_optimum']:.0f}%"
+        )
         if default:
             e2e = _end_to_end(planner, fresh)
             thr = _throughput(planner, fresh, args.repeats)
             d["single_call"] = _single_call(planner, fresh)
             d["end_to_end"], d["throughput"] = e2e, thr
             d["targets"] = _targets(d, e2e, thr)
-            t = Table(title=f"Targets (issue 10): default data set ({n} trajectories), "
-                            f"{len(fresh)} fresh moves")
+            t = Table(
+                title=f"Targets (issue 10): default data set ({n} trajectories), "
+                f"{len(fresh)} fresh moves"
+            )
             for col in ("target", "wanted", "measured", "met"):
                 t.add_column(col)
             for r in d["targets"]:
-                t.add_row(r["target"], r["wanted"], r["measured"],
-                          "[green]yes[/]" if r["met"] else "[red]no[/]")
+                t.add_row(
+                    r["target"],
+                    r["wanted"],
+                    r["measured"],
+                    "[green]yes[/]" if r["met"] else "[red]no[/]",
+                )
             console.print(t)
         out["sizes"][str(n)] = d
     curve = Table(title="Learning curve: the planner (selected model) on the fresh moves")
-    for col in ("trajectories", "selected", "feasible", "ratio median", "p95", "max",
-                "warm inner ratio", "warm time ratio alone", "batched", "fit s"):
+    for col in (
+        "trajectories",
+        "selected",
+        "feasible",
+        "ratio median",
+        "p95",
+        "max",
+        "warm inner ratio",
+        "warm time ratio alone",
+        "batched",
+        "fit s",
+    ):
         curve.add_column(col, justify="right")
     for n, d in out["sizes"].items():
         p = d["planners"][0]
         w = d["warm_start"]
-        curve.add_row(n, ", ".join(d["selected"]), f"{100 * p['feasible_share']:.1f}%",
-                      f"{p['cost_ratio']['median']:.5f}", f"{p['cost_ratio']['p95']:.5f}",
-                      f"{p['cost_ratio']['max']:.4f}", f"{w['inner_ratio']:.2f}",
-                      f"{w['time_ratio']:.2f}", f"{w['batch_time_ratio']:.2f}",
-                      f"{d['fit_seconds']:.1f}")
+        curve.add_row(
+            n,
+            ", ".join(d["selected"]),
+            f"{100 * p['feasible_share']:.1f}%",
+            f"{p['cost_ratio']['median']:.5f}",
+            f"{p['cost_ratio']['p95']:.5f}",
+            f"{p['cost_ratio']['max']:.4f}",
+            f"{w['inner_ratio']:.2f}",
+            f"{w['time_ratio']:.2f}",
+            f"{w['batch_time_ratio']:.2f}",
+            f"{d['fit_seconds']:.1f}",
+        )
     console.print(curve)
     return out
 
@@ -275,13 +384,18 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m bench.online", description=__doc__)
     parser.add_argument("--fresh", type=int, default=200)
     parser.add_argument("--seed", type=int, default=FRESH_SEED)
-    parser.add_argument("--sizes", type=lambda s: [int(x) for x in s.split(",")],
-                        default=list(DEFAULT_SIZES))
+    parser.add_argument(
+        "--sizes", type=lambda s: [int(x) for x in s.split(",")], default=list(DEFAULT_SIZES)
+    )
     parser.add_argument("--data", type=Path, default=Path("data") / "bench-online")
     parser.add_argument("--jobs", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--warm-repeats", type=int, default=3,
-                        help="repeats of the cold and warm ALD solves (times: medians)")
+    parser.add_argument(
+        "--warm-repeats",
+        type=int,
+        default=3,
+        help="repeats of the cold and warm ALD solves (times: medians)",
+    )
     parser.add_argument("--out", type=Path, default=RESULTS / "online.json")
     args = parser.parse_args(argv if argv is not None else sys.argv[1:])
     console = Console() if sys.stdout.isatty() else Console(width=170)

@@ -113,7 +113,9 @@ def _ald_record(
     }
 
 
-def run_ald(config: Config, pairs: np.ndarray, ipopt: dict[str, Any], batch: bool) -> dict[str, Any]:
+def run_ald(
+    config: Config, pairs: np.ndarray, ipopt: dict[str, Any], batch: bool
+) -> dict[str, Any]:
     """ALD per trajectory (after a warm-up) and, if ``batch``, on all pairs at once."""
     import torch
 
@@ -174,8 +176,9 @@ def summarize(ipopt: dict[str, Any], ald: dict[str, Any] | None) -> dict[str, di
     ]
     if "batch" in ald:
         b = ald["batch"]
-        modes.append((f"ALD solve_batch ({len(b['records'])})", b["records"], b["seconds"],
-                      b["cpu_seconds"]))
+        modes.append(
+            (f"ALD solve_batch ({len(b['records'])})", b["records"], b["seconds"], b["cpu_seconds"])
+        )
     for name, rs, batch_wall, batch_cpu in modes:
         gaps = [r["gap"] for r in rs]
         row: dict[str, Any] = {
@@ -183,9 +186,12 @@ def summarize(ipopt: dict[str, Any], ald: dict[str, Any] | None) -> dict[str, di
             "median_iterations": float(np.median([r["n_inner"] for r in rs])),
             "median_outer": float(np.median([r["n_outer"] for r in rs])),
             "iterations": "inner (outer)",
-            "gap": {**_stats(gaps), "min": float(np.min(gaps)),
-                    "abs_median": float(np.median(np.abs(gaps))),
-                    "n_better_than_ipopt": int(np.sum(np.asarray(gaps) < -1e-9))},
+            "gap": {
+                **_stats(gaps),
+                "min": float(np.min(gaps)),
+                "abs_median": float(np.median(np.abs(gaps))),
+                "n_better_than_ipopt": int(np.sum(np.asarray(gaps) < -1e-9)),
+            },
             "max_violation": float(max(r["max_violation"] for r in rs)),
             "max_violation_reference_eval": float(
                 max(r["max_violation_reference_eval"] for r in rs)
@@ -203,10 +209,16 @@ def summarize(ipopt: dict[str, Any], ald: dict[str, Any] | None) -> dict[str, di
         else:
             assert batch_cpu is not None
             # one call for all: the per-trajectory time is the call's share
-            row["seconds"] = {"median": batch_wall / len(rs), "max": batch_wall / len(rs),
-                              "total": batch_wall}
-            row["cpu_seconds"] = {"median": batch_cpu / len(rs), "max": batch_cpu / len(rs),
-                                  "total": batch_cpu}
+            row["seconds"] = {
+                "median": batch_wall / len(rs),
+                "max": batch_wall / len(rs),
+                "total": batch_wall,
+            }
+            row["cpu_seconds"] = {
+                "median": batch_cpu / len(rs),
+                "max": batch_cpu / len(rs),
+                "total": batch_cpu,
+            }
             row["throughput"] = len(rs) / batch_wall
         rows[name] = row
     return rows
@@ -214,8 +226,17 @@ def summarize(ipopt: dict[str, Any], ald: dict[str, Any] | None) -> dict[str, di
 
 def render(rows: dict[str, dict[str, Any]], n: int, console: Console) -> None:
     table = Table(title=f"Planner benchmark: {n} random moves (SPEC §6 pairs), one core")
-    for col in ("solver", "success", "median s", "max s", "median CPU s", "traj/s",
-                "median iter", "cost gap med [min, max]", "max scaled viol."):
+    for col in (
+        "solver",
+        "success",
+        "median s",
+        "max s",
+        "median CPU s",
+        "traj/s",
+        "median iter",
+        "cost gap med [min, max]",
+        "max scaled viol.",
+    ):
         table.add_column(col, justify="left" if col == "solver" else "right")
     for name, r in rows.items():
         it = f"{r['median_iterations']:.0f}"
@@ -227,8 +248,10 @@ def render(rows: dict[str, dict[str, Any]], n: int, console: Console) -> None:
             gap = f"{g['median']:+.1e} [{g['min']:+.1e}, {g['max']:+.1e}]"
         viol = f"{r['max_violation']:.1e}"
         if "max_violation_reference_eval" in r:
-            viol += (f" (ref {r['max_violation_reference_eval']:.1e}, recheck "
-                     f"{r['recheck_max_violation']:.1e})")
+            viol += (
+                f" (ref {r['max_violation_reference_eval']:.1e}, recheck "
+                f"{r['recheck_max_violation']:.1e})"
+            )
         table.add_row(
             name,
             f"{100 * r['success_rate']:.0f}%",
@@ -242,8 +265,9 @@ def render(rows: dict[str, dict[str, Any]], n: int, console: Console) -> None:
         )
     console.print(table)
     ip = rows["IPOPT"]
-    active = ", ".join(f"{name} {100 * r['conditioning_active_share']:.0f}%"
-                       for name, r in rows.items())
+    active = ", ".join(
+        f"{name} {100 * r['conditioning_active_share']:.0f}%" for name, r in rows.items()
+    )
     console.print(f"conditioning constraint active on: {active} of the moves")
     console.print(
         f"IPOPT NLP built once in {ip['build_seconds']:.2f} s (not in the times above); "
@@ -255,8 +279,11 @@ def render(rows: dict[str, dict[str, Any]], n: int, console: Console) -> None:
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Run the benchmark (``argv``: command-line options; none when called from bench.run)."""
-    parser = argparse.ArgumentParser(prog="python -m bench.planner", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m bench.planner",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--n", type=int, default=30, help="number of random moves")
     parser.add_argument("--seed", type=int, default=None, help="default: dataset.seed")
     parser.add_argument("--config", type=Path, default=None)
@@ -269,8 +296,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
     config = load_config(args.config, args.overrides)
     seed = config.dataset.seed if args.seed is None else args.seed
-    pairs = random_pairs(config.workspace, args.n, seed, config.dataset.min_distance,
-                         admissible_ends(config))
+    pairs = random_pairs(
+        config.workspace, args.n, seed, config.dataset.min_distance, admissible_ends(config)
+    )
     load_before = os.getloadavg()
     with single_thread_blas():
         ipopt = run_ipopt(config, pairs)
@@ -283,9 +311,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "seed": seed,
         "config_hash": config.hash(),
         "config": config.to_dict(),
-        "host": {"node": platform.node(), "machine": platform.machine(),
-                 "python": platform.python_version(), "cpu_count": os.cpu_count(),
-                 "load_average_before": load_before, "load_average_after": os.getloadavg()},
+        "host": {
+            "node": platform.node(),
+            "machine": platform.machine(),
+            "python": platform.python_version(),
+            "cpu_count": os.cpu_count(),
+            "load_average_before": load_before,
+            "load_average_after": os.getloadavg(),
+        },
         "pairs": pairs.tolist(),
         "summary": rows,
         "ipopt": {"build_seconds": ipopt["build_seconds"], "records": ipopt["records"]},

@@ -35,18 +35,44 @@ PKM = str(Path(sys.executable).with_name("pkm"))
 PY = sys.executable
 #: A data set that trains in seconds: 12 trajectories of N = 10 (enough for the online
 #: planner's proposal models, so that ``pkm plan --model`` and ``pkm execute`` have one), 3 epochs.
-SMALL = ["--set", "problem.N=10", "--set", "dataset.n_trajectories=12", "--set", "train.epochs=3",
-         "--set", "evaluate.table2_N=[10]", "--set", "online.mlp_epochs=50"]
+SMALL = [
+    "--set",
+    "problem.N=10",
+    "--set",
+    "dataset.n_trajectories=12",
+    "--set",
+    "train.epochs=3",
+    "--set",
+    "evaluate.table2_N=[10]",
+    "--set",
+    "online.mlp_epochs=50",
+]
 #: A one-trajectory data set of another machine, generated in seconds (a loose solver).
-TINY = ["--set", "problem.N=5", "--set", "dataset.n_trajectories=1", "--set",
-        "solver.max_outer=2", "--set", "solver.max_inner=10", "--jobs", "1"]
+TINY = [
+    "--set",
+    "problem.N=5",
+    "--set",
+    "dataset.n_trajectories=1",
+    "--set",
+    "solver.max_outer=2",
+    "--set",
+    "solver.max_inner=10",
+    "--jobs",
+    "1",
+]
 FIVE_BAR = ["--config", str(Path(__file__).resolve().parents[1] / "configs" / "five_bar.toml")]
 STEWART = ["--set", "machine.kind=stewart"]
 #: The longest one-line message that still reads as one (a list of 40 fields does not).
 MAX_MESSAGE = 400
 #: Generation slow enough to be caught in the act (4 chunks of 2 trajectories, N = 12).
-SLOW = ["--set", "problem.N=12", "--set", "dataset.n_trajectories=8",
-        "--set", "solver.batch_size=2"]
+SLOW = [
+    "--set",
+    "problem.N=12",
+    "--set",
+    "dataset.n_trajectories=8",
+    "--set",
+    "solver.batch_size=2",
+]
 NOBODY = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"]
 
 
@@ -70,11 +96,22 @@ class Case:
     result: Outcome | None = field(default=None, init=False)
 
 
-def pkm(*args: str, cwd: Path | None = None, prefix: list[str] | None = None,
-        timeout: float = 300, env: dict[str, str] | None = None) -> Outcome:
+def pkm(
+    *args: str,
+    cwd: Path | None = None,
+    prefix: list[str] | None = None,
+    timeout: float = 300,
+    env: dict[str, str] | None = None,
+) -> Outcome:
     """Run ``pkm ARGS`` and capture it."""
-    proc = subprocess.run([*(prefix or []), PKM, *args], capture_output=True, text=True,
-                          cwd=cwd, timeout=timeout, env={**os.environ, **(env or {})})
+    proc = subprocess.run(
+        [*(prefix or []), PKM, *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
+    )
     return Outcome(proc.returncode, proc.stdout, proc.stderr)
 
 
@@ -114,8 +151,13 @@ class Probe:
         made once (:data:`TINY`)."""
         run = self.root / f"run-{kind}"
         if not run.exists():
-            r = pkm("generate", "--run-dir", str(run), *(FIVE_BAR if kind == "five_bar"
-                                                        else STEWART), *TINY)
+            r = pkm(
+                "generate",
+                "--run-dir",
+                str(run),
+                *(FIVE_BAR if kind == "five_bar" else STEWART),
+                *TINY,
+            )
             if r.code != 0:
                 raise SystemExit(f"setup: pkm generate ({kind}) failed:\n{r.err}")
         return run
@@ -171,8 +213,10 @@ def config_cases() -> list[Case]:
         ("problem.N=1.5", ("problem.N", "1.5", "integer")),
         (f"problem.N={big}", ("problem.N", "digits")),
         (f"machine.m_ee={'9' * 4000}", ("machine.m_ee", "digits", "finite")),
-        ("dataset.n_trajectories=1000000000000", ("dataset.n_trajectories", "1000000000000",
-                                                  "1000000")),
+        (
+            "dataset.n_trajectories=1000000000000",
+            ("dataset.n_trajectories", "1000000000000", "1000000"),
+        ),
         ("dataset.n_trajectories=0", ("dataset.n_trajectories", "[1,")),
         ("nosection.key=1", ("nosection", "unknown section")),
         ("machine.nokey=1", ("machine.nokey", "unknown key")),
@@ -196,31 +240,67 @@ def config_cases() -> list[Case]:
         ("machine.L=0.3", ("machine.L", "reach")),
         ("limits.h_max=0.001", ("limits.h_max", "limits.h_min")),
     ]
-    cases = [Case(f"--set {item[:40]}", "config", lambda _d, item=item: pkm(
-        "config", "--set", item), expect) for item, expect in rows]
+    cases = [
+        Case(
+            f"--set {item[:40]}",
+            "config",
+            lambda _d, item=item: pkm("config", "--set", item),
+            expect,
+        )
+        for item, expect in rows
+    ]
 
     def config_file(text: str | bytes) -> Callable[[Path], Outcome]:
         def run(d: Path) -> Outcome:
             path = d / "c.toml"
             path.write_bytes(text if isinstance(text, bytes) else text.encode())
             return pkm("config", "--config", str(path))
+
         return run
 
     cases += [
-        Case("--config missing", "config", lambda d: pkm("config", "--config", str(d / "no.toml")),
-             ("--config", "no.toml", "No such file")),
-        Case("--config is a directory", "config", lambda d: pkm("config", "--config", str(d)),
-             ("--config", "directory")),
-        Case("--config invalid TOML", "config", config_file("[machine\nm_ee = 1"),
-             ("--config", "c.toml", "not valid TOML")),
-        Case("--config binary junk", "config", config_file(b"\xff\xfe\x00junk"),
-             ("--config", "c.toml", "UTF-8")),
-        Case("--config 5000-digit integer", "config", config_file(f"[problem]\nN = {big}\n"),
-             ("--config", "digits")),
-        Case("--config unknown section", "config", config_file("[nope]\nx = 1\n"),
-             ("nope", "unknown configuration section")),
-        Case("--config section not a table", "config", config_file("machine = 1\n"),
-             ("machine", "table")),
+        Case(
+            "--config missing",
+            "config",
+            lambda d: pkm("config", "--config", str(d / "no.toml")),
+            ("--config", "no.toml", "No such file"),
+        ),
+        Case(
+            "--config is a directory",
+            "config",
+            lambda d: pkm("config", "--config", str(d)),
+            ("--config", "directory"),
+        ),
+        Case(
+            "--config invalid TOML",
+            "config",
+            config_file("[machine\nm_ee = 1"),
+            ("--config", "c.toml", "not valid TOML"),
+        ),
+        Case(
+            "--config binary junk",
+            "config",
+            config_file(b"\xff\xfe\x00junk"),
+            ("--config", "c.toml", "UTF-8"),
+        ),
+        Case(
+            "--config 5000-digit integer",
+            "config",
+            config_file(f"[problem]\nN = {big}\n"),
+            ("--config", "digits"),
+        ),
+        Case(
+            "--config unknown section",
+            "config",
+            config_file("[nope]\nx = 1\n"),
+            ("nope", "unknown configuration section"),
+        ),
+        Case(
+            "--config section not a table",
+            "config",
+            config_file("machine = 1\n"),
+            ("machine", "table"),
+        ),
     ]
     return cases
 
@@ -231,6 +311,7 @@ def plan_cases(p: Probe) -> list[Case]:
             target = d / sub / name
             r = pkm("plan", option, str(target))
             return nothing_written(d / sub, r) if r.code else r
+
         return run
 
     def under_file(d: Path) -> Outcome:
@@ -242,8 +323,9 @@ def plan_cases(p: Probe) -> list[Case]:
         return pkm("plan", "--out", str(d / "x.parquet"), "--set", "problem.N=10")
 
     def unwritable(d: Path) -> Outcome:
-        return in_readonly(d, lambda ro: ["plan", "--out", str(ro / "x.parquet"), "--set",
-                                          "problem.N=10"])
+        return in_readonly(
+            d, lambda ro: ["plan", "--out", str(ro / "x.parquet"), "--set", "problem.N=10"]
+        )
 
     def disk_full(d: Path) -> Outcome:
         with full_disk(d) as mount:
@@ -262,83 +344,178 @@ def plan_cases(p: Probe) -> list[Case]:
         return r
 
     return [
-        Case("plan --start outside", "plan", lambda d: pkm("plan", "--start", "0.9", "-1.0"),
-             ("start = (0.9, -1.0)", "outside the workspace")),
-        Case("plan --start a b", "plan", lambda d: pkm("plan", "--start", "a", "b"),
-             ("--start", "a"), code=2),
-        Case("plan --passage 0.1 (one number)", "plan", lambda d: pkm("plan", "--passage", "0.1"),
-             ("--passage '0.1'", "two numbers")),
-        Case("plan --passage 0.1 --json", "plan",
-             lambda d: pkm("plan", "--passage", "0.1", "--json"), ("--passage", "two numbers")),
+        Case(
+            "plan --start outside",
+            "plan",
+            lambda d: pkm("plan", "--start", "0.9", "-1.0"),
+            ("start = (0.9, -1.0)", "outside the workspace"),
+        ),
+        Case(
+            "plan --start a b",
+            "plan",
+            lambda d: pkm("plan", "--start", "a", "b"),
+            ("--start", "a"),
+            code=2,
+        ),
+        Case(
+            "plan --passage 0.1 (one number)",
+            "plan",
+            lambda d: pkm("plan", "--passage", "0.1"),
+            ("--passage '0.1'", "two numbers"),
+        ),
+        Case(
+            "plan --passage 0.1 --json",
+            "plan",
+            lambda d: pkm("plan", "--passage", "0.1", "--json"),
+            ("--passage", "two numbers"),
+        ),
         Case("plan --passage X Y twice (SPEC form + quoted)", "plan", passage_two, (), code=0),
-        Case("plan --passage outside", "plan", lambda d: pkm("plan", "--passage", "0.9", "-1.0"),
-             ("passage 1", "outside the workspace")),
-        Case("plan --circle --passage", "plan",
-             lambda d: pkm("plan", "--circle", "--passage", "0", "-1.4"), ("--circle", "--passage")),
-        Case("plan --out x.csv", "plan", out_in(".", "--out", "x.csv"), ("--out", "x.csv",
-                                                                       ".parquet")),
-        Case("plan --plot x.xyz", "plan", out_in(".", "--plot", "x.xyz"), ("--plot", "x.xyz",
-                                                                         ".png")),
-        Case("plan --out existing directory", "plan", dir_named, ("--out", "x.parquet",
-                                                                "directory")),
+        Case(
+            "plan --passage outside",
+            "plan",
+            lambda d: pkm("plan", "--passage", "0.9", "-1.0"),
+            ("passage 1", "outside the workspace"),
+        ),
+        Case(
+            "plan --circle --passage",
+            "plan",
+            lambda d: pkm("plan", "--circle", "--passage", "0", "-1.4"),
+            ("--circle", "--passage"),
+        ),
+        Case(
+            "plan --out x.csv",
+            "plan",
+            out_in(".", "--out", "x.csv"),
+            ("--out", "x.csv", ".parquet"),
+        ),
+        Case(
+            "plan --plot x.xyz", "plan", out_in(".", "--plot", "x.xyz"), ("--plot", "x.xyz", ".png")
+        ),
+        Case(
+            "plan --out existing directory", "plan", dir_named, ("--out", "x.parquet", "directory")
+        ),
         Case("plan --out under a file", "plan", under_file, ("--out", "f", "is a file")),
-        Case("plan --out missing folder (created)", "plan", out_in("new/sub", "--out", "x.parquet"),
-             (), code=0),
+        Case(
+            "plan --out missing folder (created)",
+            "plan",
+            out_in("new/sub", "--out", "x.parquet"),
+            (),
+            code=0,
+        ),
         Case("plan --out unwritable folder", "fs", unwritable, ("x.parquet", "permission denied")),
         Case("plan --out disk full", "fs", disk_full, ("x.parquet", "no space left")),
-        Case("plan --energy-only T_max=20", "plan",
-             lambda d: pkm("plan", "--energy-only", "--set", "limits.T_max=20"),
-             ("energy-only", "T_max / N")),
-        Case("plan problem.N=2000", "plan", lambda d: pkm("plan", "--set", "problem.N=2000"),
-             ("problem.N", "2000", "at most 1000")),
+        Case(
+            "plan --energy-only T_max=20",
+            "plan",
+            lambda d: pkm("plan", "--energy-only", "--set", "limits.T_max=20"),
+            ("energy-only", "T_max / N"),
+        ),
+        Case(
+            "plan problem.N=2000",
+            "plan",
+            lambda d: pkm("plan", "--set", "problem.N=2000"),
+            ("problem.N", "2000", "at most 1000"),
+        ),
     ]
 
 
 def pairs_cases(p: Probe) -> list[Case]:
-    def with_pairs(text: str | bytes, name: str = "p.csv", *extra: str) -> Callable[[Path], Outcome]:
+    def with_pairs(
+        text: str | bytes, name: str = "p.csv", *extra: str
+    ) -> Callable[[Path], Outcome]:
         def run(d: Path) -> Outcome:
             path = d / name
             path.write_bytes(text if isinstance(text, bytes) else text.encode())
             run_dir = d / "run"
-            return nothing_written(run_dir, pkm("generate", "--pairs", str(path), "--run-dir",
-                                                str(run_dir), *extra))
+            return nothing_written(
+                run_dir, pkm("generate", "--pairs", str(path), "--run-dir", str(run_dir), *extra)
+            )
+
         return run
 
     ok_rows = "x0,y0,xT,yT\n0,-1,0.3,-1.5\n"
     return [
-        Case("--pairs missing file", "pairs",
-             lambda d: pkm("generate", "--pairs", str(d / "no.csv"), "--run-dir", str(d / "r")),
-             ("--pairs", "no.csv", "not found")),
+        Case(
+            "--pairs missing file",
+            "pairs",
+            lambda d: pkm("generate", "--pairs", str(d / "no.csv"), "--run-dir", str(d / "r")),
+            ("--pairs", "no.csv", "not found"),
+        ),
         Case("--pairs .txt", "pairs", with_pairs(ok_rows, "p.txt"), ("--pairs", "p.txt", ".csv")),
-        Case("--pairs a directory", "pairs",
-             lambda d: pkm("generate", "--pairs", str(d), "--run-dir", str(d / "r")),
-             ("--pairs", "is a directory")),
-        Case("--pairs duplicate rows", "pairs",
-             with_pairs("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0.1,-1,0.5,-1.2\n0,-1,0.3,-1.5\n"),
-             ("rows 1 and 3", "same move")),
-        Case("--pairs start == goal", "pairs", with_pairs("x0,y0,xT,yT\n0,-1,0,-1\n"),
-             ("row 1", "0 m apart", "min_distance = 0.2")),
-        Case("--pairs closer than min_distance", "pairs",
-             with_pairs("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0,-1,0.1,-1.05\n"),
-             ("row 2", "min_distance")),
-        Case("--pairs non-numeric", "pairs", with_pairs("x0,y0,xT,yT\n0,-1,zero,-1.5\n"),
-             ("row 1, column xT", "'zero'", "not a number")),
-        Case("--pairs NaN", "pairs", with_pairs("x0,y0,xT,yT\n0,nan,0.3,-1.5\n"),
-             ("row 1, column y0", "NaN")),
-        Case("--pairs outside workspace", "pairs", with_pairs("x0,y0,xT,yT\n0,-1,5,-1.5\n"),
-             ("row 1, column xT", "outside the workspace")),
-        Case("--pairs 5000 digits", "pairs", with_pairs(f"x0,y0,xT,yT\n0,-1,{'9' * 5000},-1.5\n"),
-             ("row 1, column xT", "outside the workspace")),
+        Case(
+            "--pairs a directory",
+            "pairs",
+            lambda d: pkm("generate", "--pairs", str(d), "--run-dir", str(d / "r")),
+            ("--pairs", "is a directory"),
+        ),
+        Case(
+            "--pairs duplicate rows",
+            "pairs",
+            with_pairs("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0.1,-1,0.5,-1.2\n0,-1,0.3,-1.5\n"),
+            ("rows 1 and 3", "same move"),
+        ),
+        Case(
+            "--pairs start == goal",
+            "pairs",
+            with_pairs("x0,y0,xT,yT\n0,-1,0,-1\n"),
+            ("row 1", "0 m apart", "min_distance = 0.2"),
+        ),
+        Case(
+            "--pairs closer than min_distance",
+            "pairs",
+            with_pairs("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0,-1,0.1,-1.05\n"),
+            ("row 2", "min_distance"),
+        ),
+        Case(
+            "--pairs non-numeric",
+            "pairs",
+            with_pairs("x0,y0,xT,yT\n0,-1,zero,-1.5\n"),
+            ("row 1, column xT", "'zero'", "not a number"),
+        ),
+        Case(
+            "--pairs NaN",
+            "pairs",
+            with_pairs("x0,y0,xT,yT\n0,nan,0.3,-1.5\n"),
+            ("row 1, column y0", "NaN"),
+        ),
+        Case(
+            "--pairs outside workspace",
+            "pairs",
+            with_pairs("x0,y0,xT,yT\n0,-1,5,-1.5\n"),
+            ("row 1, column xT", "outside the workspace"),
+        ),
+        Case(
+            "--pairs 5000 digits",
+            "pairs",
+            with_pairs(f"x0,y0,xT,yT\n0,-1,{'9' * 5000},-1.5\n"),
+            ("row 1, column xT", "outside the workspace"),
+        ),
         Case("--pairs empty file", "pairs", with_pairs(""), ("--pairs", "p.csv")),
         Case("--pairs header only", "pairs", with_pairs("x0,y0,xT,yT\n"), ("no rows",)),
-        Case("--pairs missing column", "pairs", with_pairs("x0,y0,xT\n0,-1,0.3\n"),
-             ("missing column(s) yT",)),
-        Case("--pairs binary junk", "pairs", with_pairs(b"\x00\xff\x10\x80" * 50),
-             ("--pairs", "p.csv")),
-        Case("--pairs corrupt parquet", "pairs", with_pairs(b"PAR1 not really", "p.parquet"),
-             ("--pairs", "p.parquet", "not a readable Parquet file", "magic bytes")),
-        Case("--pairs with --n-trajectories", "pairs",
-             with_pairs(ok_rows, "p.csv", "--n-trajectories", "3"), ("exclude each other",)),
+        Case(
+            "--pairs missing column",
+            "pairs",
+            with_pairs("x0,y0,xT\n0,-1,0.3\n"),
+            ("missing column(s) yT",),
+        ),
+        Case(
+            "--pairs binary junk",
+            "pairs",
+            with_pairs(b"\x00\xff\x10\x80" * 50),
+            ("--pairs", "p.csv"),
+        ),
+        Case(
+            "--pairs corrupt parquet",
+            "pairs",
+            with_pairs(b"PAR1 not really", "p.parquet"),
+            ("--pairs", "p.parquet", "not a readable Parquet file", "magic bytes"),
+        ),
+        Case(
+            "--pairs with --n-trajectories",
+            "pairs",
+            with_pairs(ok_rows, "p.csv", "--n-trajectories", "3"),
+            ("exclude each other",),
+        ),
     ]
 
 
@@ -367,8 +544,16 @@ def generate_cases(p: Probe) -> list[Case]:
         return pkm("generate", "--run-dir", str(run), *SMALL, "--jobs", "1")
 
     def jobs_1000(d: Path) -> Outcome:
-        r = pkm("generate", "--run-dir", str(d / "run"), *SMALL, "--set", "solver.batch_size=4",
-                "--jobs", "1000")
+        r = pkm(
+            "generate",
+            "--run-dir",
+            str(d / "run"),
+            *SMALL,
+            "--set",
+            "solver.batch_size=4",
+            "--jobs",
+            "1000",
+        )
         extra = json.loads((d / "run" / "dataset" / "manifest.json").read_text())["extra"]
         if extra["run"].get("workers", 1000) >= 1000:
             r.problem = f"workers recorded: {extra['run']}"
@@ -379,43 +564,95 @@ def generate_cases(p: Probe) -> list[Case]:
 
     return [
         Case("generate --run-dir is a file", "fs", run_dir_file, ("f", "not a directory")),
-        Case("generate --run-dir under a file", "fs", run_dir_under_file,
-             ("f", "is a file, not a directory")),
+        Case(
+            "generate --run-dir under a file",
+            "fs",
+            run_dir_under_file,
+            ("f", "is a file, not a directory"),
+        ),
         Case("generate --run-dir unwritable", "fs", unwritable, ("ro", "permission denied")),
         Case("generate disk full", "fs", disk_full, ("no space left",)),
-        Case("generate: a table path is a directory", "fs", table_is_dir,
-             ("samples.parquet", "directory")),
-        Case("generate --n-trajectories 10^12", "generate",
-             lambda d: nothing_written(d / "r", pkm("generate", "--n-trajectories",
-                                                    "1000000000000", "--run-dir", str(d / "r"))),
-             ("dataset.n_trajectories", "1000000000000", "1000000")),
-        Case("generate --n-trajectories 0", "generate",
-             lambda d: pkm("generate", "--n-trajectories", "0", "--run-dir", str(d / "r")),
-             ("dataset.n_trajectories = 0",)),
-        Case("generate --seed -1", "generate",
-             lambda d: pkm("generate", "--seed", "-1", "--run-dir", str(d / "r")),
-             ("dataset.seed = -1",)),
-        Case("generate --seed 5000 digits", "generate",
-             lambda d: pkm("generate", "--seed", "9" * 5000, "--run-dir", str(d / "r")),
-             ("--seed", "5000 digits", "[0, 2**63 - 1]"), code=2),
-        Case("generate --jobs 0", "generate",
-             lambda d: pkm("generate", "--jobs", "0", "--run-dir", str(d / "r")),
-             ("--jobs 0", "at least 1")),
+        Case(
+            "generate: a table path is a directory",
+            "fs",
+            table_is_dir,
+            ("samples.parquet", "directory"),
+        ),
+        Case(
+            "generate --n-trajectories 10^12",
+            "generate",
+            lambda d: nothing_written(
+                d / "r",
+                pkm("generate", "--n-trajectories", "1000000000000", "--run-dir", str(d / "r")),
+            ),
+            ("dataset.n_trajectories", "1000000000000", "1000000"),
+        ),
+        Case(
+            "generate --n-trajectories 0",
+            "generate",
+            lambda d: pkm("generate", "--n-trajectories", "0", "--run-dir", str(d / "r")),
+            ("dataset.n_trajectories = 0",),
+        ),
+        Case(
+            "generate --seed -1",
+            "generate",
+            lambda d: pkm("generate", "--seed", "-1", "--run-dir", str(d / "r")),
+            ("dataset.seed = -1",),
+        ),
+        Case(
+            "generate --seed 5000 digits",
+            "generate",
+            lambda d: pkm("generate", "--seed", "9" * 5000, "--run-dir", str(d / "r")),
+            ("--seed", "5000 digits", "[0, 2**63 - 1]"),
+            code=2,
+        ),
+        Case(
+            "generate --jobs 0",
+            "generate",
+            lambda d: pkm("generate", "--jobs", "0", "--run-dir", str(d / "r")),
+            ("--jobs 0", "at least 1"),
+        ),
         Case("generate --jobs 1000 records the workers used", "generate", jobs_1000, (), code=0),
-        Case("generate --backend foo", "generate",
-             lambda d: pkm("generate", "--backend", "foo", "--run-dir", str(d / "r")),
-             ("--backend", "foo"), code=2),
-        Case("generate --scheduler without dask", "generate",
-             lambda d: pkm("generate", "--scheduler", "tcp://x:1", "--run-dir", str(d / "r")),
-             ("--scheduler", "--backend dask")),
-        Case("generate --scheduler unreachable", "generate",
-             lambda d: pkm("generate", "--backend", "dask", "--scheduler", "tcp://127.0.0.1:9",
-                           "--run-dir", str(d / "r"), *SMALL), ("--scheduler", "cannot connect")),
-        Case("generate other config into a data set", "generate", other_config,
-             ("dataset.seed: 2024 -> 3", "--force")),
-        Case("generate problem.N=100000", "generate",
-             lambda d: pkm("generate", "--run-dir", str(d / "r"), "--set", "problem.N=100000"),
-             ("problem.N", "at most 1000")),
+        Case(
+            "generate --backend foo",
+            "generate",
+            lambda d: pkm("generate", "--backend", "foo", "--run-dir", str(d / "r")),
+            ("--backend", "foo"),
+            code=2,
+        ),
+        Case(
+            "generate --scheduler without dask",
+            "generate",
+            lambda d: pkm("generate", "--scheduler", "tcp://x:1", "--run-dir", str(d / "r")),
+            ("--scheduler", "--backend dask"),
+        ),
+        Case(
+            "generate --scheduler unreachable",
+            "generate",
+            lambda d: pkm(
+                "generate",
+                "--backend",
+                "dask",
+                "--scheduler",
+                "tcp://127.0.0.1:9",
+                "--run-dir",
+                str(d / "r"),
+                *SMALL,
+            ),
+            ("--scheduler", "cannot connect"),
+        ),
+        Case(
+            "generate other config into a data set",
+            "generate",
+            other_config,
+            ("dataset.seed: 2024 -> 3", "--force"),
+        ),
+        Case(
+            "generate problem.N=100000",
+            "generate",
+            lambda d: pkm("generate", "--run-dir", str(d / "r"), "--set", "problem.N=100000"),
+            ("problem.N", "at most 1000"),
+        ),
     ]
 
 
@@ -446,8 +683,15 @@ def stage_cases(p: Probe) -> list[Case]:
         for q in [run, *run.rglob("*")]:
             q.chmod(0o755 if q.is_dir() else 0o644)
         d.chmod(0o755)
-        return pkm("train", "--run-dir", str(run), *SMALL, "--force", prefix=prefix,
-                   env={"MPLCONFIGDIR": str(d)})
+        return pkm(
+            "train",
+            "--run-dir",
+            str(run),
+            *SMALL,
+            "--force",
+            prefix=prefix,
+            env={"MPLCONFIGDIR": str(d)},
+        )
 
     def no_check_rows(d: Path) -> Outcome:
         s = [*SMALL, "--set", "dataset.train_fraction=0.75", "--set", "dataset.test_fraction=0.25"]
@@ -465,8 +709,11 @@ def stage_cases(p: Probe) -> list[Case]:
 
     def being_written(d: Path, *extra: str) -> Outcome:
         run = d / "run"
-        proc = subprocess.Popen([PKM, "generate", "--run-dir", str(run), *SLOW, "--jobs", "1"],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        proc = subprocess.Popen(
+            [PKM, "generate", "--run-dir", str(run), *SLOW, "--jobs", "1"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         try:
             wait_for_lock(run / ".dataset.lock")
             return pkm("cluster", "--run-dir", str(run), *SLOW, *extra)
@@ -481,9 +728,11 @@ def stage_cases(p: Probe) -> list[Case]:
 
     def train_waits(d: Path) -> Outcome:
         run = p.copy_base()
-        first = subprocess.Popen([PKM, "train", "--run-dir", str(run), *SMALL, "--set",
-                                  "train.epochs=40", "--force"], stdout=subprocess.DEVNULL,
-                                 stderr=subprocess.DEVNULL)
+        first = subprocess.Popen(
+            [PKM, "train", "--run-dir", str(run), *SMALL, "--set", "train.epochs=40", "--force"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         try:
             wait_for_lock(run / ".model.lock")
             refused = pkm("train", "--run-dir", str(run), *SMALL, "--force")
@@ -498,9 +747,11 @@ def stage_cases(p: Probe) -> list[Case]:
     def evaluate_while_training(d: Path) -> Outcome:
         run = p.copy_base()
         # long enough to be still running when evaluate reads (killed right after)
-        first = subprocess.Popen([PKM, "train", "--run-dir", str(run), *SMALL, "--set",
-                                  "train.epochs=2000", "--force"], stdout=subprocess.DEVNULL,
-                                 stderr=subprocess.DEVNULL)
+        first = subprocess.Popen(
+            [PKM, "train", "--run-dir", str(run), *SMALL, "--set", "train.epochs=2000", "--force"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         try:
             wait_for_lock(run / ".model.lock")
             time.sleep(0.5)
@@ -510,54 +761,110 @@ def stage_cases(p: Probe) -> list[Case]:
             first.wait()
 
     return [
-        Case("train while another train runs (then --wait)", "stage", train_waits,
-             ("model is being written by `pkm train` (PID", "--wait")),
+        Case(
+            "train while another train runs (then --wait)",
+            "stage",
+            train_waits,
+            ("model is being written by `pkm train` (PID", "--wait"),
+        ),
         # the old model stays published (and verified) until train writes the new one
-        Case("evaluate while the model is retrained", "stage", evaluate_while_training, (),
-             code=0),
-        Case("cluster --set cluster.radius=inf", "stage",
-             lambda d: pkm("cluster", "--run-dir", str(p.copy_base()), *SMALL, "--set",
-                           "cluster.radius=inf"), ("cluster.radius", "finite")),
-        Case("generate min_distance beyond the workspace", "generate",
-             lambda d: nothing_written(d / "r", pkm("generate", "--run-dir", str(d / "r"), "--set",
-                                                    "dataset.min_distance=5")),
-             ("dataset.min_distance = 5.0", "workspace diagonal")),
-        Case("plan --start nan", "plan", lambda d: pkm("plan", "--start", "nan", "-1.2"),
-             ("start = (nan, -1.2)", "finite")),
-        Case("cluster without data set", "stage",
-             lambda d: nothing_written(d / "r", pkm("cluster", "--run-dir", str(d / "r"))),
-             ("dataset not found", "pkm generate")),
-        Case("cluster --run-dir is a file", "fs",
-             lambda d: (d / "f").write_text("x") and pkm("cluster", "--run-dir", str(d / "f")),
-             ("f", "is a file, not a run directory")),
-        Case("cluster: data set of another problem", "stage",
-             lambda d: pkm("cluster", "--run-dir", str(p.copy_base())),
-             ("another problem", "problem.N: 10 -> 20", "pkm cluster")),
-        Case("train: data set of another problem", "stage",
-             lambda d: pkm("train", "--run-dir", str(p.copy_base())),
-             ("another problem", "problem.N: 10 -> 20", "pkm train")),
-        Case("evaluate: data set of another problem", "stage",
-             lambda d: pkm("evaluate", "--run-dir", str(p.copy_base())),
-             ("another problem", "problem.N: 10 -> 20")),
-        Case("cluster: damaged samples.parquet", "stage", damaged,
-             ("samples.parquet", "changed", "pkm generate --force")),
-        Case("train without clusters", "stage",
-             lambda d: pkm("train", "--run-dir", str(_without(p.copy_base(), "clusters")), *SMALL),
-             ("clusters not found", "pkm cluster")),
-        Case("train: stale clusters", "stage", stale_clusters,
-             ("stale", "cluster.radius", "pkm cluster")),
-        Case("evaluate without model", "stage",
-             lambda d: pkm("evaluate", "--run-dir", str(_without(p.copy_base(), "model")), *SMALL),
-             ("model not found", "pkm train")),
+        Case("evaluate while the model is retrained", "stage", evaluate_while_training, (), code=0),
+        Case(
+            "cluster --set cluster.radius=inf",
+            "stage",
+            lambda d: pkm(
+                "cluster", "--run-dir", str(p.copy_base()), *SMALL, "--set", "cluster.radius=inf"
+            ),
+            ("cluster.radius", "finite"),
+        ),
+        Case(
+            "generate min_distance beyond the workspace",
+            "generate",
+            lambda d: nothing_written(
+                d / "r",
+                pkm("generate", "--run-dir", str(d / "r"), "--set", "dataset.min_distance=5"),
+            ),
+            ("dataset.min_distance = 5.0", "workspace diagonal"),
+        ),
+        Case(
+            "plan --start nan",
+            "plan",
+            lambda d: pkm("plan", "--start", "nan", "-1.2"),
+            ("start = (nan, -1.2)", "finite"),
+        ),
+        Case(
+            "cluster without data set",
+            "stage",
+            lambda d: nothing_written(d / "r", pkm("cluster", "--run-dir", str(d / "r"))),
+            ("dataset not found", "pkm generate"),
+        ),
+        Case(
+            "cluster --run-dir is a file",
+            "fs",
+            lambda d: (d / "f").write_text("x") and pkm("cluster", "--run-dir", str(d / "f")),
+            ("f", "is a file, not a run directory"),
+        ),
+        Case(
+            "cluster: data set of another problem",
+            "stage",
+            lambda d: pkm("cluster", "--run-dir", str(p.copy_base())),
+            ("another problem", "problem.N: 10 -> 20", "pkm cluster"),
+        ),
+        Case(
+            "train: data set of another problem",
+            "stage",
+            lambda d: pkm("train", "--run-dir", str(p.copy_base())),
+            ("another problem", "problem.N: 10 -> 20", "pkm train"),
+        ),
+        Case(
+            "evaluate: data set of another problem",
+            "stage",
+            lambda d: pkm("evaluate", "--run-dir", str(p.copy_base())),
+            ("another problem", "problem.N: 10 -> 20"),
+        ),
+        Case(
+            "cluster: damaged samples.parquet",
+            "stage",
+            damaged,
+            ("samples.parquet", "changed", "pkm generate --force"),
+        ),
+        Case(
+            "train without clusters",
+            "stage",
+            lambda d: pkm("train", "--run-dir", str(_without(p.copy_base(), "clusters")), *SMALL),
+            ("clusters not found", "pkm cluster"),
+        ),
+        Case(
+            "train: stale clusters",
+            "stage",
+            stale_clusters,
+            ("stale", "cluster.radius", "pkm cluster"),
+        ),
+        Case(
+            "evaluate without model",
+            "stage",
+            lambda d: pkm("evaluate", "--run-dir", str(_without(p.copy_base(), "model")), *SMALL),
+            ("model not found", "pkm train"),
+        ),
         Case("train: model folder is a file", "fs", model_is_file, ("model", "not a directory")),
         Case("train: run dir unwritable", "fs", unwritable_model, ("run: permission denied",)),
-        Case("evaluate: report folder is a file", "fs", report_is_file,
-             ("report", "not a directory")),
+        Case(
+            "evaluate: report folder is a file", "fs", report_is_file, ("report", "not a directory")
+        ),
         Case("train without checking rows", "stage", no_check_rows, (), code=0),
-        Case("cluster --wait while the data set is written", "stage",
-             lambda d: being_written(d, "--wait"), (), code=0),
-        Case("cluster while the data set is written", "stage", being_written,
-             ("being written by `pkm generate` (PID",)),
+        Case(
+            "cluster --wait while the data set is written",
+            "stage",
+            lambda d: being_written(d, "--wait"),
+            (),
+            code=0,
+        ),
+        Case(
+            "cluster while the data set is written",
+            "stage",
+            being_written,
+            ("being written by `pkm generate` (PID",),
+        ),
     ]
 
 
@@ -578,7 +885,9 @@ def model_cases(p: Probe) -> list[Case]:
                 f"    p = OnlinePlanner.load({str(model)!r})\n"
                 + "".join(f"    {line}\n" for line in code.splitlines())
                 + "except PkmpipeError as e:\n    print(f'error: {e}', file=sys.stderr)\n"
-                "    sys.exit(1)\n")
+                "    sys.exit(1)\n"
+            )
+
         return run
 
     def tamper(model: Path) -> None:
@@ -604,54 +913,102 @@ def model_cases(p: Probe) -> list[Case]:
         (model / "manifest.json").unlink()
 
     return [
-        Case("load: params.npz edited (forces x30)", "model", load("pass", tamper),
-             ("params.npz", "does not match", "content hash")),
-        Case("load: killed between params.npz and model.json", "model",
-             load("pass", half_written), ("params.npz", "half-written")),
-        Case("load: model.json edited", "model", load("pass", edit_json),
-             ("model.json", "own content hash")),
-        Case("load: format 2 without a manifest", "model", load("pass", old_format),
-             ("format version 2", "no content hashes")),
-        Case("load: missing directory", "model",
-             lambda d: python("import sys\nfrom pkmpipe import OnlinePlanner\nfrom "
-                              "pkmpipe.exceptions import PkmpipeError\ntry:\n"
-                              f"    OnlinePlanner.load({str(d / 'nope')!r})\n"
-                              "except PkmpipeError as e:\n    sys.exit(f'error: {e}')\n"),
-             ("model.json is missing",)),
-        Case("predict: empty input gives (0, 3)", "model",
-             load("out = p.predict([])\nassert out.shape == (0, 3), out.shape"), (), code=0),
-        Case("predict: non-numeric", "model", load("p.predict([['a', 'b', 'c', 'd']])"),
-             ("inputs must be numbers",)),
-        Case("predict: x = 50 m warns", "model",
-             load("import warnings\nwith warnings.catch_warnings(record=True) as w:\n"
-                  "    warnings.simplefilter('always')\n    p.predict([50, -1.2, 0, 0])\n"
-                  "if w:\n    sys.exit(f'error: {w[0].category.__name__}: {w[0].message}')"),
-             ("x = 50 m", "outside the trusted box")),
-        Case("predict: x = 50 m, extrapolate='raise'", "model",
-             load("p.predict([50, -1.2, 0, 0], extrapolate='raise')"),
-             ("x = 50 m", "extrapolation")),
+        Case(
+            "load: params.npz edited (forces x30)",
+            "model",
+            load("pass", tamper),
+            ("params.npz", "does not match", "content hash"),
+        ),
+        Case(
+            "load: killed between params.npz and model.json",
+            "model",
+            load("pass", half_written),
+            ("params.npz", "half-written"),
+        ),
+        Case(
+            "load: model.json edited",
+            "model",
+            load("pass", edit_json),
+            ("model.json", "own content hash"),
+        ),
+        Case(
+            "load: format 2 without a manifest",
+            "model",
+            load("pass", old_format),
+            ("format version 2", "no content hashes"),
+        ),
+        Case(
+            "load: missing directory",
+            "model",
+            lambda d: python(
+                "import sys\nfrom pkmpipe import OnlinePlanner\nfrom "
+                "pkmpipe.exceptions import PkmpipeError\ntry:\n"
+                f"    OnlinePlanner.load({str(d / 'nope')!r})\n"
+                "except PkmpipeError as e:\n    sys.exit(f'error: {e}')\n"
+            ),
+            ("model.json is missing",),
+        ),
+        Case(
+            "predict: empty input gives (0, 3)",
+            "model",
+            load("out = p.predict([])\nassert out.shape == (0, 3), out.shape"),
+            (),
+            code=0,
+        ),
+        Case(
+            "predict: non-numeric",
+            "model",
+            load("p.predict([['a', 'b', 'c', 'd']])"),
+            ("inputs must be numbers",),
+        ),
+        Case(
+            "predict: x = 50 m warns",
+            "model",
+            load(
+                "import warnings\nwith warnings.catch_warnings(record=True) as w:\n"
+                "    warnings.simplefilter('always')\n    p.predict([50, -1.2, 0, 0])\n"
+                "if w:\n    sys.exit(f'error: {w[0].category.__name__}: {w[0].message}')"
+            ),
+            ("x = 50 m", "outside the trusted box"),
+        ),
+        Case(
+            "predict: x = 50 m, extrapolate='raise'",
+            "model",
+            load("p.predict([50, -1.2, 0, 0], extrapolate='raise')"),
+            ("x = 50 m", "extrapolation"),
+        ),
     ]
 
 
 def online_cases(p: Probe) -> list[Case]:
     """``pkm plan --model`` (the multi-stage online planner) and ``--pairs`` with it."""
+
     def model_of(edit: Callable[[Path], None] | None = None) -> Path:
         model = p.copy_base() / "model"
         if edit is not None:
             edit(model)
         return model
 
-    def plan_model(*args: str, edit: Callable[[Path], None] | None = None,
-                   pairs: str | None = None) -> Callable[[Path], Outcome]:
+    def plan_model(
+        *args: str, edit: Callable[[Path], None] | None = None, pairs: str | None = None
+    ) -> Callable[[Path], Outcome]:
         def run(d: Path) -> Outcome:
             extra = []
             if pairs is not None:
                 (d / "p.csv").write_text(pairs)
                 extra = ["--pairs", str(d / "p.csv")]
             out = d / "out"
-            r = pkm("plan", "--model", str(model_of(edit)), *extra, *args, "--out",
-                    str(out / "x.parquet"))
+            r = pkm(
+                "plan",
+                "--model",
+                str(model_of(edit)),
+                *extra,
+                *args,
+                "--out",
+                str(out / "x.parquet"),
+            )
             return nothing_written(out, r) if r.code else r
+
         return run
 
     def tamper_npz(model: Path) -> None:
@@ -703,8 +1060,16 @@ def online_cases(p: Probe) -> list[Case]:
 
     def pairs_json(d: Path) -> Outcome:
         (d / "p.csv").write_text("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0.1,-1.2,-0.4,-1.0\n")
-        r = pkm("plan", "--model", str(p.base), "--pairs", str(d / "p.csv"), "--json", "--out",
-                str(d / "m.parquet"))
+        r = pkm(
+            "plan",
+            "--model",
+            str(p.base),
+            "--pairs",
+            str(d / "p.csv"),
+            "--json",
+            "--out",
+            str(d / "m.parquet"),
+        )
         try:
             doc = json.loads(r.out)
         except ValueError:
@@ -718,61 +1083,149 @@ def online_cases(p: Probe) -> list[Case]:
 
     rows = "x0,y0,xT,yT\n"
     return [
-        Case("plan --model: missing directory", "online", missing_dir,
-             ("--model", "nope", "no such directory")),
+        Case(
+            "plan --model: missing directory",
+            "online",
+            missing_dir,
+            ("--model", "nope", "no such directory"),
+        ),
         Case("plan --model: a file", "online", model_is_file, ("--model", "is a file")),
-        Case("plan --model: no proposal models", "online", plan_model(edit=no_proposal),
-             ("no proposal models", "pkm train")),
-        Case("plan --model: proposal npz edited", "online", plan_model(edit=tamper_npz),
-             ("mlp.npz", "does not match", "SHA-256")),
-        Case("plan --model: proposal.json edited", "online", plan_model(edit=edit_description),
-             ("proposal.json", "does not match")),
-        Case("plan --model: half-written (npz of another train)", "online",
-             plan_model(edit=half_written), ("mlp.npz", "half-written")),
-        Case("plan --model: proposal.json missing", "online", plan_model(edit=no_description),
-             ("proposal.json is missing",)),
-        Case("plan --model: trained for another problem", "online",
-             plan_model("--set", "problem.N=12"), ("trained for another", "problem.N: 10 -> 12")),
-        Case("plan --model: trained for another machine kind", "online",
-             plan_model("--set", "machine.kind=five_bar"),
-             ("trained for another", "machine.kind: biglide -> five_bar")),
-        Case("plan --model: config of another machine", "online",
-             plan_model(*FIVE_BAR), ("trained for another", "machine.kind: biglide -> five_bar")),
-        Case("plan --model --start outside", "online",
-             plan_model("--start", "0.9", "-1.0", "--goal", "0", "-1.2"),
-             ("start = (0.9, -1.0)", "outside the workspace")),
-        Case("plan --model --goal nan", "online",
-             plan_model("--start", "0", "-1.0", "--goal", "nan", "-1.2"),
-             ("goal = (nan, -1.2)", "finite")),
-        Case("plan --model --start == --goal", "online",
-             plan_model("--start", "0", "-1.0", "--goal", "0", "-1.0"),
-             ("start", "goal", "coincide")),
-        Case("plan --model --pairs duplicate rows", "online",
-             plan_model(pairs=rows + "0,-1,0.3,-1.5\n0.1,-1,0.5,-1.2\n0,-1,0.3,-1.5\n"),
-             ("rows 1 and 3", "same move")),
-        Case("plan --model --pairs start == goal", "online",
-             plan_model(pairs=rows + "0,-1,0.3,-1.5\n0,-1,0,-1\n"), ("row 2", "coincide")),
-        Case("plan --model --pairs non-numeric", "online",
-             plan_model(pairs=rows + "0,-1,x,-1.5\n"), ("row 1, column xT", "not a number")),
-        Case("plan --model --pairs outside", "online",
-             plan_model(pairs=rows + "0,-1,0.3,-7\n"), ("row 1, column yT", "outside")),
-        Case("plan --model --pairs missing column", "online",
-             plan_model(pairs="x0,y0,xT\n0,-1,0.3\n"), ("missing column(s) yT",)),
-        Case("plan --model --pairs --start together", "online",
-             plan_model("--start", "0", "-1", pairs=rows + "0,-1,0.3,-1.5\n"),
-             ("--pairs", "--start")),
-        Case("plan --model --passage", "online", plan_model("--passage", "0", "-1.4"),
-             ("--model", "--passage")),
-        Case("plan --no-refine --refine-all", "online", plan_model("--no-refine", "--refine-all"),
-             ("--no-refine", "--refine-all", "contradict")),
-        Case("plan --no-refine without --model", "online",
-             lambda d: pkm("plan", "--no-refine"), ("--no-refine", "--model")),
-        Case("plan --model --out x.csv", "online",
-             lambda d: nothing_written(d, pkm("plan", "--model", str(p.base), "--out",
-                                              str(d / "x.csv"))), ("--out", "x.csv", ".parquet")),
-        Case("plan --model --plot x.jpg", "online",
-             lambda d: nothing_written(d, pkm("plan", "--model", str(p.base), "--plot",
-                                              str(d / "x.jpg"))), ("--plot", "x.jpg", ".png")),
+        Case(
+            "plan --model: no proposal models",
+            "online",
+            plan_model(edit=no_proposal),
+            ("no proposal models", "pkm train"),
+        ),
+        Case(
+            "plan --model: proposal npz edited",
+            "online",
+            plan_model(edit=tamper_npz),
+            ("mlp.npz", "does not match", "SHA-256"),
+        ),
+        Case(
+            "plan --model: proposal.json edited",
+            "online",
+            plan_model(edit=edit_description),
+            ("proposal.json", "does not match"),
+        ),
+        Case(
+            "plan --model: half-written (npz of another train)",
+            "online",
+            plan_model(edit=half_written),
+            ("mlp.npz", "half-written"),
+        ),
+        Case(
+            "plan --model: proposal.json missing",
+            "online",
+            plan_model(edit=no_description),
+            ("proposal.json is missing",),
+        ),
+        Case(
+            "plan --model: trained for another problem",
+            "online",
+            plan_model("--set", "problem.N=12"),
+            ("trained for another", "problem.N: 10 -> 12"),
+        ),
+        Case(
+            "plan --model: trained for another machine kind",
+            "online",
+            plan_model("--set", "machine.kind=five_bar"),
+            ("trained for another", "machine.kind: biglide -> five_bar"),
+        ),
+        Case(
+            "plan --model: config of another machine",
+            "online",
+            plan_model(*FIVE_BAR),
+            ("trained for another", "machine.kind: biglide -> five_bar"),
+        ),
+        Case(
+            "plan --model --start outside",
+            "online",
+            plan_model("--start", "0.9", "-1.0", "--goal", "0", "-1.2"),
+            ("start = (0.9, -1.0)", "outside the workspace"),
+        ),
+        Case(
+            "plan --model --goal nan",
+            "online",
+            plan_model("--start", "0", "-1.0", "--goal", "nan", "-1.2"),
+            ("goal = (nan, -1.2)", "finite"),
+        ),
+        Case(
+            "plan --model --start == --goal",
+            "online",
+            plan_model("--start", "0", "-1.0", "--goal", "0", "-1.0"),
+            ("start", "goal", "coincide"),
+        ),
+        Case(
+            "plan --model --pairs duplicate rows",
+            "online",
+            plan_model(pairs=rows + "0,-1,0.3,-1.5\n0.1,-1,0.5,-1.2\n0,-1,0.3,-1.5\n"),
+            ("rows 1 and 3", "same move"),
+        ),
+        Case(
+            "plan --model --pairs start == goal",
+            "online",
+            plan_model(pairs=rows + "0,-1,0.3,-1.5\n0,-1,0,-1\n"),
+            ("row 2", "coincide"),
+        ),
+        Case(
+            "plan --model --pairs non-numeric",
+            "online",
+            plan_model(pairs=rows + "0,-1,x,-1.5\n"),
+            ("row 1, column xT", "not a number"),
+        ),
+        Case(
+            "plan --model --pairs outside",
+            "online",
+            plan_model(pairs=rows + "0,-1,0.3,-7\n"),
+            ("row 1, column yT", "outside"),
+        ),
+        Case(
+            "plan --model --pairs missing column",
+            "online",
+            plan_model(pairs="x0,y0,xT\n0,-1,0.3\n"),
+            ("missing column(s) yT",),
+        ),
+        Case(
+            "plan --model --pairs --start together",
+            "online",
+            plan_model("--start", "0", "-1", pairs=rows + "0,-1,0.3,-1.5\n"),
+            ("--pairs", "--start"),
+        ),
+        Case(
+            "plan --model --passage",
+            "online",
+            plan_model("--passage", "0", "-1.4"),
+            ("--model", "--passage"),
+        ),
+        Case(
+            "plan --no-refine --refine-all",
+            "online",
+            plan_model("--no-refine", "--refine-all"),
+            ("--no-refine", "--refine-all", "contradict"),
+        ),
+        Case(
+            "plan --no-refine without --model",
+            "online",
+            lambda d: pkm("plan", "--no-refine"),
+            ("--no-refine", "--model"),
+        ),
+        Case(
+            "plan --model --out x.csv",
+            "online",
+            lambda d: nothing_written(
+                d, pkm("plan", "--model", str(p.base), "--out", str(d / "x.csv"))
+            ),
+            ("--out", "x.csv", ".parquet"),
+        ),
+        Case(
+            "plan --model --plot x.jpg",
+            "online",
+            lambda d: nothing_written(
+                d, pkm("plan", "--model", str(p.base), "--plot", str(d / "x.jpg"))
+            ),
+            ("--plot", "x.jpg", ".png"),
+        ),
         Case("plan --model --no-refine --json", "online", learned_json, (), code=0),
         Case("plan --model --pairs --json --out (2 moves)", "online", pairs_json, (), code=0),
     ]
@@ -782,17 +1235,28 @@ def execute_cases(p: Probe) -> list[Case]:
     """``pkm execute``: plant keys, noise, the moves, the model, the output."""
     one = ["--start", "0", "-1", "--goal", "0.3", "-1.5"]
 
-    def execute(*args: str, model: Path | None = None, pairs: str | None = None,
-                small: bool = True) -> Callable[[Path], Outcome]:
+    def execute(
+        *args: str, model: Path | None = None, pairs: str | None = None, small: bool = True
+    ) -> Callable[[Path], Outcome]:
         def run(d: Path) -> Outcome:
             extra = []
             if pairs is not None:
                 (d / "p.csv").write_text(pairs)
                 extra = ["--pairs", str(d / "p.csv")]
             out = d / "out"
-            r = pkm("execute", "--model", str(model or p.base / "model"), *extra, *args,
-                    *(SMALL if small else []), "--no-optimum", "--out", str(out / "x.parquet"))
+            r = pkm(
+                "execute",
+                "--model",
+                str(model or p.base / "model"),
+                *extra,
+                *args,
+                *(SMALL if small else []),
+                "--no-optimum",
+                "--out",
+                str(out / "x.parquet"),
+            )
             return nothing_written(out, r) if r.code else r
+
         return run
 
     def tampered(d: Path) -> Outcome:
@@ -815,75 +1279,187 @@ def execute_cases(p: Probe) -> list[Case]:
 
     rows = "x0,y0,xT,yT\n"
     return [
-        Case("execute --plant-set machine.foo=1", "execute",
-             execute(*one, "--plant-set", "machine.foo=1"),
-             ("--plant-set", "machine.foo", "unknown key", "allowed")),
-        Case("execute --plant-set machine.m_ee=-1", "execute",
-             execute(*one, "--plant-set", "machine.m_ee=-1"),
-             ("--plant-set", "machine.m_ee", "-1", "> 0")),
-        Case("execute --plant-set machine.m_ee=inf", "execute",
-             execute(*one, "--plant-set", "machine.m_ee=inf"),
-             ("--plant-set", "machine.m_ee", "inf", "finite")),
-        Case("execute --plant-set machine.m_ee=1e400", "execute",
-             execute(*one, "--plant-set", "machine.m_ee=1e400"),
-             ("--plant-set", "machine.m_ee", "finite")),
-        Case("execute --plant-set problem.N=5", "execute",
-             execute(*one, "--plant-set", "problem.N=5"),
-             ("--plant-set", "problem", "only machine.*")),
-        Case("execute --plant-set machine.kind=five_bar", "execute",
-             execute(*one, "--plant-set", "machine.kind=five_bar"),
-             ("--plant-set", "machine.kind", "biglide")),
-        Case("execute --plant-set machine.m_ee (no value)", "execute",
-             execute(*one, "--plant-set", "machine.m_ee"),
-             ("--plant-set", "machine.m_ee", "expected section.key=value")),
-        Case("execute --plant-set machine.L=0.3", "execute",
-             execute(*one, "--plant-set", "machine.L=0.3"), ("--plant-set", "machine.L", "reach")),
-        Case("execute --noise 0.7", "execute", execute(*one, "--noise", "0.7"),
-             ("--noise", "0.7", "[0, 0.5]")),
-        Case("execute --noise -0.1", "execute", execute(*one, "--noise", "-0.1"),
-             ("--noise", "-0.1", "[0, 0.5]")),
-        Case("execute --noise inf", "execute", execute(*one, "--noise", "inf"),
-             ("--noise", "inf", "finite")),
+        Case(
+            "execute --plant-set machine.foo=1",
+            "execute",
+            execute(*one, "--plant-set", "machine.foo=1"),
+            ("--plant-set", "machine.foo", "unknown key", "allowed"),
+        ),
+        Case(
+            "execute --plant-set machine.m_ee=-1",
+            "execute",
+            execute(*one, "--plant-set", "machine.m_ee=-1"),
+            ("--plant-set", "machine.m_ee", "-1", "> 0"),
+        ),
+        Case(
+            "execute --plant-set machine.m_ee=inf",
+            "execute",
+            execute(*one, "--plant-set", "machine.m_ee=inf"),
+            ("--plant-set", "machine.m_ee", "inf", "finite"),
+        ),
+        Case(
+            "execute --plant-set machine.m_ee=1e400",
+            "execute",
+            execute(*one, "--plant-set", "machine.m_ee=1e400"),
+            ("--plant-set", "machine.m_ee", "finite"),
+        ),
+        Case(
+            "execute --plant-set problem.N=5",
+            "execute",
+            execute(*one, "--plant-set", "problem.N=5"),
+            ("--plant-set", "problem", "only machine.*"),
+        ),
+        Case(
+            "execute --plant-set machine.kind=five_bar",
+            "execute",
+            execute(*one, "--plant-set", "machine.kind=five_bar"),
+            ("--plant-set", "machine.kind", "biglide"),
+        ),
+        Case(
+            "execute --plant-set machine.m_ee (no value)",
+            "execute",
+            execute(*one, "--plant-set", "machine.m_ee"),
+            ("--plant-set", "machine.m_ee", "expected section.key=value"),
+        ),
+        Case(
+            "execute --plant-set machine.L=0.3",
+            "execute",
+            execute(*one, "--plant-set", "machine.L=0.3"),
+            ("--plant-set", "machine.L", "reach"),
+        ),
+        Case(
+            "execute --noise 0.7",
+            "execute",
+            execute(*one, "--noise", "0.7"),
+            ("--noise", "0.7", "[0, 0.5]"),
+        ),
+        Case(
+            "execute --noise -0.1",
+            "execute",
+            execute(*one, "--noise", "-0.1"),
+            ("--noise", "-0.1", "[0, 0.5]"),
+        ),
+        Case(
+            "execute --noise inf",
+            "execute",
+            execute(*one, "--noise", "inf"),
+            ("--noise", "inf", "finite"),
+        ),
         Case("execute --seed -3", "execute", execute(*one, "--seed", "-3"), ("--seed", "-3")),
-        Case("execute --seed 5000 digits", "execute", execute(*one, "--seed", "9" * 5000),
-             ("--seed", "5000 digits", "[0, 2**63 - 1]"), code=2),
-        Case("execute without --model", "execute",
-             lambda d: pkm("execute", *one), ("--model",), code=2),
-        Case("execute --model missing", "execute", execute(*one, model=Path("/nonexistent/m")),
-             ("--model", "/nonexistent/m", "no such directory")),
+        Case(
+            "execute --seed 5000 digits",
+            "execute",
+            execute(*one, "--seed", "9" * 5000),
+            ("--seed", "5000 digits", "[0, 2**63 - 1]"),
+            code=2,
+        ),
+        Case(
+            "execute without --model",
+            "execute",
+            lambda d: pkm("execute", *one),
+            ("--model",),
+            code=2,
+        ),
+        Case(
+            "execute --model missing",
+            "execute",
+            execute(*one, model=Path("/nonexistent/m")),
+            ("--model", "/nonexistent/m", "no such directory"),
+        ),
         Case("execute --model a run directory", "execute", run_dir_model, (), code=0),
         Case("execute: the model's own configuration", "execute", model_config, (), code=0),
-        Case("execute --model of another problem", "execute",
-             execute(*one, "--set", "problem.N=12", small=False),
-             ("trained for another", "problem.N: 10 -> 12")),
-        Case("execute --model: params.npz edited", "execute", tampered,
-             ("params.npz", "does not match", "content hash")),
-        Case("execute --pairs and --start/--goal", "execute",
-             execute(*one, pairs=rows + "0,-1,0.3,-1.5\n"), ("--pairs", "--start", "not both")),
+        Case(
+            "execute --model of another problem",
+            "execute",
+            execute(*one, "--set", "problem.N=12", small=False),
+            ("trained for another", "problem.N: 10 -> 12"),
+        ),
+        Case(
+            "execute --model: params.npz edited",
+            "execute",
+            tampered,
+            ("params.npz", "does not match", "content hash"),
+        ),
+        Case(
+            "execute --pairs and --start/--goal",
+            "execute",
+            execute(*one, pairs=rows + "0,-1,0.3,-1.5\n"),
+            ("--pairs", "--start", "not both"),
+        ),
         Case("execute without moves", "execute", execute(), ("--pairs", "--start", "--goal")),
-        Case("execute --start without --goal", "execute", execute("--start", "0", "-1"),
-             ("--goal",)),
-        Case("execute --start outside", "execute",
-             execute("--start", "0.9", "-1", "--goal", "0.3", "-1.5"),
-             ("start = (0.9, -1.0)", "outside the workspace")),
-        Case("execute --start == --goal", "execute",
-             execute("--start", "0", "-1", "--goal", "0", "-1"), ("start", "goal", "coincide")),
-        Case("execute --pairs start == goal", "execute",
-             execute(pairs=rows + "0,-1,0,-1\n"), ("row 1", "coincide")),
-        Case("execute --pairs duplicate rows", "execute",
-             execute(pairs=rows + "0,-1,0.3,-1.5\n0,-1,0.3,-1.5\n"), ("rows 1 and 2", "same move")),
-        Case("execute --pairs non-numeric", "execute", execute(pairs=rows + "0,-1,a,-1.5\n"),
-             ("row 1, column xT", "not a number")),
-        Case("execute --controller foo", "execute", execute(*one, "--controller", "foo"),
-             ("--controller", "foo", "replan, open_loop, stepwise")),
-        Case("execute --out x.csv", "execute",
-             lambda d: nothing_written(d, pkm("execute", "--model", str(p.base / "model"), *one,
-                                              *SMALL, "--out", str(d / "x.csv"))),
-             ("--out", "x.csv", ".parquet")),
-        Case("execute --out existing directory", "execute",
-             lambda d: (d / "x.parquet").mkdir() or pkm(
-                 "execute", "--model", str(p.base / "model"), *one, *SMALL, "--out",
-                 str(d / "x.parquet")), ("--out", "x.parquet", "directory")),
+        Case(
+            "execute --start without --goal", "execute", execute("--start", "0", "-1"), ("--goal",)
+        ),
+        Case(
+            "execute --start outside",
+            "execute",
+            execute("--start", "0.9", "-1", "--goal", "0.3", "-1.5"),
+            ("start = (0.9, -1.0)", "outside the workspace"),
+        ),
+        Case(
+            "execute --start == --goal",
+            "execute",
+            execute("--start", "0", "-1", "--goal", "0", "-1"),
+            ("start", "goal", "coincide"),
+        ),
+        Case(
+            "execute --pairs start == goal",
+            "execute",
+            execute(pairs=rows + "0,-1,0,-1\n"),
+            ("row 1", "coincide"),
+        ),
+        Case(
+            "execute --pairs duplicate rows",
+            "execute",
+            execute(pairs=rows + "0,-1,0.3,-1.5\n0,-1,0.3,-1.5\n"),
+            ("rows 1 and 2", "same move"),
+        ),
+        Case(
+            "execute --pairs non-numeric",
+            "execute",
+            execute(pairs=rows + "0,-1,a,-1.5\n"),
+            ("row 1, column xT", "not a number"),
+        ),
+        Case(
+            "execute --controller foo",
+            "execute",
+            execute(*one, "--controller", "foo"),
+            ("--controller", "foo", "replan, open_loop, stepwise"),
+        ),
+        Case(
+            "execute --out x.csv",
+            "execute",
+            lambda d: nothing_written(
+                d,
+                pkm(
+                    "execute",
+                    "--model",
+                    str(p.base / "model"),
+                    *one,
+                    *SMALL,
+                    "--out",
+                    str(d / "x.csv"),
+                ),
+            ),
+            ("--out", "x.csv", ".parquet"),
+        ),
+        Case(
+            "execute --out existing directory",
+            "execute",
+            lambda d: (
+                (d / "x.parquet").mkdir()
+                or pkm(
+                    "execute",
+                    "--model",
+                    str(p.base / "model"),
+                    *one,
+                    *SMALL,
+                    "--out",
+                    str(d / "x.parquet"),
+                )
+            ),
+            ("--out", "x.parquet", "directory"),
+        ),
     ]
 
 
@@ -895,10 +1471,15 @@ def machine_cases(p: Probe) -> list[Case]:
     def pairs_plan(text: str, *args: str, command: str = "plan") -> Callable[[Path], Outcome]:
         def run(d: Path) -> Outcome:
             (d / "p.csv").write_text(text)
-            extra = (["--run-dir", str(d / "run")] if command == "generate"
-                     else ["--out", str(d / "run" / "x.parquet")])
-            return nothing_written(d / "run", pkm(command, "--pairs", str(d / "p.csv"), *args,
-                                                  *extra))
+            extra = (
+                ["--run-dir", str(d / "run")]
+                if command == "generate"
+                else ["--out", str(d / "run" / "x.parquet")]
+            )
+            return nothing_written(
+                d / "run", pkm(command, "--pairs", str(d / "p.csv"), *args, *extra)
+            )
+
         return run
 
     def read_with_biglide(kind: str, stage: str) -> Callable[[Path], Outcome]:
@@ -913,68 +1494,141 @@ def machine_cases(p: Probe) -> list[Case]:
             if r.code and new:  # the stages' lock files (.NAME.lock) are not artifacts
                 r.problem = f"wrote {new}"
             return r
+
         return run
 
     return [
-        Case("--set machine.kind=foo", "machine",
-             lambda d: pkm("plan", "--set", "machine.kind=foo"),
-             ("machine.kind", "foo", "biglide, five_bar, stewart")),
-        Case("--set machine.kind=five_bar, a biglide key", "machine",
-             lambda d: pkm("plan", "--set", "machine.kind=five_bar", "--set", "machine.r=0.5"),
-             ("machine.r", "five_bar", "allowed")),
-        Case("five-bar --start in the singular zone", "machine",
-             lambda d: pkm("plan", *FIVE_BAR, "--start", "0", "0.05", "--goal", "0.3", "0.5"),
-             ("start = (0.0, 0.05)", "singular zone", "assembly mode")),
-        Case("five-bar --goal beyond kappa_max", "machine",
-             lambda d: pkm("plan", *FIVE_BAR, "--start", "0.3", "0.5", "--goal", "0", "0.45"),
-             ("goal = (0.0, 0.45)", "singular zone", "limits.kappa_max")),
-        Case("five-bar --start outside the box", "machine",
-             lambda d: pkm("plan", *FIVE_BAR, "--start", "0", "1.5", "--goal", "0.3", "0.5"),
-             ("start = (0.0, 1.5)", "outside the workspace")),
-        Case("five-bar --passage in the singular zone", "machine",
-             lambda d: pkm("plan", *FIVE_BAR, "--passage", "0", "0.05"),
-             ("passage 1 = (0.0, 0.05)", "singular zone")),
-        Case("five-bar plan --pairs singular row", "machine",
-             pairs_plan("x0,y0,xT,yT\n0.3,0.5,-0.3,0.5\n0,0.05,0.3,0.5\n", *FIVE_BAR),
-             ("--pairs", "row 2", "start", "singular zone", "assembly mode")),
-        Case("five-bar generate --pairs singular row", "machine",
-             pairs_plan("x0,y0,xT,yT\n0,0.05,0.3,0.5\n", *FIVE_BAR, command="generate"),
-             ("--pairs", "row 1", "start", "singular zone", "assembly mode")),
-        Case("five-bar workspace beyond reach", "machine",
-             lambda d: pkm("plan", *FIVE_BAR, "--set", "workspace.y_max=5"),
-             ("y in [-0.3, 5.0]", "not reachable", "out of the five-bar's reach", "l1 + l2")),
-        Case("stewart --start X Y", "machine",
-             lambda d: pkm("plan", *STEWART, "--start", "0", "0"), ("--start", "expected 6 numbers")),
-        Case("stewart --passage outside the box", "machine",
-             lambda d: pkm("plan", *STEWART, "--passage", "0 0 2.5 0 0 0"),
-             ("passage 1 = (0.0, 0.0, 2.5, 0.0, 0.0, 0.0)", "outside the workspace", "z in [1.9, 2.1]")),
-        Case("stewart --passage of 2 numbers", "machine",
-             lambda d: pkm("plan", *STEWART, "--passage", "0", "0"), ("--passage", "6 numbers")),
-        Case("stewart --pairs pose outside the box", "machine",
-             pairs_plan(stewart_cols + "0,0,2.5,0,0,0,0.1,0.1,2,0,0,0\n", *STEWART),
-             ("row 1, column z0", "2.5", "outside the workspace", "[1.9, 2.1]")),
-        Case("stewart --pairs of a planar machine", "machine",
-             pairs_plan("x0,y0,xT,yT\n0,0,0.1,0.1\n", *STEWART), ("missing column(s)", "z0")),
-        Case("stewart box beyond the tilt limit", "machine",
-             lambda d: pkm("plan", *STEWART, "--set", "workspace.phi_min=-0.5", "--set",
-                           "workspace.phi_max=0.5"),
-             ("workspace", "tilt", "machine.tilt_max")),
-        Case("stewart legs out of stroke (l_max)", "machine",
-             lambda d: pkm("plan", *STEWART, "--set", "machine.l_max=3.6"),
-             ("leg", "machine.l_max = 3.6", "stroke")),
-        Case("stewart legs out of stroke (z box)", "machine",
-             lambda d: pkm("plan", *STEWART, "--set", "workspace.z_min=0.5"),
-             ("z in [0.5, 2.1]", "pose X = (-0.25, -0.25, 0.5,", "leg", "stroke",
-              "machine.l_min")),
-        Case("five-bar run dir: cluster with biglide config", "machine",
-             read_with_biglide("five_bar", "cluster"),
-             ("generated for another problem", "machine.kind: five_bar -> biglide", "--force")),
-        Case("stewart run dir: cluster with biglide config", "machine",
-             read_with_biglide("stewart", "cluster"),
-             ("generated for another problem", "machine.kind: stewart -> biglide", "--force")),
-        Case("stewart run dir: generate with biglide config", "machine",
-             read_with_biglide("stewart", "generate"),
-             ("different configuration", "machine.kind: stewart -> biglide", "--force")),
+        Case(
+            "--set machine.kind=foo",
+            "machine",
+            lambda d: pkm("plan", "--set", "machine.kind=foo"),
+            ("machine.kind", "foo", "biglide, five_bar, stewart"),
+        ),
+        Case(
+            "--set machine.kind=five_bar, a biglide key",
+            "machine",
+            lambda d: pkm("plan", "--set", "machine.kind=five_bar", "--set", "machine.r=0.5"),
+            ("machine.r", "five_bar", "allowed"),
+        ),
+        Case(
+            "five-bar --start in the singular zone",
+            "machine",
+            lambda d: pkm("plan", *FIVE_BAR, "--start", "0", "0.05", "--goal", "0.3", "0.5"),
+            ("start = (0.0, 0.05)", "singular zone", "assembly mode"),
+        ),
+        Case(
+            "five-bar --goal beyond kappa_max",
+            "machine",
+            lambda d: pkm("plan", *FIVE_BAR, "--start", "0.3", "0.5", "--goal", "0", "0.45"),
+            ("goal = (0.0, 0.45)", "singular zone", "limits.kappa_max"),
+        ),
+        Case(
+            "five-bar --start outside the box",
+            "machine",
+            lambda d: pkm("plan", *FIVE_BAR, "--start", "0", "1.5", "--goal", "0.3", "0.5"),
+            ("start = (0.0, 1.5)", "outside the workspace"),
+        ),
+        Case(
+            "five-bar --passage in the singular zone",
+            "machine",
+            lambda d: pkm("plan", *FIVE_BAR, "--passage", "0", "0.05"),
+            ("passage 1 = (0.0, 0.05)", "singular zone"),
+        ),
+        Case(
+            "five-bar plan --pairs singular row",
+            "machine",
+            pairs_plan("x0,y0,xT,yT\n0.3,0.5,-0.3,0.5\n0,0.05,0.3,0.5\n", *FIVE_BAR),
+            ("--pairs", "row 2", "start", "singular zone", "assembly mode"),
+        ),
+        Case(
+            "five-bar generate --pairs singular row",
+            "machine",
+            pairs_plan("x0,y0,xT,yT\n0,0.05,0.3,0.5\n", *FIVE_BAR, command="generate"),
+            ("--pairs", "row 1", "start", "singular zone", "assembly mode"),
+        ),
+        Case(
+            "five-bar workspace beyond reach",
+            "machine",
+            lambda d: pkm("plan", *FIVE_BAR, "--set", "workspace.y_max=5"),
+            ("y in [-0.3, 5.0]", "not reachable", "out of the five-bar's reach", "l1 + l2"),
+        ),
+        Case(
+            "stewart --start X Y",
+            "machine",
+            lambda d: pkm("plan", *STEWART, "--start", "0", "0"),
+            ("--start", "expected 6 numbers"),
+        ),
+        Case(
+            "stewart --passage outside the box",
+            "machine",
+            lambda d: pkm("plan", *STEWART, "--passage", "0 0 2.5 0 0 0"),
+            (
+                "passage 1 = (0.0, 0.0, 2.5, 0.0, 0.0, 0.0)",
+                "outside the workspace",
+                "z in [1.9, 2.1]",
+            ),
+        ),
+        Case(
+            "stewart --passage of 2 numbers",
+            "machine",
+            lambda d: pkm("plan", *STEWART, "--passage", "0", "0"),
+            ("--passage", "6 numbers"),
+        ),
+        Case(
+            "stewart --pairs pose outside the box",
+            "machine",
+            pairs_plan(stewart_cols + "0,0,2.5,0,0,0,0.1,0.1,2,0,0,0\n", *STEWART),
+            ("row 1, column z0", "2.5", "outside the workspace", "[1.9, 2.1]"),
+        ),
+        Case(
+            "stewart --pairs of a planar machine",
+            "machine",
+            pairs_plan("x0,y0,xT,yT\n0,0,0.1,0.1\n", *STEWART),
+            ("missing column(s)", "z0"),
+        ),
+        Case(
+            "stewart box beyond the tilt limit",
+            "machine",
+            lambda d: pkm(
+                "plan",
+                *STEWART,
+                "--set",
+                "workspace.phi_min=-0.5",
+                "--set",
+                "workspace.phi_max=0.5",
+            ),
+            ("workspace", "tilt", "machine.tilt_max"),
+        ),
+        Case(
+            "stewart legs out of stroke (l_max)",
+            "machine",
+            lambda d: pkm("plan", *STEWART, "--set", "machine.l_max=3.6"),
+            ("leg", "machine.l_max = 3.6", "stroke"),
+        ),
+        Case(
+            "stewart legs out of stroke (z box)",
+            "machine",
+            lambda d: pkm("plan", *STEWART, "--set", "workspace.z_min=0.5"),
+            ("z in [0.5, 2.1]", "pose X = (-0.25, -0.25, 0.5,", "leg", "stroke", "machine.l_min"),
+        ),
+        Case(
+            "five-bar run dir: cluster with biglide config",
+            "machine",
+            read_with_biglide("five_bar", "cluster"),
+            ("generated for another problem", "machine.kind: five_bar -> biglide", "--force"),
+        ),
+        Case(
+            "stewart run dir: cluster with biglide config",
+            "machine",
+            read_with_biglide("stewart", "cluster"),
+            ("generated for another problem", "machine.kind: stewart -> biglide", "--force"),
+        ),
+        Case(
+            "stewart run dir: generate with biglide config",
+            "machine",
+            read_with_biglide("stewart", "generate"),
+            ("different configuration", "machine.kind: stewart -> biglide", "--force"),
+        ),
     ]
 
 
@@ -984,15 +1638,20 @@ def machine_cases(p: Probe) -> list[Case]:
 def fault_cases(p: Probe) -> list[Case]:
     def concurrent(d: Path) -> Outcome:
         run = d / "run"
-        first = subprocess.Popen([PKM, "generate", "--run-dir", str(run), *SLOW, "--jobs", "1"],
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        first = subprocess.Popen(
+            [PKM, "generate", "--run-dir", str(run), *SLOW, "--jobs", "1"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         try:
             wait_for_lock(run / ".dataset.lock")
             second = pkm("generate", "--run-dir", str(run), *SLOW, "--seed", "5", "--force")
             if f"PID {first.pid}" not in second.err:
                 second.problem = "the refusal does not name the holder's PID"
-            waited = pkm("generate", "--run-dir", str(run), *SLOW, "--seed", "5", "--force",
-                         "--wait")
+            waited = pkm(
+                "generate", "--run-dir", str(run), *SLOW, "--seed", "5", "--force", "--wait"
+            )
             first.wait(timeout=300)
             if first.returncode != 0 or waited.code != 0:
                 second.problem = f"first exit {first.returncode}, --wait exit {waited.code}"
@@ -1003,7 +1662,8 @@ def fault_cases(p: Probe) -> list[Case]:
                 f"t = pq.read_table({str(run / 'dataset' / 'trajectories.parquet')!r})\n"
                 f"s = pq.read_table({str(run / 'dataset' / 'samples.parquet')!r})\n"
                 "assert t.schema.metadata[b'pkmpipe.seed'] == s.schema.metadata[b'pkmpipe.seed']"
-                " == b'5'\n")
+                " == b'5'\n"
+            )
             if check.code:
                 second.problem = f"mixed data set: {check.err.strip().splitlines()[-1]}"
             return second
@@ -1013,8 +1673,19 @@ def fault_cases(p: Probe) -> list[Case]:
 
     def orphans(backend: str) -> Callable[[Path], Outcome]:
         def run(d: Path) -> Outcome:
-            args = [PKM, "generate", "--run-dir", str(d / "run"), *SLOW, "--set",
-                    "dataset.n_trajectories=12", "--jobs", "2", "--backend", backend]
+            args = [
+                PKM,
+                "generate",
+                "--run-dir",
+                str(d / "run"),
+                *SLOW,
+                "--set",
+                "dataset.n_trajectories=12",
+                "--jobs",
+                "2",
+                "--backend",
+                backend,
+            ]
             proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             deadline = time.monotonic() + 120
             kids: list[int] = []
@@ -1036,11 +1707,16 @@ def fault_cases(p: Probe) -> list[Case]:
             elif alive:
                 out.problem = f"{len(alive)} of {len(kids)} workers outlived their parent"
             return out
+
         return run
 
     def sigterm(d: Path) -> Outcome:
-        proc = subprocess.Popen([PKM, "generate", "--run-dir", str(d / "run"), *SLOW, "--jobs",
-                                 "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(
+            [PKM, "generate", "--run-dir", str(d / "run"), *SLOW, "--jobs", "1"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         wait_for_lock(d / "run" / ".dataset.lock")
         time.sleep(0.3)
         proc.send_signal(signal.SIGTERM)
@@ -1053,17 +1729,30 @@ def fault_cases(p: Probe) -> list[Case]:
         verdicts: list[str] = []
         for i in range(6):
             epochs = 2 + i % 2  # alternate so that the old model differs from the new
-            proc = subprocess.Popen([PKM, "train", "--run-dir", str(run), *SMALL, "--set",
-                                     f"train.epochs={epochs}", "--force"],
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            proc = subprocess.Popen(
+                [
+                    PKM,
+                    "train",
+                    "--run-dir",
+                    str(run),
+                    *SMALL,
+                    "--set",
+                    f"train.epochs={epochs}",
+                    "--force",
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
             time.sleep(rng.uniform(0.5, 4.0))
             proc.kill()
             proc.wait()
-            r = python("from pkmpipe import OnlinePlanner\nfrom pkmpipe.exceptions import "
-                       "ArtifactError\ntry:\n"
-                       f"    p = OnlinePlanner.load({str(run / 'model')!r})\n"
-                       "    print('loaded', p.metadata['train']['epochs'])\n"
-                       "except ArtifactError as e:\n    print('refused', e)\n")
+            r = python(
+                "from pkmpipe import OnlinePlanner\nfrom pkmpipe.exceptions import "
+                "ArtifactError\ntry:\n"
+                f"    p = OnlinePlanner.load({str(run / 'model')!r})\n"
+                "    print('loaded', p.metadata['train']['epochs'])\n"
+                "except ArtifactError as e:\n    print('refused', e)\n"
+            )
             verdicts.append(r.out.strip().split(" ")[0] if r.code == 0 else "traceback")
         out = Outcome(0, "", ", ".join(verdicts))
         if "traceback" in verdicts:
@@ -1073,9 +1762,13 @@ def fault_cases(p: Probe) -> list[Case]:
     def sigint(d: Path) -> Outcome:
         # as from a terminal: a probe started in the background (`cmd &`) ignores SIGINT, and
         # its children would inherit that
-        proc = subprocess.Popen([PKM, "generate", "--run-dir", str(d / "run"), *SLOW, "--jobs",
-                                 "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                preexec_fn=_default_sigint)
+        proc = subprocess.Popen(
+            [PKM, "generate", "--run-dir", str(d / "run"), *SLOW, "--jobs", "1"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            preexec_fn=_default_sigint,
+        )
         wait_for_lock(d / "run" / ".dataset.lock")
         time.sleep(0.3)
         proc.send_signal(signal.SIGINT)
@@ -1086,14 +1779,24 @@ def fault_cases(p: Probe) -> list[Case]:
         return r
 
     return [
-        Case("SIGINT (Ctrl-C) generate", "fault", sigint, ("interrupted", "run the command again"),
-             code=130),
-        Case("two generate writers, one with --force", "fault", concurrent,
-             ("being written by `pkm generate` (PID", "--wait")),
+        Case(
+            "SIGINT (Ctrl-C) generate",
+            "fault",
+            sigint,
+            ("interrupted", "run the command again"),
+            code=130,
+        ),
+        Case(
+            "two generate writers, one with --force",
+            "fault",
+            concurrent,
+            ("being written by `pkm generate` (PID", "--wait"),
+        ),
         Case("SIGKILL generate (loky): workers exit", "fault", orphans("loky"), (), code=0),
         Case("SIGKILL generate (dask): workers exit", "fault", orphans("dask"), (), code=0),
-        Case("SIGTERM generate", "fault", sigterm, ("interrupted", "run the command again"),
-             code=130),
+        Case(
+            "SIGTERM generate", "fault", sigterm, ("interrupted", "run the command again"), code=130
+        ),
         Case("SIGKILL train at random points, then load", "fault", kill_train, (), code=0),
     ]
 
@@ -1147,8 +1850,10 @@ class full_disk:
 
     def __enter__(self) -> Path | None:
         self.mount.mkdir()
-        r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(self.mount)],
-                           capture_output=True)
+        r = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(self.mount)],
+            capture_output=True,
+        )
         if r.returncode:
             return None
         self.ok = True
@@ -1208,9 +1913,18 @@ def main(argv: list[str] | None = None) -> int:
     probe = Probe(root)
     t0 = time.perf_counter()
     probe.build_base()
-    cases = [*config_cases(), *plan_cases(probe), *pairs_cases(probe), *generate_cases(probe),
-             *stage_cases(probe), *model_cases(probe), *online_cases(probe),
-             *execute_cases(probe), *machine_cases(probe), *fault_cases(probe)]
+    cases = [
+        *config_cases(),
+        *plan_cases(probe),
+        *pairs_cases(probe),
+        *generate_cases(probe),
+        *stage_cases(probe),
+        *model_cases(probe),
+        *online_cases(probe),
+        *execute_cases(probe),
+        *machine_cases(probe),
+        *fault_cases(probe),
+    ]
     if args.only:
         cases = [c for c in cases if args.only in c.name or args.only == c.kind]
     print(f"{'case':<48} {'kind':<8} {'exit':>4} {'tb':<3} {'verdict':<9} message")
@@ -1223,10 +1937,15 @@ def main(argv: list[str] | None = None) -> int:
         case.result, case.verdict = r, judge(case, r)
         counts[case.verdict] = counts.get(case.verdict, 0) + 1
         tb = "yes" if "Traceback" in r.err + r.out else "no"
-        print(f"{case.name[:48]:<48} {case.kind:<8} {r.code:>4} {tb:<3} {case.verdict:<9} "
-              f"{message_of(r)[:args.width]}", flush=True)
-    print(f"\n{len(cases)} cases in {time.perf_counter() - t0:.0f} s: "
-          + ", ".join(f"{n} {v}" for v, n in sorted(counts.items())))
+        print(
+            f"{case.name[:48]:<48} {case.kind:<8} {r.code:>4} {tb:<3} {case.verdict:<9} "
+            f"{message_of(r)[: args.width]}",
+            flush=True,
+        )
+    print(
+        f"\n{len(cases)} cases in {time.perf_counter() - t0:.0f} s: "
+        + ", ".join(f"{n} {v}" for v, n in sorted(counts.items()))
+    )
     kinds = sorted({c.kind for c in cases})
     print("classes: " + ", ".join(f"{k} ({sum(c.kind == k for c in cases)})" for k in kinds))
     if args.keep:

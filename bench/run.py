@@ -10,13 +10,25 @@ import time
 
 from rich.console import Console
 
-BENCHMARKS = ("bench.planner", "bench.generate", "bench.fuzzy", "bench.stewart", "bench.online",
-              "bench.execute", "bench.planner:stewart", "bench.stewart_pipeline")
+BENCHMARKS = (
+    "bench.planner",
+    "bench.generate",
+    "bench.fuzzy",
+    "bench.stewart",
+    "bench.online",
+    "bench.execute",
+    "bench.planner:stewart",
+    "bench.stewart_pipeline",
+)
 #: Benchmarks run with options: ``module:label`` -> the module's arguments.
 WITH_OPTIONS = {
     # 30 Stewart moves against the IPOPT reference on the same problem
-    "bench.planner:stewart": ["--config", "configs/stewart.toml",
-                              "--out", "bench/results/planner_stewart.json"],
+    "bench.planner:stewart": [
+        "--config",
+        "configs/stewart.toml",
+        "--out",
+        "bench/results/planner_stewart.json",
+    ],
     # 200 Stewart moves against 200 2-DOF ones, the re-check and NeFuMOP against an MLP
     "bench.stewart_pipeline": ["--learn"],
 }

@@ -43,16 +43,31 @@ STEWART_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "stewart.t
 
 
 def _generate(n: int, jobs: int, run_dir: Path, extra: list[str]) -> dict[str, float]:
-    cmd = [sys.executable, "-m", "cli.main", "generate", "--n-trajectories", str(n), "--jobs",
-           str(jobs), "--run-dir", str(run_dir), "--force", *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cli.main",
+        "generate",
+        "--n-trajectories",
+        str(n),
+        "--jobs",
+        str(jobs),
+        "--run-dir",
+        str(run_dir),
+        "--force",
+        *extra,
+    ]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL,
-                   env={**os.environ, "COLUMNS": "120"})
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "COLUMNS": "120"})
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return {"n": n, "jobs": jobs, "wall_s": wall,
-            "cpu_s": (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)}
+    return {
+        "n": n,
+        "jobs": jobs,
+        "wall_s": wall,
+        "cpu_s": (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime),
+    }
 
 
 def _learn(run_dir: Path, overrides: list[str]) -> dict[str, Any]:
@@ -81,16 +96,24 @@ def run(n: int, jobs: int, overrides: list[str], keep: Path | None, learn: bool)
         target = keep if keep is not None else Path(tmp) / "stewart"
         stewart = _generate(n, jobs, target, ["--config", str(STEWART_CONFIG), *sets])
         chk = recheck_dataset(target)
-        print(f"generate: 2-DOF {base}, Stewart {stewart}; converged {chk.converged}/{chk.n}, "
-              f"re-checked within {chk.tol:g}: {chk.passed} (worst {chk.worst:.1e})", flush=True)
+        print(
+            f"generate: 2-DOF {base}, Stewart {stewart}; converged {chk.converged}/{chk.n}, "
+            f"re-checked within {chk.tol:g}: {chk.passed} (worst {chk.worst:.1e})",
+            flush=True,
+        )
         models = _learn(target, overrides) if learn else None
     return {
-        "n": n, "jobs": jobs, "overrides": overrides,
-        "two_dof": base, "stewart": stewart,
+        "n": n,
+        "jobs": jobs,
+        "overrides": overrides,
+        "two_dof": base,
+        "stewart": stewart,
         "wall_ratio": stewart["wall_s"] / base["wall_s"],
         "cpu_ratio": stewart["cpu_s"] / base["cpu_s"],
-        "converged": chk.converged, "rechecked_within_tol": chk.passed,
-        "recheck_tol": chk.tol, "recheck_worst": chk.worst,
+        "converged": chk.converged,
+        "rechecked_within_tol": chk.passed,
+        "recheck_tol": chk.tol,
+        "recheck_worst": chk.worst,
         "models": models,
     }
 
@@ -99,10 +122,15 @@ def render(r: dict[str, Any], console: Console) -> None:
     t = Table(title=f"pkm generate, {r['n']} moves on {r['jobs']} workers (same run)")
     for col in ("configuration", "wall (s)", "CPU (s)", "wall ratio"):
         t.add_column(col, justify="right")
-    t.add_row("2-DOF (default)", f"{r['two_dof']['wall_s']:.1f}", f"{r['two_dof']['cpu_s']:.1f}",
-              "1")
-    t.add_row("Stewart", f"{r['stewart']['wall_s']:.1f}", f"{r['stewart']['cpu_s']:.1f}",
-              f"{r['wall_ratio']:.1f}×")
+    t.add_row(
+        "2-DOF (default)", f"{r['two_dof']['wall_s']:.1f}", f"{r['two_dof']['cpu_s']:.1f}", "1"
+    )
+    t.add_row(
+        "Stewart",
+        f"{r['stewart']['wall_s']:.1f}",
+        f"{r['stewart']['cpu_s']:.1f}",
+        f"{r['wall_ratio']:.1f}×",
+    )
     console.print(t)
     console.print(
         f"Stewart: {r['converged']}/{r['n']} converged ({r['converged'] / r['n']:.0%}; target "
@@ -119,14 +147,16 @@ def render(r: dict[str, Any], console: Console) -> None:
         for name, entry in r["models"].items():
             if isinstance(entry, dict) and "rms" in entry:
                 test = entry["rms"]["test"]
-                m.add_row(name, str(entry["n_params"]),
-                          "-" if test is None else f"{test['normalized']['all']:.4f}")
+                m.add_row(
+                    name,
+                    str(entry["n_params"]),
+                    "-" if test is None else f"{test['normalized']['all']:.4f}",
+                )
         console.print(m)
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m bench.stewart_pipeline",
-                                     description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m bench.stewart_pipeline", description=__doc__)
     parser.add_argument("--n", type=int, default=200)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--set", dest="overrides", action="append", default=[])

@@ -43,8 +43,7 @@ def cluster_command(
     console.print(centers_table(result, units(cfg.machine)))
     console.print(
         f"{result.n_rules} rules from {result.n_rows} training rows "
-        f"(inputs: {cfg.train.inputs})"
-        + ("" if result.skipped else f" in {result.seconds:.3f} s")
+        f"(inputs: {cfg.train.inputs})" + ("" if result.skipped else f" in {result.seconds:.3f} s")
     )
 
 
@@ -57,10 +56,6 @@ def centers_table(result: ClusterResult, unit_of: Mapping[str, str]) -> Table:
         table.add_column(f"{name} ({unit_of.get(name, '')}) {kind}", justify="right")
     table.add_column("potential", justify="right")
     for j, row in enumerate(result.centers_physical):
-        table.add_row(
-            str(j + 1), *(f"{v:.4g}" for v in row), f"{result.potentials[j]:.4g}"
-        )
-    table.add_row(
-        "sigma", *(f"{v:.4g}" for v in result.sigmas_physical), "", style="dim"
-    )
+        table.add_row(str(j + 1), *(f"{v:.4g}" for v in row), f"{result.potentials[j]:.4g}")
+    table.add_row("sigma", *(f"{v:.4g}" for v in result.sigmas_physical), "", style="dim")
     return table

@@ -24,7 +24,9 @@ err_console = Console(stderr=True)
 
 ConfigOption = Annotated[
     Path | None,
-    typer.Option("--config", help="TOML configuration file (see `pkm config`).", show_default=False),
+    typer.Option(
+        "--config", help="TOML configuration file (see `pkm config`).", show_default=False
+    ),
 ]
 SetOption = Annotated[
     list[str] | None,
@@ -40,8 +42,11 @@ RunDirOption = Annotated[
 DEFAULT_RUN_DIR = Path("data")
 WaitOption = Annotated[
     bool,
-    typer.Option("--wait", help="If another process is writing this stage or one it reads, "
-                 "wait for it to finish instead of refusing."),
+    typer.Option(
+        "--wait",
+        help="If another process is writing this stage or one it reads, "
+        "wait for it to finish instead of refusing.",
+    ),
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -88,11 +93,13 @@ def user_errors(func: F) -> F:
         except OSError as e:
             raise fail(os_error_message(e)) from None
         except MemoryError:
-            raise fail("out of memory: lower problem.N, solver.batch_size, --jobs or the data "
-                       "set's size") from None
+            raise fail(
+                "out of memory: lower problem.N, solver.batch_size, --jobs or the data set's size"
+            ) from None
         except KeyboardInterrupt:
-            raise fail("interrupted; finished work is kept, run the command again to resume",
-                       code=130) from None
+            raise fail(
+                "interrupted; finished work is kept, run the command again to resume", code=130
+            ) from None
 
     return wrapper  # type: ignore[return-value]
 
@@ -130,8 +137,10 @@ def output_file(path: Path | None, option: str, suffixes: tuple[str, ...]) -> Pa
     if path is None:
         return None
     if path.suffix.lower() not in suffixes:
-        raise fail(f"{option} {path}: the file is written as {suffixes[0][1:].upper()}; "
-                   f"name it with the extension {' or '.join(suffixes)}")
+        raise fail(
+            f"{option} {path}: the file is written as {suffixes[0][1:].upper()}; "
+            f"name it with the extension {' or '.join(suffixes)}"
+        )
     if path.is_dir():
         raise fail(f"{option} {path}: is a directory; give a file name")
     parent = next((p for p in path.parents if p.exists()), None)
@@ -189,8 +198,11 @@ def parse_pose(option: str, text: str, d: int) -> tuple[float, ...]:
     """A pose of ``d`` numbers, separated by spaces or commas; a one-line error naming
     ``option`` otherwise."""
     parts = text.replace(",", " ").split()
-    what = ("two numbers X Y (m), e.g. --passage 0.1 -1.2" if d == 2
-            else f"{d} numbers, the task coordinates")
+    what = (
+        "two numbers X Y (m), e.g. --passage 0.1 -1.2"
+        if d == 2
+        else f"{d} numbers, the task coordinates"
+    )
     try:
         values = tuple(float(p) for p in parts)
     except ValueError:
@@ -214,18 +226,27 @@ def model_folder(path: Path, option: str = "--model") -> Path:
     from pkmpipe.run_layout import MODEL, PLANNER_FILES
 
     if not path.exists():
-        raise fail(f"{option} {path}: no such directory; give the model folder of `pkm train` "
-                   f"(RUN_DIR/{MODEL}) or its run directory")
+        raise fail(
+            f"{option} {path}: no such directory; give the model folder of `pkm train` "
+            f"(RUN_DIR/{MODEL}) or its run directory"
+        )
     if not path.is_dir():
-        raise fail(f"{option} {path}: is a file; give the model folder of `pkm train` "
-                   f"(RUN_DIR/{MODEL}) or its run directory")
+        raise fail(
+            f"{option} {path}: is a file; give the model folder of `pkm train` "
+            f"(RUN_DIR/{MODEL}) or its run directory"
+        )
     if not any((path / f).exists() for f in PLANNER_FILES) and (path / MODEL).is_dir():
         return path / MODEL
     return path
 
 
-def user_moves(cfg: Config, pairs: Path | None, start: Sequence[float] | None,
-               goal: Sequence[float] | None, distinct: bool) -> np.ndarray:
+def user_moves(
+    cfg: Config,
+    pairs: Path | None,
+    start: Sequence[float] | None,
+    goal: Sequence[float] | None,
+    distinct: bool,
+) -> np.ndarray:
     """The moves a user asks for, ``(B, 2 d)``, checked before any planning: the rows of
     ``pairs``, or the one move ``start`` -> ``goal`` (default: the reference move), every end
     inside the box and admissible; with ``distinct`` (a learned planner), no start equal to its
@@ -237,12 +258,18 @@ def user_moves(cfg: Config, pairs: Path | None, start: Sequence[float] | None,
     from pkmpipe.ocp.problem import check_pose
 
     if pairs is not None:
-        return read_pairs(pairs, cfg.workspace, units=cfg.machine.task_units,
-                          admissible=admissible_ends(cfg), distinct=distinct)
+        return read_pairs(
+            pairs,
+            cfg.workspace,
+            units=cfg.machine.task_units,
+            admissible=admissible_ends(cfg),
+            distinct=distinct,
+        )
     ref = reference_cases(cfg)
     s = check_pose(cfg, "start", ref.start if start is None else start)
     g = check_pose(cfg, "goal", ref.goal if goal is None else goal)
     if distinct and s == g:
-        raise fail(f"start = goal = {s}: the start and goal coincide; a move needs two distinct "
-                   "poses")
+        raise fail(
+            f"start = goal = {s}: the start and goal coincide; a move needs two distinct poses"
+        )
     return np.asarray([[*s, *g]], dtype=np.float64)

@@ -78,8 +78,16 @@ def evaluate_command(
         console.print(
             f"{result.directory}: built ({'; '.join(result.reasons)}) in {result.seconds:.1f} s"
         )
-    for table in (anchors_table(r), table2(r), cases_table(r), rms_table(r),
-                  closed_loop_table(r), speed_table(r), *online_tables(r), robustness_table(r)):
+    for table in (
+        anchors_table(r),
+        table2(r),
+        cases_table(r),
+        rms_table(r),
+        closed_loop_table(r),
+        speed_table(r),
+        *online_tables(r),
+        robustness_table(r),
+    ):
         if table is not None:
             console.print(table)
     for name, reason in skipped_cases(r):
@@ -110,17 +118,34 @@ def table2(r: EvaluationReport) -> Table:
     from pkmpipe.evaluation.sections import Solve
 
     table = Table(title=f"Table II analogue: the {_case_name(r)} with N samples")
-    for col in ("N", "status", "outer", "inner", "CPU s", "travel time (s)", "energy (s)",
-                "eq. precision", "ineq. precision"):
+    for col in (
+        "N",
+        "status",
+        "outer",
+        "inner",
+        "CPU s",
+        "travel time (s)",
+        "energy (s)",
+        "eq. precision",
+        "ineq. precision",
+    ):
         table.add_column(col, justify="right")
     for row in r.table2:
         c = row.outcome
         if not isinstance(c, Solve):
             table.add_row(str(row.N), "[dim]not run[/]", *["–"] * 7)
             continue
-        table.add_row(str(row.N), _status(c.status), str(c.n_outer), str(c.n_inner),
-                      _f(c.cpu_seconds, ".3g"), _f(c.travel_time), _f(c.energy),
-                      _f(c.eq_precision, ".1e"), _f(c.ineq_precision, ".1e"))
+        table.add_row(
+            str(row.N),
+            _status(c.status),
+            str(c.n_outer),
+            str(c.n_inner),
+            _f(c.cpu_seconds, ".3g"),
+            _f(c.travel_time),
+            _f(c.energy),
+            _f(c.eq_precision, ".1e"),
+            _f(c.ineq_precision, ".1e"),
+        )
     return table
 
 
@@ -137,20 +162,36 @@ def cases_table(r: EvaluationReport) -> Table:
     te, ps, ms = r.time_energy, r.passages, r.mass_sensitivity
     rows: list[tuple[str, Outcome, str]] = [
         (f"{_case_name(r)} (Fig. 6-7)", r.paper_case.outcome, ""),
-        ("energy only (Fig. 8)", te.energy_only,
-         f"time-energy {_f(te.percent_faster, '.1f')}% faster (paper 21%)"),
-        ("passages (Fig. 9)", ps.outcome,
-         f"worst passage error {_f(ps.max_passage_error, '.1e')} {_task_units(r)} (paper 7e-4)"),
-        (f"m_ee = {_f(ms.m_ee[1])} kg (Fig. 10)", ms.heavy,
-         f"travel time {_f(ms.travel_time_change_percent, '+.2f')}%"),
+        (
+            "energy only (Fig. 8)",
+            te.energy_only,
+            f"time-energy {_f(te.percent_faster, '.1f')}% faster (paper 21%)",
+        ),
+        (
+            "passages (Fig. 9)",
+            ps.outcome,
+            f"worst passage error {_f(ps.max_passage_error, '.1e')} {_task_units(r)} (paper 7e-4)",
+        ),
+        (
+            f"m_ee = {_f(ms.m_ee[1])} kg (Fig. 10)",
+            ms.heavy,
+            f"travel time {_f(ms.travel_time_change_percent, '+.2f')}%",
+        ),
         ("circle (Fig. 13)", r.circle.ald, ""),
     ]
     for name, c, note in rows:
         if not isinstance(c, Solve):
             table.add_row(name, "[dim]not run[/]", "–", "–", "–", "–", "see below")
             continue
-        table.add_row(name, _status(c.status), _f(c.travel_time), _f(c.cost),
-                      _f(c.energy), _f(c.cpu_seconds, ".3g"), note)
+        table.add_row(
+            name,
+            _status(c.status),
+            _f(c.travel_time),
+            _f(c.cost),
+            _f(c.energy),
+            _f(c.cpu_seconds, ".3g"),
+            note,
+        )
     return table
 
 
@@ -172,14 +213,24 @@ def rms_table(r: EvaluationReport) -> Table:
 
     outputs, units = r.machine.outputs, r.machine.units
     table = Table(title="Tables III-IV analogue: NeFuMOP RMS error per split")
-    for col in ("variant", "split", "rows", "all (norm.)",
-                *(f"{o} ({units.get(o, '')})" for o in outputs)):
+    for col in (
+        "variant",
+        "split",
+        "rows",
+        "all (norm.)",
+        *(f"{o} ({units.get(o, '')})" for o in outputs),
+    ):
         table.add_column(col, justify="left" if col in ("variant", "split") else "right")
     for variant, entry in r.rms.items():
         for split in RMS_SPLITS:
             e = entry[split]
-            table.add_row(variant, split, str(e.n), _f(e.normalized["all"]),
-                          *(_f(e.physical[o]) for o in outputs))
+            table.add_row(
+                variant,
+                split,
+                str(e.n),
+                _f(e.normalized["all"]),
+                *(_f(e.physical[o]) for o in outputs),
+            )
     return table
 
 
@@ -187,17 +238,36 @@ def closed_loop_table(r: EvaluationReport) -> Table:
     cl = r.closed_loop
     tu = _task_units(r)
     table = Table(title=f"Online planning in closed loop: {cl.n_pairs} testing pairs")
-    for col in ("planner", f"final error median ({tu})", f"final error max ({tu})",
-                "travel time (s)", "cost ratio vs ALD", "worst violation", "diverged"):
+    for col in (
+        "planner",
+        f"final error median ({tu})",
+        f"final error max ({tu})",
+        "travel time (s)",
+        "cost ratio vs ALD",
+        "worst violation",
+        "diverged",
+    ):
         table.add_column(col, justify="left" if col == "planner" else "right")
     o = cl.optima
-    table.add_row("ALD optimum", "imposed", "imposed", _f(o.travel_time.median), "1",
-                  _f(o.max_violation.max, ".1e"), "–")
+    table.add_row(
+        "ALD optimum",
+        "imposed",
+        "imposed",
+        _f(o.travel_time.median),
+        "1",
+        _f(o.max_violation.max, ".1e"),
+        "–",
+    )
     for name, v in cl.variants.items():
-        table.add_row(name, _f(v.final_position_error.median, ".2e"),
-                      _f(v.final_position_error.max, ".2e"),
-                      _f(v.travel_time.median), _f(v.cost_ratio.median),
-                      _f(v.max_violation.max, ".1e"), str(v.n_diverged))
+        table.add_row(
+            name,
+            _f(v.final_position_error.median, ".2e"),
+            _f(v.final_position_error.max, ".2e"),
+            _f(v.travel_time.median),
+            _f(v.cost_ratio.median),
+            _f(v.max_violation.max, ".1e"),
+            str(v.n_diverged),
+        )
     return table
 
 
@@ -209,8 +279,10 @@ def robustness_table(r: EvaluationReport) -> Table | None:
     res = r.robustness
     if not isinstance(res, RobustnessResult):
         return None
-    table = Table(title=f"Robustness: the {res.n_moves} testing moves executed on perturbed "
-                        "plants (within 0.1 mm and 1 mm/s)")
+    table = Table(
+        title=f"Robustness: the {res.n_moves} testing moves executed on perturbed "
+        "plants (within 0.1 mm and 1 mm/s)"
+    )
     for col in ("plant", *SUMMARY_COLUMNS[:-1]):
         table.add_column(col, justify="left" if col == "plant" else "right")
     for row in res.rows:
@@ -225,15 +297,24 @@ def speed_table(r: EvaluationReport) -> Table:
         title=f"Speed: one ALD solve {_f(sp.ald_solve_wall_seconds, '.3g')} s wall "
         f"({_f(sp.ald_solve_cpu_seconds, '.3g')} CPU s; paper 111-122)"
     )
-    for col in ("variant", "query (µs)", "speedup", "trajectory (ms)", "speedup (trajectory)",
-                "training s (paper 283)"):
+    for col in (
+        "variant",
+        "query (µs)",
+        "speedup",
+        "trajectory (ms)",
+        "speedup (trajectory)",
+        "training s (paper 283)",
+    ):
         table.add_column(col, justify="left" if col == "variant" else "right")
     for name, v in sp.variants.items():
-        table.add_row(name, _f(1e6 * v.query_seconds, ".3g"),
-                      _f(v.speedup_query_vs_ald, ".3g"),
-                      _f(1e3 * v.online_trajectory_seconds, ".3g"),
-                      _f(v.speedup_trajectory_vs_ald, ".3g"),
-                      _f(v.training_seconds, ".3g"))
+        table.add_row(
+            name,
+            _f(1e6 * v.query_seconds, ".3g"),
+            _f(v.speedup_query_vs_ald, ".3g"),
+            _f(1e3 * v.online_trajectory_seconds, ".3g"),
+            _f(v.speedup_trajectory_vs_ald, ".3g"),
+            _f(v.training_seconds, ".3g"),
+        )
     return table
 
 
@@ -250,31 +331,64 @@ def online_tables(r: EvaluationReport) -> list[Table]:
         t.add_row(on.skipped)
         return [t]
     tu = _task_units(r)
-    t = Table(title=f"Multi-stage online planner (SPEC §10): {on.n_moves} testing moves, "
-              f"proposal {', '.join(on.selected)}")
-    for col in ("planner", "feasible (no ALD)", "cost ratio median", "p95", "max",
-                f"final error max ({tu})", "one call (ms)", "batch (µs/plan)", "× batched ALD"):
+    t = Table(
+        title=f"Multi-stage online planner (SPEC §10): {on.n_moves} testing moves, "
+        f"proposal {', '.join(on.selected)}"
+    )
+    for col in (
+        "planner",
+        "feasible (no ALD)",
+        "cost ratio median",
+        "p95",
+        "max",
+        f"final error max ({tu})",
+        "one call (ms)",
+        "batch (µs/plan)",
+        "× batched ALD",
+    ):
         t.add_column(col, justify="left" if col == "planner" else "right")
     for p in on.planners:
         cr = p.cost_ratio
-        t.add_row(p.name, f"{100 * p.feasible_share:.1f}%", _f(cr["median"], ".5f"),
-                  _f(cr["p95"], ".5f"), _f(cr["max"], ".4f"),
-                  _f(p.final_position_error["max"], ".1e"),
-                  _f(1e3 * p.seconds_single, ".3g"), _f(1e6 * p.seconds_batch, ".3g"),
-                  _f(on.ald_seconds_batch / p.seconds_batch, ".3g"))
+        t.add_row(
+            p.name,
+            f"{100 * p.feasible_share:.1f}%",
+            _f(cr["median"], ".5f"),
+            _f(cr["p95"], ".5f"),
+            _f(cr["max"], ".4f"),
+            _f(p.final_position_error["max"], ".1e"),
+            _f(1e3 * p.seconds_single, ".3g"),
+            _f(1e6 * p.seconds_batch, ".3g"),
+            _f(on.ald_seconds_batch / p.seconds_batch, ".3g"),
+        )
     out = [t]
     w = on.warm
     if w is not None:
         u = Table(title="ALD warm-started from the learned plans vs cold start (same moves)")
         for col in ("", "cold", "warm", "ratio"):
             u.add_column(col, justify="right")
-        u.add_row("inner iterations (median)", _f(w.inner_cold), _f(w.inner_warm),
-                  _f(w.inner_ratio, ".3g"))
-        u.add_row("wall s, one move alone (median)", _f(w.single_cold, ".3g"),
-                  _f(w.single_warm, ".3g"), _f(w.time_ratio, ".3g"))
-        u.add_row("wall s, one batch of all", _f(w.wall_cold, ".3g"), _f(w.wall_warm, ".3g"),
-                  _f(w.batch_time_ratio, ".3g"))
-        u.add_row("cost gap median / max", "", f"{_f(w.cost_gap_median, '.1e')} / "
-                  f"{_f(w.cost_gap_abs_max, '.1e')}", "")
+        u.add_row(
+            "inner iterations (median)",
+            _f(w.inner_cold),
+            _f(w.inner_warm),
+            _f(w.inner_ratio, ".3g"),
+        )
+        u.add_row(
+            "wall s, one move alone (median)",
+            _f(w.single_cold, ".3g"),
+            _f(w.single_warm, ".3g"),
+            _f(w.time_ratio, ".3g"),
+        )
+        u.add_row(
+            "wall s, one batch of all",
+            _f(w.wall_cold, ".3g"),
+            _f(w.wall_warm, ".3g"),
+            _f(w.batch_time_ratio, ".3g"),
+        )
+        u.add_row(
+            "cost gap median / max",
+            "",
+            f"{_f(w.cost_gap_median, '.1e')} / {_f(w.cost_gap_abs_max, '.1e')}",
+            "",
+        )
         out.append(u)
     return out

@@ -38,53 +38,66 @@ MAX_MOVE_ROWS = 20
 @user_errors
 def execute_command(
     model: Annotated[
-        Path, typer.Option(help="The trained model folder (DIR/model of `pkm train`, or the run "
-                           "directory DIR); without --config/--set, its settings are used.")
+        Path,
+        typer.Option(
+            help="The trained model folder (DIR/model of `pkm train`, or the run "
+            "directory DIR); without --config/--set, its settings are used."
+        ),
     ],
     pairs: Annotated[
         Path | None,
-        typer.Option(help="Moves: CSV or Parquet with columns x0, y0, xT, yT (m).",
-                     show_default=False),
+        typer.Option(
+            help="Moves: CSV or Parquet with columns x0, y0, xT, yT (m).", show_default=False
+        ),
     ] = None,
     start: Annotated[
         str | None,
-        typer.Option(help="Start X Y (the machine's task coordinates), at rest (one move).",
-                     metavar="X Y", show_default=False),
+        typer.Option(
+            help="Start X Y (the machine's task coordinates), at rest (one move).",
+            metavar="X Y",
+            show_default=False,
+        ),
     ] = None,
     goal: Annotated[
         str | None,
-        typer.Option(help="Goal X Y (the task coordinates), at rest (one move).",
-                     metavar="X Y", show_default=False),
+        typer.Option(
+            help="Goal X Y (the task coordinates), at rest (one move).",
+            metavar="X Y",
+            show_default=False,
+        ),
     ] = None,
     plant_set: Annotated[
         list[str] | None,
         typer.Option(
             "--plant-set",
             help="A plant parameter, e.g. --plant-set machine.m_ee=250 (repeatable; any "
-                 "machine.* key; default: the model's).",
+            "machine.* key; default: the model's).",
             show_default=False,
         ),
     ] = None,
     noise: Annotated[
         float | None,
-        typer.Option(help="Relative actuator-force noise (execute.force_noise), in [0, 0.5].",
-                     show_default=False),
+        typer.Option(
+            help="Relative actuator-force noise (execute.force_noise), in [0, 0.5].",
+            show_default=False,
+        ),
     ] = None,
     seed: Annotated[
-        int | None, typer.Option(help="Noise seed (execute.seed).", show_default=False,
-                                 parser=seed_value)
+        int | None,
+        typer.Option(help="Noise seed (execute.seed).", show_default=False, parser=seed_value),
     ] = None,
     controller: Annotated[
         list[str] | None,
-        typer.Option(help="Controllers to run (repeatable): replan, open_loop, stepwise "
-                          "(default: all).", show_default=False),
+        typer.Option(
+            help="Controllers to run (repeatable): replan, open_loop, stepwise (default: all).",
+            show_default=False,
+        ),
     ] = None,
     optimum: Annotated[
         bool, typer.Option(help="Plan the true-plant ALD optimum of every move (cost ratios).")
     ] = True,
     out: Annotated[
-        Path | None, typer.Option(help="Write the executed samples as Parquet.",
-                                  show_default=False)
+        Path | None, typer.Option(help="Write the executed samples as Parquet.", show_default=False)
     ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print a JSON summary only.")] = False,
     config: ConfigOption = None,
@@ -100,8 +113,10 @@ def execute_command(
     cfg = config_from(config, set_)
     if config is None and not set_:
         cfg = trained_config(model) or cfg  # as `pkm plan --model`: the model's own settings
-    for option, value, key in (("--noise", noise, "execute.force_noise"),
-                               ("--seed", seed, "execute.seed")):
+    for option, value, key in (
+        ("--noise", noise, "execute.force_noise"),
+        ("--seed", seed, "execute.seed"),
+    ):
         if value is not None:
             try:
                 cfg = cfg.with_overrides([f"{key}={value!r}"])
@@ -118,25 +133,44 @@ def execute_command(
     if pairs is None and (start is None or goal is None):
         raise fail("give the moves: --pairs FILE, or --start X Y and --goal X Y")
     d = cfg.machine.n_dof
-    moves = user_moves(cfg, pairs, None if start is None else parse_pose("--start", start, d),
-                       None if goal is None else parse_pose("--goal", goal, d), distinct=True)
+    moves = user_moves(
+        cfg,
+        pairs,
+        None if start is None else parse_pose("--start", start, d),
+        None if goal is None else parse_pose("--goal", goal, d),
+        distinct=True,
+    )
     n = moves.shape[1] // 2
     starts, goals = moves[:, :n], moves[:, n:]
     planner, stepwise = _load_models(model, cfg, names)
     with contextlib.nullcontext() if as_json else console.status("executing on the plant…"):
-        report = execute_moves(starts, goals, cfg, plant, planner=planner, stepwise=stepwise,
-                               controllers=names, optimum=optimum)
+        report = execute_moves(
+            starts,
+            goals,
+            cfg,
+            plant,
+            planner=planner,
+            stepwise=stepwise,
+            controllers=names,
+            optimum=optimum,
+        )
     if out is not None:
         _write(out, report, cfg)
     if as_json:
-        typer.echo(json.dumps(_json_ready({k: s.to_dict() for k, s in report.summaries.items()}),
-                              indent=2))
+        typer.echo(
+            json.dumps(_json_ready({k: s.to_dict() for k, s in report.summaries.items()}), indent=2)
+        )
         return
-    changed = {k: v for k, v in dataclasses.asdict(plant).items()  # type: ignore[call-overload]
-               if getattr(cfg.machine, k) != v}
-    console.print(f"plant: {changed or 'the model itself'}; force noise "
-                  f"{report.plant.force_noise:g}; gains kp = {cfg.execute.kp:g} 1/s², "
-                  f"kd = {cfg.execute.kd:g} 1/s")
+    changed = {
+        k: v
+        for k, v in dataclasses.asdict(plant).items()  # type: ignore[call-overload]
+        if getattr(cfg.machine, k) != v
+    }
+    console.print(
+        f"plant: {changed or 'the model itself'}; force noise "
+        f"{report.plant.force_noise:g}; gains kp = {cfg.execute.kp:g} 1/s², "
+        f"kd = {cfg.execute.kd:g} 1/s"
+    )
     for name in report.executions:
         console.print(move_table(report, name))
     console.print(summary_table(report))
@@ -197,8 +231,15 @@ def move_table(report: ExecutionReport, name: str) -> Table:
     ratio = report.cost_ratio(name)
     tol_p, tol_v = report.tolerances
     table = Table(title=f"{name}: per move (target: within {tol_p:g} m and {tol_v:g} m/s)")
-    for col in ("move", "final error (m)", "final speed (m/s)", "worst force / limit",
-                "saturated periods", "cost ratio", "travel time (s)"):
+    for col in (
+        "move",
+        "final error (m)",
+        "final speed (m/s)",
+        "worst force / limit",
+        "saturated periods",
+        "cost ratio",
+        "travel time (s)",
+    ):
         table.add_column(col, justify="right")
     B = sc.cost.size
     for i in range(min(B, MAX_MOVE_ROWS)):
@@ -206,9 +247,12 @@ def move_table(report: ExecutionReport, name: str) -> Table:
         mark = "" if ok else "[red]"
         table.add_row(
             str(i) + (" (diverged)" if sc.diverged[i] else ""),
-            f"{mark}{_e(sc.final_position_error[i])}", f"{mark}{_e(sc.final_speed[i])}",
-            f"{sc.worst_saturation[i]:.3f}", str(int(sc.saturated_periods[i])),
-            f"{ratio[i]:.4f}", f"{sc.travel_time[i]:.3f}",
+            f"{mark}{_e(sc.final_position_error[i])}",
+            f"{mark}{_e(sc.final_speed[i])}",
+            f"{sc.worst_saturation[i]:.3f}",
+            str(int(sc.saturated_periods[i])),
+            f"{ratio[i]:.4f}",
+            f"{sc.travel_time[i]:.3f}",
         )
     if B > MAX_MOVE_ROWS:
         table.caption = f"first {MAX_MOVE_ROWS} of {B} moves"
@@ -218,11 +262,13 @@ def move_table(report: ExecutionReport, name: str) -> Table:
 def summary_table(report: ExecutionReport) -> Table:
     """One row per controller: the targets' figures (errors, saturation, cost, computation)."""
     tol_p, tol_v = report.tolerances
-    table = Table(title="Every controller on the plant (same moves, same noise)",
-                  caption=f"within: final error <= {tol_p:g} m and speed <= {tol_v:g} m/s; "
-                          "sat.: share of periods whose commanded force passed a limit; "
-                          "cost ratio: median over the moves, to the true-plant ALD optimum; "
-                          "plan: the controller's computation per sample and move, median")
+    table = Table(
+        title="Every controller on the plant (same moves, same noise)",
+        caption=f"within: final error <= {tol_p:g} m and speed <= {tol_v:g} m/s; "
+        "sat.: share of periods whose commanded force passed a limit; "
+        "cost ratio: median over the moves, to the true-plant ALD optimum; "
+        "plan: the controller's computation per sample and move, median",
+    )
     for col in SUMMARY_COLUMNS:
         table.add_column(col, justify="right")
     for s in report.summaries.values():
@@ -231,15 +277,27 @@ def summary_table(report: ExecutionReport) -> Table:
 
 
 #: Columns of :func:`summary_row`.
-SUMMARY_COLUMNS = ("controller", "within", "error med (m)", "error max (m)", "speed max (m/s)",
-                   "sat.", "cost ratio", "plan (s)")
+SUMMARY_COLUMNS = (
+    "controller",
+    "within",
+    "error med (m)",
+    "error max (m)",
+    "speed max (m/s)",
+    "sat.",
+    "cost ratio",
+    "plan (s)",
+)
 
 
 def summary_row(s: ControllerSummary) -> list[str]:
     within = f"{s.n_within}/{s.n_moves}" + (f" ({s.n_diverged} div.)" if s.n_diverged else "")
     return [
-        s.controller, within, _e(s.final_position_error["median"]),
-        _e(s.final_position_error["max"]), _e(s.final_speed["max"]),
-        f"{100 * s.saturated_share:.1f}%", f"{s.cost_ratio['median']:.4f}",
+        s.controller,
+        within,
+        _e(s.final_position_error["median"]),
+        _e(s.final_position_error["max"]),
+        _e(s.final_speed["max"]),
+        f"{100 * s.saturated_share:.1f}%",
+        f"{s.cost_ratio['median']:.4f}",
         _e(s.plan_seconds_per_sample["median"]),
     ]

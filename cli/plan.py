@@ -37,44 +37,68 @@ Point = tuple[float, ...]
 def plan_command(
     start: Annotated[
         str | None,
-        typer.Option(help="Start X Y (the machine's task coordinates, e.g. m; six numbers "
-                     "x y z phi theta psi on the Stewart platform), at rest; default: the "
-                     "reference move (the paper case on the paper's machine).",
-                     metavar="X Y", show_default=False),
+        typer.Option(
+            help="Start X Y (the machine's task coordinates, e.g. m; six numbers "
+            "x y z phi theta psi on the Stewart platform), at rest; default: the "
+            "reference move (the paper case on the paper's machine).",
+            metavar="X Y",
+            show_default=False,
+        ),
     ] = None,
     goal: Annotated[
         str | None,
-        typer.Option(help="Goal X Y (the task coordinates), at rest; default: the reference "
-                     "move.", metavar="X Y", show_default=False),
+        typer.Option(
+            help="Goal X Y (the task coordinates), at rest; default: the reference move.",
+            metavar="X Y",
+            show_default=False,
+        ),
     ] = None,
     passage: Annotated[
         list[str] | None,
-        typer.Option(help='Imposed passage X Y (the task coordinates), repeatable, in order '
-                     '(also "X Y").', metavar="X Y", show_default=False),
+        typer.Option(
+            help='Imposed passage X Y (the task coordinates), repeatable, in order (also "X Y").',
+            metavar="X Y",
+            show_default=False,
+        ),
     ] = None,
     energy_only: Annotated[
         bool, typer.Option(help="Fig. 8 case: w_t = 0, periods frozen at T_max / N.")
     ] = False,
     circle: Annotated[
-        bool, typer.Option(help="Fig. 13 case: the circle of radius 0.2 m about (0, -1.4) on "
-                           "the paper's machine (the reference circle on another).")
+        bool,
+        typer.Option(
+            help="Fig. 13 case: the circle of radius 0.2 m about (0, -1.4) on "
+            "the paper's machine (the reference circle on another)."
+        ),
     ] = False,
     model: Annotated[
         Path | None,
-        typer.Option("--model", help="Plan with the multi-stage online planner trained in this "
-                     "folder (DIR/model, or a run directory).", show_default=False),
+        typer.Option(
+            "--model",
+            help="Plan with the multi-stage online planner trained in this "
+            "folder (DIR/model, or a run directory).",
+            show_default=False,
+        ),
     ] = None,
     pairs: Annotated[
         Path | None,
-        typer.Option("--pairs", help="CSV or Parquet with columns x0, y0, xT, yT: plan every "
-                     "row (with --model: online; without: ALD).", show_default=False),
+        typer.Option(
+            "--pairs",
+            help="CSV or Parquet with columns x0, y0, xT, yT: plan every "
+            "row (with --model: online; without: ALD).",
+            show_default=False,
+        ),
     ] = None,
     no_refine: Annotated[
         bool, typer.Option("--no-refine", help="With --model: the learned stage alone (no ALD).")
     ] = False,
     refine_all: Annotated[
-        bool, typer.Option("--refine-all", help="With --model: refine every move with ALD "
-                           "from its learned plan (default: only where verification fails).")
+        bool,
+        typer.Option(
+            "--refine-all",
+            help="With --model: refine every move with ALD "
+            "from its learned plan (default: only where verification fails).",
+        ),
     ] = False,
     out: Annotated[Path | None, typer.Option(help="Write the samples as Parquet.")] = None,
     plot: Annotated[Path | None, typer.Option(help="Write the Fig. 6-7 panels as PNG.")] = None,
@@ -91,16 +115,19 @@ def plan_command(
     goal_p = None if goal is None else parse_pose("--goal", goal, d)
     if model is not None or pairs is not None:
         if passage or energy_only or circle:
-            raise fail("--model and --pairs plan moves from rest to rest: drop --passage, "
-                       "--energy-only and --circle")
+            raise fail(
+                "--model and --pairs plan moves from rest to rest: drop --passage, "
+                "--energy-only and --circle"
+            )
         if no_refine and refine_all:
             raise fail("--no-refine and --refine-all contradict each other: give one")
         if pairs is not None and (start is not None or goal is not None):
             raise fail("give either --pairs FILE or --start/--goal, not both")
         model = None if model is None else model_folder(model)
         explicit = config is not None or bool(set_)
-        _plan_moves(cfg, explicit, start_p, goal_p, model, pairs, no_refine, refine_all, out,
-                    plot, as_json)
+        _plan_moves(
+            cfg, explicit, start_p, goal_p, model, pairs, no_refine, refine_all, out, plot, as_json
+        )
         return
     if no_refine or refine_all:
         raise fail("--no-refine and --refine-all need --model")
@@ -113,8 +140,10 @@ def plan_command(
             raise fail("--circle sets its own passages; drop --passage")
         ref = reference_cases(cfg)
         if ref.circle_start is None:
-            raise fail(f"--circle: machine.kind = {cfg.machine.kind} has no well-conditioned "
-                       "circle in its workspace box")
+            raise fail(
+                f"--circle: machine.kind = {cfg.machine.kind} has no well-conditioned "
+                "circle in its workspace box"
+            )
         points_t, idx = ref.circle_points(cfg.problem.N)
         points, indices = list(points_t), list(idx)
         s = g = ref.circle_start
@@ -145,8 +174,16 @@ def plan_command(
 
 
 def _plan_moves(
-    cfg: Config, explicit: bool, start: Point | None, goal: Point | None, model: Path | None,
-    pairs: Path | None, no_refine: bool, refine_all: bool, out: Path | None, plot: Path | None,
+    cfg: Config,
+    explicit: bool,
+    start: Point | None,
+    goal: Point | None,
+    model: Path | None,
+    pairs: Path | None,
+    no_refine: bool,
+    refine_all: bool,
+    out: Path | None,
+    plot: Path | None,
     as_json: bool,
 ) -> None:
     """``--model`` / ``--pairs``: many moves (or one) with the online planner or ALD."""
@@ -158,20 +195,24 @@ def _plan_moves(
         cfg = planner.config
     d = cfg.machine.n_dof
     P = user_moves(cfg, pairs, start, goal, distinct=planner is not None)
-    with contextlib.nullcontext() if as_json else console.status(
-        f"planning {P.shape[0]} move(s) " + ("online" if planner else "with ALD") + "…"
+    with (
+        contextlib.nullcontext()
+        if as_json
+        else console.status(
+            f"planning {P.shape[0]} move(s) " + ("online" if planner else "with ALD") + "…"
+        )
     ):
         if planner is not None:
-            plans = planner.plan(P[:, :d], P[:, d:],
-                                 refine="always" if refine_all else not no_refine)
+            plans = planner.plan(
+                P[:, :d], P[:, d:], refine="always" if refine_all else not no_refine
+            )
         else:
             from pkmpipe.ald import solve_batch
 
             problems = [make_problem(cfg, p[:d], p[d:]) for p in P]
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)
-                plans = [ald_move(r, p[d:]) for r, p in zip(solve_batch(problems), P,
-                                                             strict=True)]
+                plans = [ald_move(r, p[d:]) for r, p in zip(solve_batch(problems), P, strict=True)]
     if out is not None:
         _write_moves(out, plans, cfg, pairs)
     if plot is not None:
@@ -188,8 +229,10 @@ def _plan_moves(
     if bad:
         p = plans[bad[0]]
         what = f"move {bad[0]}" if len(plans) > 1 else "plan"
-        raise fail(f"{len(bad)} of {len(plans)} move(s) without a verified plan; {what}: "
-                   f"{p.status.value} ({p.message}), worst violation {p.worst_violation:.1e}")
+        raise fail(
+            f"{len(bad)} of {len(plans)} move(s) without a verified plan; {what}: "
+            f"{p.status.value} ({p.message}), worst violation {p.worst_violation:.1e}"
+        )
 
 
 def _write_samples(path: Path, result: PlanResult, cfg: Config) -> None:
@@ -226,11 +269,19 @@ def _write_moves(path: Path, plans: list, cfg: Config, pairs: Path | None) -> No
 
 def _move_row(i: int, p) -> dict:
     return {
-        "traj_id": i, "stage": p.stage, "status": p.status.value, "model": p.model,
-        "cost": p.cost, "travel_time": p.travel_time, "worst_violation": p.worst_violation,
-        "final_position_error": p.final_position_error, "final_speed": p.final_speed,
-        "learned_seconds": p.learned_seconds, "refine_seconds": p.refine_seconds,
-        "learned_cost": p.learned_cost, "n_inner": p.n_inner,
+        "traj_id": i,
+        "stage": p.stage,
+        "status": p.status.value,
+        "model": p.model,
+        "cost": p.cost,
+        "travel_time": p.travel_time,
+        "worst_violation": p.worst_violation,
+        "final_position_error": p.final_position_error,
+        "final_speed": p.final_speed,
+        "learned_seconds": p.learned_seconds,
+        "refine_seconds": p.refine_seconds,
+        "learned_cost": p.learned_cost,
+        "n_inner": p.n_inner,
     }
 
 
@@ -253,6 +304,9 @@ def _write_move_plot(path: Path, plans: list, cfg: Config) -> None:
     if len(plans) == 1:
         fig = plot_move(plans[0], cfg)
     else:
-        fig = plot_path([(f"{i}: {p.stage}", p) for i, p in enumerate(plans[:12])], cfg,
-                        f"{len(plans)} moves (first 12 shown)")
+        fig = plot_path(
+            [(f"{i}: {p.stage}", p) for i, p in enumerate(plans[:12])],
+            cfg,
+            f"{len(plans)} moves (first 12 shown)",
+        )
     atomic_write_bytes(path, figure_png(fig))

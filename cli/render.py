@@ -79,15 +79,20 @@ def move_table(p: MovePlan, title: str = "Online plan (SPEC §10)") -> Table:
     table = Table(title=title, show_header=False)
     table.add_column("what")
     table.add_column("value", justify="right")
-    table.add_row("move", f"({p.start[0]:.4f}, {p.start[1]:.4f}) → ({p.goal[0]:.4f}, "
-                  f"{p.goal[1]:.4f}) m, rest to rest")
+    table.add_row(
+        "move",
+        f"({p.start[0]:.4f}, {p.start[1]:.4f}) → ({p.goal[0]:.4f}, "
+        f"{p.goal[1]:.4f}) m, rest to rest",
+    )
     table.add_row("stage", p.stage)
     table.add_row("status", f"{_status(p)} ({p.message})")
     if p.model:
         table.add_row("proposal model", p.model)
     table.add_row("cost E", f"{p.cost:.6f}")
-    table.add_row("  electric / kinetic / time terms",
-                  f"{p.cost_energy:.6f} / {p.cost_kinetic:.6f} / {p.cost_time:.6f}")
+    table.add_row(
+        "  electric / kinetic / time terms",
+        f"{p.cost_energy:.6f} / {p.cost_kinetic:.6f} / {p.cost_time:.6f}",
+    )
     table.add_row("travel time (s)", f"{p.travel_time:.4f}")
     table.add_row("worst scaled violation", f"{p.worst_violation:.1e}")
     table.add_row("final position error (m)", f"{p.final_position_error:.1e}")
@@ -95,11 +100,15 @@ def move_table(p: MovePlan, title: str = "Online plan (SPEC §10)") -> Table:
     if p.stage != "ald":
         table.add_row("learned stage (ms per move)", f"{1e3 * p.learned_seconds:.3f}")
     if p.stage == "refined":
-        table.add_row("learned plan: cost, verified",
-                      f"{p.learned_cost:.6f}, {'yes' if p.learned_feasible else 'no'}")
+        table.add_row(
+            "learned plan: cost, verified",
+            f"{p.learned_cost:.6f}, {'yes' if p.learned_feasible else 'no'}",
+        )
     if p.stage != "learned":
-        table.add_row("ALD iterations (outer / inner), CPU s",
-                      f"{p.n_outer} / {p.n_inner}, {p.refine_seconds:.3f}")
+        table.add_row(
+            "ALD iterations (outer / inner), CPU s",
+            f"{p.n_outer} / {p.n_inner}, {p.refine_seconds:.3f}",
+        )
     for kind, viol in p.violations.items():
         mark = "" if viol <= 1e-6 else " [red]violated[/]"
         table.add_row(f"worst violation: {kind}", f"{viol:.1e}{mark}")
@@ -111,20 +120,39 @@ def move_table(p: MovePlan, title: str = "Online plan (SPEC §10)") -> Table:
 def moves_table(plans: Sequence[MovePlan], limit: int = 30) -> Table:
     """Many moves: one row each (the first ``limit``), and the totals in the caption."""
     table = Table(title=f"{len(plans)} moves")
-    for col in ("move", "stage", "status", "model", "cost", "travel time (s)",
-                "worst violation", "final error (m)", "learned (ms)", "ALD inner"):
+    for col in (
+        "move",
+        "stage",
+        "status",
+        "model",
+        "cost",
+        "travel time (s)",
+        "worst violation",
+        "final error (m)",
+        "learned (ms)",
+        "ALD inner",
+    ):
         table.add_column(col, justify="right")
     for i, p in enumerate(plans[:limit]):
-        table.add_row(str(i), p.stage, _status(p), p.model or "–", f"{p.cost:.5f}",
-                      f"{p.travel_time:.3f}", f"{p.worst_violation:.1e}",
-                      f"{p.final_position_error:.1e}",
-                      "–" if p.stage == "ald" else f"{1e3 * p.learned_seconds:.3f}",
-                      str(p.n_inner) if p.stage != "learned" else "–")
+        table.add_row(
+            str(i),
+            p.stage,
+            _status(p),
+            p.model or "–",
+            f"{p.cost:.5f}",
+            f"{p.travel_time:.3f}",
+            f"{p.worst_violation:.1e}",
+            f"{p.final_position_error:.1e}",
+            "–" if p.stage == "ald" else f"{1e3 * p.learned_seconds:.3f}",
+            str(p.n_inner) if p.stage != "learned" else "–",
+        )
     stages: dict[str, int] = {}
     for p in plans:
         stages[p.stage] = stages.get(p.stage, 0) + 1
     ok = sum(p.success for p in plans)
-    table.caption = (f"{ok} of {len(plans)} verified or converged; stages: "
-                     + ", ".join(f"{k} {v}" for k, v in stages.items())
-                     + (f"; first {limit} shown" if len(plans) > limit else ""))
+    table.caption = (
+        f"{ok} of {len(plans)} verified or converged; stages: "
+        + ", ".join(f"{k} {v}" for k, v in stages.items())
+        + (f"; first {limit} shown" if len(plans) > limit else "")
+    )
     return table

@@ -70,9 +70,11 @@ def train_command(
         console.print(f"{result.directory}: built ({'; '.join(result.reasons)})")
     console.print(rms_table(result))
     p = result.planner
-    kept = (f"kept epoch {result.best_epoch} of {result.n_epochs} (lowest checking RMS)"
-            if result.metrics["check"]["n"] else
-            f"no checking rows, so no epoch selected: kept the final epoch, {result.n_epochs}")
+    kept = (
+        f"kept epoch {result.best_epoch} of {result.n_epochs} (lowest checking RMS)"
+        if result.metrics["check"]["n"]
+        else f"no checking rows, so no epoch selected: kept the final epoch, {result.n_epochs}"
+    )
     console.print(
         f"{p.n_rules} rules, {p.consequent} consequents, inputs {', '.join(p.input_names)}; "
         f"{kept}; training {result.seconds:.2f} s"
@@ -92,9 +94,13 @@ def proposal_table(proposal: dict) -> Table:
         table.add_column(col, justify="right")
     for name, fig in (proposal.get("checking") or {}).items():
         mark = " (selected)" if name in selected else ""
-        table.add_row(f"{name}{mark}", _pct(fig.get("feasible_share")),
-                      _ratio(fig.get("cost_ratio_median")), _ratio(fig.get("cost_ratio_max")),
-                      _fmt((proposal.get("fit_seconds") or {}).get(name), ".3g"))
+        table.add_row(
+            f"{name}{mark}",
+            _pct(fig.get("feasible_share")),
+            _ratio(fig.get("cost_ratio_median")),
+            _ratio(fig.get("cost_ratio_max")),
+            _fmt((proposal.get("fit_seconds") or {}).get(name), ".3g"),
+        )
     return table
 
 
@@ -128,5 +134,3 @@ def rms_table(result: TrainResult) -> Table:
             *(_fmt(phys[o]) for o in outputs),
         )
     return table
-
-

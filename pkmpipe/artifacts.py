@@ -102,8 +102,9 @@ DESCRIPTION_HASH = "description_sha256"
 def description_hash(doc: Mapping[str, Any]) -> str:
     """SHA-256 of a JSON description without its own :data:`DESCRIPTION_HASH` key (canonical
     JSON): written into the description last, it shows an edited one on reading."""
-    return sha256_bytes(canonical_json({k: v for k, v in doc.items() if k != DESCRIPTION_HASH})
-                        .encode())
+    return sha256_bytes(
+        canonical_json({k: v for k, v in doc.items() if k != DESCRIPTION_HASH}).encode()
+    )
 
 
 def json_ready(obj: Any) -> Any:
@@ -184,7 +185,9 @@ def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
             info.external_attr = 0o644 << 16
             member = io.BytesIO()
             np.lib.format.write_array(
-                member, np.asarray(arrays[name], order="C"), allow_pickle=False  # 0-d stays 0-d
+                member,
+                np.asarray(arrays[name], order="C"),
+                allow_pickle=False,  # 0-d stays 0-d
             )
             zf.writestr(info, member.getvalue())
     return buf.getvalue()
@@ -357,9 +360,7 @@ def manifest_differences(
     return diffs
 
 
-def is_up_to_date(
-    directory: Path | str, config_hash: str, input_hashes: Mapping[str, str]
-) -> bool:
+def is_up_to_date(directory: Path | str, config_hash: str, input_hashes: Mapping[str, str]) -> bool:
     """True if ``directory`` holds a manifest made with this configuration hash and these inputs,
     and every output it lists is present with its recorded content hash."""
     try:
@@ -386,8 +387,10 @@ def check_upstream(run_dir: Path | str, stage_name: str, command_hint: str) -> d
     if bad:
         writer = lock_holder(directory)
         if writer is not None:
-            raise ArtifactError(f"{directory} is being rewritten by {writer}: wait for it to "
-                                "finish, then run the command again")
+            raise ArtifactError(
+                f"{directory} is being rewritten by {writer}: wait for it to "
+                "finish, then run the command again"
+            )
         raise ArtifactError(
             f"{directory}: {', '.join(bad)} missing or changed since `{command_hint}` wrote "
             f"{MANIFEST} (content hash mismatch): run `{command_hint} --force`"
@@ -417,11 +420,14 @@ def expect_upstream(run_dir: Path | str, stage_name: str, command_hint: str) -> 
             raise ArtifactError(f"{run_dir} is a file, not a run directory (--run-dir)")
         writer = lock_holder(directory)
         if writer is not None:
-            raise ArtifactError(f"{directory} is being written by {writer}: wait for it to "
-                                "finish, then run the command again")
+            raise ArtifactError(
+                f"{directory} is being written by {writer}: wait for it to "
+                "finish, then run the command again"
+            )
         if directory.is_dir():
-            raise ArtifactError(f"{directory} has no {MANIFEST} (an interrupted run?): run "
-                                f"`{command_hint}`")
+            raise ArtifactError(
+                f"{directory} has no {MANIFEST} (an interrupted run?): run `{command_hint}`"
+            )
         raise ArtifactError(f"{directory} not found: run `{command_hint}` first")
 
 
@@ -475,8 +481,12 @@ def stage_lock(directory: Path | str, command: str, *, wait: bool = False) -> It
                     "or pass --wait to start when it has"
                 ) from None
             fcntl.flock(fd, fcntl.LOCK_EX)
-        info = {"pid": os.getpid(), "host": socket.gethostname(), "command": command,
-                "since": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")}
+        info = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "command": command,
+            "since": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        }
         os.ftruncate(fd, 0)
         os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
         try:
@@ -533,7 +543,9 @@ def _holder(fd: int) -> str:
         return "another process (PID not recorded yet)"
     host = info.get("host")
     where = "" if host in (None, socket.gethostname()) else f" on {host}"
-    return f"`{info.get('command', '?')}` (PID {info['pid']}{where}, since {info.get('since', '?')})"
+    return (
+        f"`{info.get('command', '?')}` (PID {info['pid']}{where}, since {info.get('since', '?')})"
+    )
 
 
 def begin_stage(directory: Path | str) -> None:
@@ -545,8 +557,9 @@ def begin_stage(directory: Path | str) -> None:
     (directory / MANIFEST).unlink(missing_ok=True)
 
 
-def read_output(directory: Path | str, manifest: Mapping[str, Any], name: str,
-                command_hint: str) -> bytes:
+def read_output(
+    directory: Path | str, manifest: Mapping[str, Any], name: str, command_hint: str
+) -> bytes:
     """The bytes of output ``name`` of a stage folder, checked against ``manifest``'s hash.
 
     Readers parse these bytes, never the file again: what they use is exactly what the manifest
@@ -577,24 +590,32 @@ def read_output(directory: Path | str, manifest: Mapping[str, Any], name: str,
                 f"{path} {what}: {directory} is being rewritten by {writer}; wait for it to "
                 "finish and run the command again"
             )
-        raise ArtifactError(f"{path} {what} (changed since `{command_hint}` wrote it): "
-                            f"run `{command_hint} --force`")
+        raise ArtifactError(
+            f"{path} {what} (changed since `{command_hint}` wrote it): run `{command_hint} --force`"
+        )
     return data
 
 
-def read_output_json(directory: Path | str, manifest: Mapping[str, Any], name: str,
-                     command_hint: str) -> Any:
+def read_output_json(
+    directory: Path | str, manifest: Mapping[str, Any], name: str, command_hint: str
+) -> Any:
     """:func:`read_output` parsed as JSON (:class:`ArtifactError` if it is not JSON)."""
     data = read_output(directory, manifest, name, command_hint)
     try:
         return json.loads(data)
     except ValueError as e:
-        raise ArtifactError(f"{Path(directory) / name} is not valid JSON ({e}): run "
-                            f"`{command_hint} --force`") from e
+        raise ArtifactError(
+            f"{Path(directory) / name} is not valid JSON ({e}): run `{command_hint} --force`"
+        ) from e
 
 
-def read_output_table(directory: Path | str, manifest: Mapping[str, Any], name: str,
-                      command_hint: str, columns: Iterable[str] | None = None) -> pa.Table:
+def read_output_table(
+    directory: Path | str,
+    manifest: Mapping[str, Any],
+    name: str,
+    command_hint: str,
+    columns: Iterable[str] | None = None,
+) -> pa.Table:
     """:func:`read_output` parsed as a Parquet table (only ``columns``, if given; a missing one
     is a :class:`DataError`)."""
     import pyarrow as pa
@@ -612,5 +633,6 @@ def read_output_table(directory: Path | str, manifest: Mapping[str, Any], name: 
     except (pa.ArrowException, OSError, ValueError) as e:
         if isinstance(e, DataError):
             raise
-        raise ArtifactError(f"{path} is not a readable Parquet file ({e}): "
-                            f"run `{command_hint} --force`") from e
+        raise ArtifactError(
+            f"{path} is not a readable Parquet file ({e}): run `{command_hint} --force`"
+        ) from e

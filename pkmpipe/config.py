@@ -63,8 +63,11 @@ class WorkspaceConfig:
     def box(cls, **bounds: tuple[float, float]) -> WorkspaceConfig:
         """``WorkspaceConfig.box(x=(-0.5, 0.5), y=(-1.6, -0.9))``: names in argument order."""
         names = tuple(bounds)
-        return cls(names, tuple(float(b[0]) for b in bounds.values()),
-                   tuple(float(b[1]) for b in bounds.values()))
+        return cls(
+            names,
+            tuple(float(b[0]) for b in bounds.values()),
+            tuple(float(b[1]) for b in bounds.values()),
+        )
 
     @property
     def n(self) -> int:
@@ -107,9 +110,7 @@ class WorkspaceConfig:
 
     def contains(self, X: Iterable[float]) -> bool:
         """Whether the pose ``X`` (``(n,)``) lies in the box (bounds included)."""
-        return all(
-            lo <= x <= hi for x, lo, hi in zip(X, self.lower, self.upper, strict=True)
-        )
+        return all(lo <= x <= hi for x, lo, hi in zip(X, self.lower, self.upper, strict=True))
 
 
 @dataclass(frozen=True)
@@ -522,8 +523,10 @@ class Config:
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """``section -> {key: value}`` in configuration terms (lists for tuples)."""
-        return {f.name: _section_items(f.name, getattr(self, f.name), self.machine)
-                for f in dataclasses.fields(self)}
+        return {
+            f.name: _section_items(f.name, getattr(self, f.name), self.machine)
+            for f in dataclasses.fields(self)
+        }
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Config:
@@ -590,8 +593,9 @@ def load_config(path: Path | str | None = None, overrides: Iterable[str] = ()) -
         except OSError as e:
             raise ConfigError(f"--config {path}: cannot read the file ({e.strerror})") from e
         except UnicodeDecodeError as e:
-            raise ConfigError(f"--config {path}: not a text (UTF-8) file: {e.reason} at byte "
-                              f"{e.start}") from e
+            raise ConfigError(
+                f"--config {path}: not a text (UTF-8) file: {e.reason} at byte {e.start}"
+            ) from e
         try:
             loaded = _toml_loads(text, f"--config {path}")
         except tomllib.TOMLDecodeError as e:
@@ -686,8 +690,10 @@ def _init_fields(cls: type) -> list[dataclasses.Field[Any]]:
 def _section_items(name: str, section: Any, machine: Machine) -> dict[str, Any]:
     """One section's configuration keys and plain values."""
     if name == "machine":
-        return {"kind": machine.kind,
-                **{f.name: _plain(getattr(section, f.name)) for f in _init_fields(type(section))}}
+        return {
+            "kind": machine.kind,
+            **{f.name: _plain(getattr(section, f.name)) for f in _init_fields(type(section))},
+        }
     if name == "workspace":
         return dict(section.items())
     keys = [f.name for f in _init_fields(type(section))]
@@ -795,8 +801,9 @@ def _coerce(where: str, value: Any, hint: Any) -> Any:
             except OverflowError:
                 number = math.inf
             if not math.isfinite(number):
-                raise ConfigError(f"{where} = {shown(value)} is not allowed: expected a finite "
-                                  "number")
+                raise ConfigError(
+                    f"{where} = {shown(value)} is not allowed: expected a finite number"
+                )
             return number
         raise ConfigError(f"{where} = {shown(value)} is not allowed: expected a number")
     if hint is str:
@@ -915,11 +922,15 @@ def _check_machine(config: Config) -> None:
     if margin > 0.0:
         return
     pose = ", ".join(f"{n} = {float(x):.4g}" for n, x in zip(ws.names, worst, strict=True))
-    box = ", ".join(f"{n} in [{lo}, {hi}]" for n, lo, hi in zip(ws.names, ws.lower, ws.upper,
-                                                                 strict=True))
+    box = ", ".join(
+        f"{n} in [{lo}, {hi}]" for n, lo, hi in zip(ws.names, ws.lower, ws.upper, strict=True)
+    )
     default = type(machine)()
-    changed = [f"machine.{f.name} = {getattr(machine, f.name)}" for f in _init_fields(type(machine))
-               if getattr(machine, f.name) != getattr(default, f.name)]
+    changed = [
+        f"machine.{f.name} = {getattr(machine, f.name)}"
+        for f in _init_fields(type(machine))
+        if getattr(machine, f.name) != getattr(default, f.name)
+    ]
     how = f" with {', '.join(changed)}" if changed else ""
     from pkmpipe.machine.workspace import reach_reason
 

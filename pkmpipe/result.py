@@ -54,10 +54,23 @@ class OuterRecord:
     def from_dict(cls, d: Mapping[str, Any]) -> OuterRecord:
         """The inverse of :meth:`to_dict` (``null`` as NaN)."""
         nan = float("nan")
-        return cls(int(d["outer"]), int(d["inner"]), *(
-            nan if d[k] is None else float(d[k])
-            for k in ("cpu_seconds", "travel_time", "energy", "cost", "eq_precision",
-                      "ineq_precision", "kkt", "mu")))
+        return cls(
+            int(d["outer"]),
+            int(d["inner"]),
+            *(
+                nan if d[k] is None else float(d[k])
+                for k in (
+                    "cpu_seconds",
+                    "travel_time",
+                    "energy",
+                    "cost",
+                    "eq_precision",
+                    "ineq_precision",
+                    "kkt",
+                    "mu",
+                )
+            ),
+        )
 
 
 @dataclass(frozen=True)

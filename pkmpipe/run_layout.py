@@ -16,5 +16,8 @@ HISTORY_JSON, METRICS_JSON = "history.json", "metrics.json"
 REPORT_MD = "report.md"
 #: The commands that write each stage.
 GENERATE_CMD, CLUSTER_CMD, TRAIN_CMD, EVALUATE_CMD = (
-    "pkm generate", "pkm cluster", "pkm train", "pkm evaluate"
+    "pkm generate",
+    "pkm cluster",
+    "pkm train",
+    "pkm evaluate",
 )

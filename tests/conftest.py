@@ -49,10 +49,14 @@ def online_moves():
     ok = np.array([r.success for r in results])
     split = np.array(["train"] * 36 + ["check"] * 6 + ["test"] * 6, dtype=object)
     return MoveData(
-        traj_id=np.flatnonzero(ok), split=split[ok], starts=pairs[ok, :2], goals=pairs[ok, 2:],
+        traj_id=np.flatnonzero(ok),
+        split=split[ok],
+        starts=pairs[ok, :2],
+        goals=pairs[ok, 2:],
         h=np.array([r.trajectory.h for r in results])[ok],
         v=np.array([r.trajectory.v for r in results])[ok],
-        cost=np.array([r.cost for r in results])[ok], n_excluded=int((~ok).sum()),
+        cost=np.array([r.cost for r in results])[ok],
+        n_excluded=int((~ok).sum()),
     )
 
 

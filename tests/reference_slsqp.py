@@ -166,8 +166,12 @@ class _Transcription:
         if self.form == "acceleration":
             vz = np.asarray(v, dtype=float).ravel()
             return vz if self.energy_only else np.concatenate([h, vz])
-        _, Xd = rollout(np.asarray(h, dtype=float)[None], np.asarray(v, dtype=float)[None],
-                        self.start, np.zeros(2))
+        _, Xd = rollout(
+            np.asarray(h, dtype=float)[None],
+            np.asarray(v, dtype=float)[None],
+            self.start,
+            np.zeros(2),
+        )
         W = Xd[0, 1:-1].ravel()
         return W if self.energy_only else np.concatenate([h, W])
 
@@ -272,19 +276,32 @@ class _Transcription:
         return self._jacobians(z)[2]
 
 
-def max_violation(config: Config, h: np.ndarray, v: np.ndarray, X: np.ndarray, Xd: np.ndarray,
-                  tau: np.ndarray, goal: np.ndarray, passages: np.ndarray,
-                  indices: Sequence[int], energy_only: bool) -> float:
+def max_violation(
+    config: Config,
+    h: np.ndarray,
+    v: np.ndarray,
+    X: np.ndarray,
+    Xd: np.ndarray,
+    tau: np.ndarray,
+    goal: np.ndarray,
+    passages: np.ndarray,
+    indices: Sequence[int],
+    energy_only: bool,
+) -> float:
     """Worst violation, each constraint scaled by its limit (one-sided, real arrays)."""
     lim, ws = config.limits, config.workspace
     lo, hi = np.array([ws.x_min, ws.y_min]), np.array([ws.x_max, ws.y_max])
     tmax, tmin = np.asarray(lim.tau_max), np.asarray(lim.tau_min)
     kap = condition_number(config, X[:, 0])
     v_list = [
-        np.abs(X[-1] - goal), np.abs(Xd[-1]) / lim.v_max,
-        (tau - tmax) / np.abs(tmax), (tmin - tau) / np.abs(tmin),
-        np.abs(v) / lim.a_max - 1.0, np.abs(Xd) / lim.v_max - 1.0,
-        (lo - X) / (hi - lo), (X - hi) / (hi - lo),
+        np.abs(X[-1] - goal),
+        np.abs(Xd[-1]) / lim.v_max,
+        (tau - tmax) / np.abs(tmax),
+        (tmin - tau) / np.abs(tmin),
+        np.abs(v) / lim.a_max - 1.0,
+        np.abs(Xd) / lim.v_max - 1.0,
+        (lo - X) / (hi - lo),
+        (X - hi) / (hi - lo),
         kap / lim.kappa_max - 1.0,
     ]
     if not energy_only:
@@ -312,8 +329,9 @@ def initial_guess(
     else:
         poly = np.vstack([start, passages.reshape(-1, 2), goal])
         length = float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum())
-        T = float(np.clip(time_factor * length / lim.v_max, N * lim.h_min,
-                          min(lim.T_max, N * lim.h_max)))
+        T = float(
+            np.clip(time_factor * length / lim.v_max, N * lim.h_min, min(lim.T_max, N * lim.h_max))
+        )
     h = np.full(N, T / N)
     # the rollout is linear in v for fixed h: read its matrix off unit inputs
     basis = np.eye(2 * N).reshape(2 * N, N, 2)

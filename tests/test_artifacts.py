@@ -49,7 +49,8 @@ def test_sha256_file_is_the_content_hash(tmp_path: Path) -> None:
     path = tmp_path / "f.bin"
     path.write_bytes(b"abc")
     assert sha256_file(path) == (
-        "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad")  # FIPS 180-2 vector
+        "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+    )  # FIPS 180-2 vector
     data = os.urandom(3 << 20)  # several read blocks
     path.write_bytes(data)
     assert sha256_file(path) == hashlib.sha256(data).hexdigest()
@@ -81,11 +82,13 @@ def test_atomic_write_interrupted_keeps_the_old_file(
 
 def table(n: int = 50) -> pa.Table:
     rng = np.random.default_rng(0)
-    return pa.table({
-        "traj_id": pa.array(np.arange(n) // 5, pa.int32()),
-        "split": pa.array(["train", "test"] * (n // 2), pa.string()),
-        "x": rng.standard_normal(n),
-    })
+    return pa.table(
+        {
+            "traj_id": pa.array(np.arange(n) // 5, pa.int32()),
+            "split": pa.array(["train", "test"] * (n // 2), pa.string()),
+            "x": rng.standard_normal(n),
+        }
+    )
 
 
 def test_atomic_write_table_is_deterministic_and_carries_metadata(tmp_path: Path) -> None:
@@ -122,8 +125,15 @@ def stage(tmp_path: Path, config: Config | None = None) -> Path:
     out = tmp_path / "dataset"
     atomic_write_table(table(), out / "t.parquet")
     atomic_write_text(out / "notes.txt", "hello")
-    write_manifest(out, "generate", config or Config(), {"pairs": "p1"},
-                   ["t.parquet", "notes.txt"], {"rows": 50}, seed=3)
+    write_manifest(
+        out,
+        "generate",
+        config or Config(),
+        {"pairs": "p1"},
+        ["t.parquet", "notes.txt"],
+        {"rows": 50},
+        seed=3,
+    )
     return out
 
 
@@ -136,8 +146,10 @@ def test_manifest_records_config_inputs_outputs(tmp_path: Path) -> None:
     assert m["seed"] == 3
     assert m["inputs"] == {"pairs": "p1"}
     assert m["outputs"]["t.parquet"] == {
-        "sha256": sha256_file(out / "t.parquet"), "bytes": (out / "t.parquet").stat().st_size,
-        "rows": 50}
+        "sha256": sha256_file(out / "t.parquet"),
+        "bytes": (out / "t.parquet").stat().st_size,
+        "rows": 50,
+    }
     assert "rows" not in m["outputs"]["notes.txt"]
     assert m["extra"] == {"rows": 50}
     assert m["versions"] == package_versions()
@@ -171,7 +183,9 @@ def test_check_upstream(tmp_path: Path) -> None:
     out = stage(tmp_path)
     assert check_upstream(tmp_path, "dataset", "pkm generate")["stage"] == "generate"
     (out / "t.parquet").unlink()
-    with pytest.raises(ArtifactError, match=r"t.parquet missing or changed .* `pkm generate --force`"):
+    with pytest.raises(
+        ArtifactError, match=r"t.parquet missing or changed .* `pkm generate --force`"
+    ):
         check_upstream(tmp_path, "dataset", "pkm generate")
 
 
@@ -285,11 +299,15 @@ def test_readers_check_every_byte_they_parse_against_the_manifest(tmp_path: Path
     manifest = check_upstream(tmp_path, "dataset", "pkm generate")
     assert read_output(out, manifest, "notes.txt", "pkm generate") == b"hello"
     assert read_output_table(out, manifest, "t.parquet", "pkm generate", ["x"]).column_names == [
-        "x"]
+        "x"
+    ]
     # a writer replaces a file after the reader took the manifest: the reader refuses the mix
     atomic_write_text(out / "notes.txt", "another run")
-    with pytest.raises(ArtifactError, match=r"notes\.txt does not match its hash in manifest\.json"
-                       r" \(changed since `pkm generate` wrote it\)"):
+    with pytest.raises(
+        ArtifactError,
+        match=r"notes\.txt does not match its hash in manifest\.json"
+        r" \(changed since `pkm generate` wrote it\)",
+    ):
         read_output(out, manifest, "notes.txt", "pkm generate")
     with pytest.raises(ArtifactError, match=r"does not list other\.txt"):
         read_output(out, manifest, "other.txt", "pkm generate")
@@ -316,11 +334,17 @@ def test_atomic_write_errors_name_the_target(
     path = tmp_path / "out.bin"
 
     def fail(*args: object, **kwargs: object) -> None:
-        raise OSError(error, os.strerror(error), *(() if where == "write" else
-                                                     (str(tmp_path / ".out.bin.x.tmp"),)))
+        raise OSError(
+            error,
+            os.strerror(error),
+            *(() if where == "write" else (str(tmp_path / ".out.bin.x.tmp"),)),
+        )
 
-    target = {"write": (artifacts.os, "fsync"), "mkstemp": (artifacts.tempfile, "mkstemp"),
-              "replace": (Path, "replace")}[where]
+    target = {
+        "write": (artifacts.os, "fsync"),
+        "mkstemp": (artifacts.tempfile, "mkstemp"),
+        "replace": (Path, "replace"),
+    }[where]
     monkeypatch.setattr(*target, fail)
     with pytest.raises(OSError, match=os.strerror(error)) as caught:
         atomic_write_bytes(path, b"data")

@@ -21,8 +21,18 @@ from cli.common import os_error_message, output_file
 from cli.main import app
 
 runner = CliRunner()
-FAST = ["--set", "problem.N=6", "--set", "solver.max_outer=2", "--set", "solver.max_inner=10",
-        "--set", "solver.batch_size=2", "--set", "dataset.n_trajectories=4"]
+FAST = [
+    "--set",
+    "problem.N=6",
+    "--set",
+    "solver.max_outer=2",
+    "--set",
+    "solver.max_inner=10",
+    "--set",
+    "solver.batch_size=2",
+    "--set",
+    "dataset.n_trajectories=4",
+]
 
 
 def one_line_error(result: object, *fragments: str) -> str:
@@ -39,19 +49,31 @@ def one_line_error(result: object, *fragments: str) -> str:
 @pytest.mark.parametrize(
     ("error", "text"),
     [
-        (NotADirectoryError(errno.ENOTDIR, "Not a directory", "/a/f/x"),
-         "/a/f/x: a part of this path is a file, not a directory"),
-        (IsADirectoryError(errno.EISDIR, "Is a directory", "/a/d"),
-         "/a/d: is a directory; a file is expected here"),
+        (
+            NotADirectoryError(errno.ENOTDIR, "Not a directory", "/a/f/x"),
+            "/a/f/x: a part of this path is a file, not a directory",
+        ),
+        (
+            IsADirectoryError(errno.EISDIR, "Is a directory", "/a/d"),
+            "/a/d: is a directory; a file is expected here",
+        ),
         (PermissionError(errno.EACCES, "Permission denied", "/ro/x"), "/ro/x: permission denied"),
-        (OSError(errno.ENOSPC, "No space left on device", "/full/x"),
-         "/full/x: no space left on the device (disk full)"),
-        (FileExistsError(errno.EEXIST, "File exists", "/a/f"),
-         "/a/f: already exists and is not a directory"),
-        (OSError(errno.EXDEV, "Invalid cross-device link", "/a", None, "/b"),
-         "/a -> /b: Invalid cross-device link"),
-        (OSError(errno.ENOSPC, "No space left on device"),
-         "no space left on the device (disk full) (OSError)"),
+        (
+            OSError(errno.ENOSPC, "No space left on device", "/full/x"),
+            "/full/x: no space left on the device (disk full)",
+        ),
+        (
+            FileExistsError(errno.EEXIST, "File exists", "/a/f"),
+            "/a/f: already exists and is not a directory",
+        ),
+        (
+            OSError(errno.EXDEV, "Invalid cross-device link", "/a", None, "/b"),
+            "/a -> /b: Invalid cross-device link",
+        ),
+        (
+            OSError(errno.ENOSPC, "No space left on device"),
+            "no space left on the device (disk full) (OSError)",
+        ),
     ],
 )
 def test_os_error_message_names_the_path_and_the_reason(error: OSError, text: str) -> None:
@@ -60,13 +82,18 @@ def test_os_error_message_names_the_path_and_the_reason(error: OSError, text: st
 
 def test_a_run_dir_that_is_a_file_or_lies_under_one(tmp_path: Path) -> None:
     (tmp_path / "f").write_text("x")
-    one_line_error(runner.invoke(app, ["generate", "--run-dir", str(tmp_path / "f"), *FAST]),
-                   f"{tmp_path / 'f'}: already exists and is not a directory")
-    one_line_error(runner.invoke(app, ["generate", "--run-dir", str(tmp_path / "f" / "run"),
-                                       *FAST]),
-                   f"{tmp_path / 'f' / 'run'}: a part of this path is a file, not a directory")
-    one_line_error(runner.invoke(app, ["cluster", "--run-dir", str(tmp_path / "f")]),
-                   f"{tmp_path / 'f'} is a file, not a run directory")
+    one_line_error(
+        runner.invoke(app, ["generate", "--run-dir", str(tmp_path / "f"), *FAST]),
+        f"{tmp_path / 'f'}: already exists and is not a directory",
+    )
+    one_line_error(
+        runner.invoke(app, ["generate", "--run-dir", str(tmp_path / "f" / "run"), *FAST]),
+        f"{tmp_path / 'f' / 'run'}: a part of this path is a file, not a directory",
+    )
+    one_line_error(
+        runner.invoke(app, ["cluster", "--run-dir", str(tmp_path / "f")]),
+        f"{tmp_path / 'f'} is a file, not a run directory",
+    )
     assert (tmp_path / "f").read_text() == "x"
 
 
@@ -90,7 +117,10 @@ def test_permission_denied_names_the_path(tmp_path: Path) -> None:
     code = "from cli.main import main; main()"
     proc = subprocess.run(
         [*prefix, sys.executable, "-c", code, "generate", "--run-dir", str(ro / "run"), *FAST],
-        capture_output=True, text=True, timeout=120, cwd=Path(__file__).parents[1],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=Path(__file__).parents[1],
         env={**os.environ, "MPLCONFIGDIR": str(tmp_path)},
     )
     assert proc.returncode == 1, proc.stderr
@@ -109,8 +139,10 @@ def test_a_full_disk_names_the_file_and_leaves_no_partial_file(
 
     monkeypatch.setattr(artifacts.os, "fsync", full)
     out = tmp_path / "plan.parquet"
-    one_line_error(runner.invoke(app, ["plan", "--out", str(out), "--set", "problem.N=10"]),
-                   f"{out}: no space left on the device (disk full)")
+    one_line_error(
+        runner.invoke(app, ["plan", "--out", str(out), "--set", "problem.N=10"]),
+        f"{out}: no space left on the device (disk full)",
+    )
     assert list(tmp_path.iterdir()) == []
 
 
@@ -127,13 +159,17 @@ def test_a_directory_where_a_table_goes(tmp_path: Path) -> None:
 def test_output_file_checks_the_extension_and_the_place(tmp_path: Path) -> None:
     assert output_file(None, "--out", (".parquet",)) is None
     assert output_file(tmp_path / "a" / "x.PARQUET", "--out", (".parquet",)) == (
-        tmp_path / "a" / "x.PARQUET")
+        tmp_path / "a" / "x.PARQUET"
+    )
     (tmp_path / "f").write_text("x")
     (tmp_path / "d.png").mkdir()
     import typer
 
-    for path, suffixes in ((tmp_path / "x.csv", (".parquet",)), (tmp_path / "d.png", (".png",)),
-                           (tmp_path / "f" / "x.png", (".png",))):
+    for path, suffixes in (
+        (tmp_path / "x.csv", (".parquet",)),
+        (tmp_path / "d.png", (".png",)),
+        (tmp_path / "f" / "x.png", (".png",)),
+    ):
         with pytest.raises(typer.Exit):
             output_file(path, "--plot", suffixes)
 
@@ -152,7 +188,10 @@ def test_an_unwritable_lock_names_the_run_directory(tmp_path: Path) -> None:
     code = "from cli.main import main; main()"
     proc = subprocess.run(
         [*prefix, sys.executable, "-c", code, "generate", "--run-dir", str(run), *FAST],
-        capture_output=True, text=True, timeout=120, cwd=Path(__file__).parents[1],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=Path(__file__).parents[1],
         env={**os.environ, "MPLCONFIGDIR": str(tmp_path)},
     )
     assert proc.returncode == 1, proc.stderr
@@ -160,13 +199,17 @@ def test_an_unwritable_lock_names_the_run_directory(tmp_path: Path) -> None:
     assert sorted(p.name for p in run.iterdir()) == ["dataset"]
 
 
-@pytest.mark.parametrize(("value", "text"), [
-    ("9" * 5000, "an integer of 5000 digits; seeds are integers in [0, 2**63 - 1]"),
-    ("abc", "'abc' is not an integer; seeds are integers in [0, 2**63 - 1]"),
-    ("1" * 20, "an integer of 20 digits"),
-])
-def test_a_seed_is_refused_at_parsing_with_the_allowed_range(value: str, text: str,
-                                                             tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("value", "text"),
+    [
+        ("9" * 5000, "an integer of 5000 digits; seeds are integers in [0, 2**63 - 1]"),
+        ("abc", "'abc' is not an integer; seeds are integers in [0, 2**63 - 1]"),
+        ("1" * 20, "an integer of 20 digits"),
+    ],
+)
+def test_a_seed_is_refused_at_parsing_with_the_allowed_range(
+    value: str, text: str, tmp_path: Path
+) -> None:
     from cli.common import seed_value
 
     assert seed_value(" 42 ") == 42

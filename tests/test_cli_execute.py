@@ -20,11 +20,18 @@ from cli.main import app
 from pkmpipe.config import Config
 
 SET = ["--set", "problem.N=10", "--set", "dataset.n_trajectories=8", "--set", "train.epochs=3"]
-PAIRS = np.array([
-    [-0.5, -1.5, -0.1, -1.3], [0.2, -1.0, 0.5, -1.3], [-0.3, -0.9, 0.0, -1.2],
-    [0.4, -1.6, 0.1, -1.3], [-0.6, -1.2, -0.3, -1.5], [0.0, -1.5, 0.3, -1.1],
-    [0.5, -0.9, 0.2, -0.8], [-0.2, -1.4, 0.2, -1.6],
-])
+PAIRS = np.array(
+    [
+        [-0.5, -1.5, -0.1, -1.3],
+        [0.2, -1.0, 0.5, -1.3],
+        [-0.3, -0.9, 0.0, -1.2],
+        [0.4, -1.6, 0.1, -1.3],
+        [-0.6, -1.2, -0.3, -1.5],
+        [0.0, -1.5, 0.3, -1.1],
+        [0.5, -0.9, 0.2, -0.8],
+        [-0.2, -1.4, 0.2, -1.6],
+    ]
+)
 
 
 @pytest.fixture(scope="module")
@@ -58,9 +65,24 @@ def one_line_error(result, *fragments: str) -> None:
 
 def test_one_move_on_a_heavier_plant(model: Path, tmp_path: Path) -> None:
     out = tmp_path / "one.parquet"
-    result = invoke("--model", str(model), "--start", "-0.4", "-1.4", "--goal", "0.0", "-1.2",
-                    "--plant-set", "machine.m_ee=250", "--noise", "0.01", "--seed", "3",
-                    "--out", str(out))
+    result = invoke(
+        "--model",
+        str(model),
+        "--start",
+        "-0.4",
+        "-1.4",
+        "--goal",
+        "0.0",
+        "-1.2",
+        "--plant-set",
+        "machine.m_ee=250",
+        "--noise",
+        "0.01",
+        "--seed",
+        "3",
+        "--out",
+        str(out),
+    )
     assert result.exit_code == 0, result.output
     for name in ("replan", "open_loop", "stepwise"):
         assert name in result.stdout
@@ -88,8 +110,18 @@ def test_pairs_file_gives_traj_ids_by_row(model: Path, tmp_path: Path) -> None:
     pairs = tmp_path / "moves.csv"
     pairs.write_text("x0,y0,xT,yT\n-0.4,-1.4,0.0,-1.2\n0.3,-1.0,0.1,-1.3\n")
     out = tmp_path / "two.parquet"
-    result = invoke("--model", str(model), "--pairs", str(pairs), "--controller", "replan",
-                    "--no-optimum", "--out", str(out), "--json")
+    result = invoke(
+        "--model",
+        str(model),
+        "--pairs",
+        str(pairs),
+        "--controller",
+        "replan",
+        "--no-optimum",
+        "--out",
+        str(out),
+        "--json",
+    )
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
     assert list(summary) == ["replan"]
@@ -107,18 +139,32 @@ def test_pairs_file_gives_traj_ids_by_row(model: Path, tmp_path: Path) -> None:
         (["--noise", "inf"], ["--noise inf", "finite"]),
         (["--seed", "-3"], ["--seed -3: execute.seed = -3"]),
         (["--pairs", "nowhere.csv"], ["either --pairs"]),
-        (["--plant-set", "machine.kind=five_bar"],
-         ["--plant-set machine.kind=five_bar", "machine.kind = biglide", "cannot change"]),
+        (
+            ["--plant-set", "machine.kind=five_bar"],
+            ["--plant-set machine.kind=five_bar", "machine.kind = biglide", "cannot change"],
+        ),
         (["--plant-set", "machine.m_ee"], ["--plant-set 'machine.m_ee'", "section.key=value"]),
         (["--plant-set", "machine.m_ee=1e400"], ["--plant-set machine.m_ee=1e400", "finite"]),
         (["--controller", "foo"], ["--controller foo", "replan, open_loop, stepwise"]),
     ],
 )
-def test_bad_input_is_one_line_naming_the_field(model: Path, args: list[str],
-                                                fragments: list[str], tmp_path: Path) -> None:
+def test_bad_input_is_one_line_naming_the_field(
+    model: Path, args: list[str], fragments: list[str], tmp_path: Path
+) -> None:
     out = tmp_path / "out"
-    result = invoke("--model", str(model), "--start", "-0.4", "-1.4", "--goal", "0.0", "-1.2",
-                    "--out", str(out / "x.parquet"), *args)
+    result = invoke(
+        "--model",
+        str(model),
+        "--start",
+        "-0.4",
+        "-1.4",
+        "--goal",
+        "0.0",
+        "-1.2",
+        "--out",
+        str(out / "x.parquet"),
+        *args,
+    )
     one_line_error(result, *fragments)
     assert not out.exists()
 
@@ -126,37 +172,74 @@ def test_bad_input_is_one_line_naming_the_field(model: Path, args: list[str],
 def test_moves_are_checked_before_execution(model: Path, tmp_path: Path) -> None:
     """A learned planner plans between two distinct poses: a start equal to its goal is refused
     up front (naming the pair's row in a file), as duplicate rows are."""
-    one_line_error(invoke("--model", str(model), "--start", "0", "-1", "--goal", "0", "-1"),
-                   "start = goal = (0.0, -1.0)", "coincide")
+    one_line_error(
+        invoke("--model", str(model), "--start", "0", "-1", "--goal", "0", "-1"),
+        "start = goal = (0.0, -1.0)",
+        "coincide",
+    )
     pairs = tmp_path / "p.csv"
     pairs.write_text("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0,-1,0,-1\n")
-    one_line_error(invoke("--model", str(model), "--pairs", str(pairs)),
-                   "row 2: start and goal coincide")
+    one_line_error(
+        invoke("--model", str(model), "--pairs", str(pairs)), "row 2: start and goal coincide"
+    )
     pairs.write_text("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0,-1,0.3,-1.5\n")
     one_line_error(invoke("--model", str(model), "--pairs", str(pairs)), "rows 1 and 2")
 
 
 def test_model_folder_is_checked_and_a_run_directory_is_read(model: Path, tmp_path: Path) -> None:
-    one_line_error(invoke("--model", str(tmp_path / "nope"), "--start", "0", "-1", "--goal",
-                          "0.3", "-1.5"), "--model", "no such directory")
+    one_line_error(
+        invoke("--model", str(tmp_path / "nope"), "--start", "0", "-1", "--goal", "0.3", "-1.5"),
+        "--model",
+        "no such directory",
+    )
     # the run directory (DIR) for DIR/model, as `pkm plan --model` takes it
-    result = invoke("--model", str(model.parent), "--start", "-0.4", "-1.4", "--goal", "0.0",
-                    "-1.2", "--controller", "stepwise", "--controller", "replan", "--no-optimum",
-                    "--json")
+    result = invoke(
+        "--model",
+        str(model.parent),
+        "--start",
+        "-0.4",
+        "-1.4",
+        "--goal",
+        "0.0",
+        "-1.2",
+        "--controller",
+        "stepwise",
+        "--controller",
+        "replan",
+        "--no-optimum",
+        "--json",
+    )
     assert result.exit_code == 0, result.output
     assert set(json.loads(result.stdout)) == {"stepwise", "replan"}
 
 
 def test_without_config_the_model_settings_are_used(model: Path) -> None:
     """No --config/--set: the model's own configuration (N = 10 here, not the default 20)."""
-    result = CliRunner().invoke(app, ["execute", "--model", str(model), "--start", "-0.4",
-                                      "-1.4", "--goal", "0.0", "-1.2", "--controller", "replan",
-                                      "--no-optimum", "--json"])
+    result = CliRunner().invoke(
+        app,
+        [
+            "execute",
+            "--model",
+            str(model),
+            "--start",
+            "-0.4",
+            "-1.4",
+            "--goal",
+            "0.0",
+            "-1.2",
+            "--controller",
+            "replan",
+            "--no-optimum",
+            "--json",
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert json.loads(result.stdout)["replan"]["n_moves"] == 1
 
 
 def test_missing_moves_and_outside_points(model: Path) -> None:
     one_line_error(invoke("--model", str(model)), "--start X Y and --goal X Y")
-    one_line_error(invoke("--model", str(model), "--start", "-0.4", "-1.4", "--goal", "0.95",
-                          "-1.2"), "goal = (0.95, -1.2) is outside the workspace")
+    one_line_error(
+        invoke("--model", str(model), "--start", "-0.4", "-1.4", "--goal", "0.95", "-1.2"),
+        "goal = (0.95, -1.2) is outside the workspace",
+    )

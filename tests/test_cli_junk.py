@@ -22,23 +22,48 @@ from pkmpipe.dataset.pairs import read_pairs
 from pkmpipe.exceptions import ConfigError, DataError
 
 runner = CliRunner()
-KEYS = [f"{f.name}.{g.name}" for f in dataclasses.fields(Config)
-        for g in dataclasses.fields(getattr(Config(), f.name))]
+KEYS = [
+    f"{f.name}.{g.name}"
+    for f in dataclasses.fields(Config)
+    for g in dataclasses.fields(getattr(Config(), f.name))
+]
 TOKENS = st.one_of(
     st.text(max_size=24),
     st.integers().map(str),
     st.floats(allow_nan=True, allow_infinity=True).map(repr),
-    st.sampled_from(["inf", "-inf", "nan", "true", "[1,", "{", "'x'", '"', "[]", "[[1]]",
-                     "9" * 5000, "-" + "9" * 4000, "1e999", "0x10", "1_000", "\x00", "é"]),
-    st.lists(st.integers(min_value=-10**30, max_value=10**30), max_size=4).map(str),
+    st.sampled_from(
+        [
+            "inf",
+            "-inf",
+            "nan",
+            "true",
+            "[1,",
+            "{",
+            "'x'",
+            '"',
+            "[]",
+            "[[1]]",
+            "9" * 5000,
+            "-" + "9" * 4000,
+            "1e999",
+            "0x10",
+            "1_000",
+            "\x00",
+            "é",
+        ]
+    ),
+    st.lists(st.integers(min_value=-(10**30), max_value=10**30), max_size=4).map(str),
 )
 OVERRIDES = st.one_of(
     st.text(max_size=40),
     st.builds(lambda key, value: f"{key}={value}", st.sampled_from(KEYS), TOKENS),
     st.builds(lambda key, value: f"{key}={value}", st.text(max_size=12), TOKENS),
 )
-SETTINGS = settings(max_examples=150, deadline=None,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+SETTINGS = settings(
+    max_examples=150,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+)
 
 
 def assert_refused_cleanly(result: object, run_dir: Path) -> None:
@@ -69,8 +94,9 @@ def test_junk_overrides_never_give_a_traceback_nor_a_file(items: list[str]) -> N
 
 CELLS = st.one_of(TOKENS, st.floats(-2, 2).map(str), st.just(""))
 ROWS = st.lists(st.lists(CELLS, min_size=0, max_size=6), max_size=5)
-HEADERS = st.one_of(st.just("x0,y0,xT,yT"), st.just("x0,y0,xT"), st.just("yT,xT,y0,x0,extra"),
-                    st.text(max_size=20))
+HEADERS = st.one_of(
+    st.just("x0,y0,xT,yT"), st.just("x0,y0,xT"), st.just("yT,xT,y0,x0,extra"), st.text(max_size=20)
+)
 
 
 @SETTINGS

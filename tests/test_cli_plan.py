@@ -210,8 +210,9 @@ def test_plan_with_a_model_refine_all_and_rich_output(runner, online_model_dir):
     assert res.exit_code == 0, res.output
     assert "refined" in res.stdout
     assert "converged" in res.stdout
-    js = runner.invoke(app, ["plan", "--model", str(online_model_dir), "--refine-all", "--json",
-                             *MOVE])
+    js = runner.invoke(
+        app, ["plan", "--model", str(online_model_dir), "--refine-all", "--json", *MOVE]
+    )
     s = json.loads(js.stdout)
     assert s["stage"] == "refined"
     assert s["status"] == "converged"
@@ -219,13 +220,27 @@ def test_plan_with_a_model_refine_all_and_rich_output(runner, online_model_dir):
     assert s["cost"] <= s["learned_cost"] * (1 + 1e-9)
 
 
-def test_plan_pairs_with_a_model_writes_samples_and_the_move_table(runner, online_model_dir,
-                                                                   tmp_path):
+def test_plan_pairs_with_a_model_writes_samples_and_the_move_table(
+    runner, online_model_dir, tmp_path
+):
     pairs = tmp_path / "pairs.csv"
     pairs.write_text("x0,y0,xT,yT\n-0.5,-1.2,0.4,-1.5\n0.1,-0.8,0.3,-1.6\n0.7,-0.9,-0.7,-1.6\n")
     out = tmp_path / "moves.parquet"
-    res = runner.invoke(app, ["plan", "--model", str(online_model_dir), "--pairs", str(pairs),
-                              "--no-refine", "--out", str(out), "--plot", str(tmp_path / "p.png")])
+    res = runner.invoke(
+        app,
+        [
+            "plan",
+            "--model",
+            str(online_model_dir),
+            "--pairs",
+            str(pairs),
+            "--no-refine",
+            "--out",
+            str(out),
+            "--plot",
+            str(tmp_path / "p.png"),
+        ],
+    )
     assert res.exit_code == 0, res.output
     table = pq.read_table(out)
     assert table.column_names == SAMPLE_COLUMNS
@@ -238,8 +253,13 @@ def test_plan_pairs_with_a_model_writes_samples_and_the_move_table(runner, onlin
     for r, (_x0, _y0) in zip(rows, [(-0.5, -1.2), (0.1, -0.8), (0.7, -0.9)], strict=True):
         assert r["stage"] == "learned"
         assert r["status"] == "feasible"
-        assert set(r) >= {"cost", "worst_violation", "final_position_error", "final_speed",
-                          "learned_seconds"}
+        assert set(r) >= {
+            "cost",
+            "worst_violation",
+            "final_position_error",
+            "final_speed",
+            "learned_seconds",
+        }
     x = table.column("x").to_numpy().reshape(3, N)
     np.testing.assert_allclose(x[:, 0], [-0.5, 0.1, 0.7])
     csv = (tmp_path / "moves.moves.csv").read_text().splitlines()
@@ -258,24 +278,27 @@ def test_plan_pairs_without_a_model_uses_ald(runner, tmp_path):
     assert s["status"] == "converged"
 
 
-@pytest.mark.parametrize(("args", "fragments"), [
-    (["--set", "limits.v_max=0.3"], ["another machine or problem", "limits.v_max: 0.2 -> 0.3"]),
-    (["--passage", "0 -1.4"], ["--passage"]),
-    (["--start", "0.9", "-1.2"], ["start = (0.9, -1.2) is outside the workspace"]),
-    (["--start", "0", "-1", "--goal", "0", "-1"], ["start = goal = (0.0, -1.0)", "coincide"]),
-    (["--set", "machine.kind=five_bar"], ["machine.kind: biglide -> five_bar"]),
-    (["--no-refine", "--refine-all"], ["contradict"]),
-])
-def test_plan_with_a_model_bad_input_is_a_one_line_error(runner, online_model_dir, args,
-                                                         fragments):
+@pytest.mark.parametrize(
+    ("args", "fragments"),
+    [
+        (["--set", "limits.v_max=0.3"], ["another machine or problem", "limits.v_max: 0.2 -> 0.3"]),
+        (["--passage", "0 -1.4"], ["--passage"]),
+        (["--start", "0.9", "-1.2"], ["start = (0.9, -1.2) is outside the workspace"]),
+        (["--start", "0", "-1", "--goal", "0", "-1"], ["start = goal = (0.0, -1.0)", "coincide"]),
+        (["--set", "machine.kind=five_bar"], ["machine.kind: biglide -> five_bar"]),
+        (["--no-refine", "--refine-all"], ["contradict"]),
+    ],
+)
+def test_plan_with_a_model_bad_input_is_a_one_line_error(runner, online_model_dir, args, fragments):
     res = runner.invoke(app, ["plan", "--model", str(online_model_dir), *args])
     _assert_one_line_error(res, *fragments)
 
 
 def test_plan_with_a_model_of_another_machine_names_the_kind_only(runner, online_model_dir):
     """Not the 20 keys in which two machines' sections differ: the kind, in one short line."""
-    res = runner.invoke(app, ["plan", "--model", str(online_model_dir), "--set",
-                              "machine.kind=stewart"])
+    res = runner.invoke(
+        app, ["plan", "--model", str(online_model_dir), "--set", "machine.kind=stewart"]
+    )
     _assert_one_line_error(res, "machine.kind: biglide -> stewart")
     assert len(res.stderr) < 300, res.stderr
 
@@ -297,13 +320,15 @@ def test_plan_refuses_an_edited_proposal_description(runner, online_model_dir, t
     path.write_text(json.dumps(doc))
     out = tmp_path / "out"
     res = runner.invoke(app, ["plan", "--model", str(model), "--out", str(out / "x.parquet")])
-    _assert_one_line_error(res, "proposal.json does not match its own content hash",
-                           "pkm train --force")
+    _assert_one_line_error(
+        res, "proposal.json does not match its own content hash", "pkm train --force"
+    )
     assert not out.exists()
 
 
-def test_plan_refuses_an_old_description_its_stage_manifest_disowns(runner, online_model_dir,
-                                                                    tmp_path):
+def test_plan_refuses_an_old_description_its_stage_manifest_disowns(
+    runner, online_model_dir, tmp_path
+):
     """A description without its own hash (written before it existed) is checked against the
     train stage's manifest beside it, when there is one."""
     from pkmpipe.artifacts import DESCRIPTION_HASH, sha256_bytes
@@ -326,11 +351,15 @@ def test_plan_refuses_an_old_description_its_stage_manifest_disowns(runner, onli
 
 
 def test_plan_model_folder_is_checked_first(runner, tmp_path):
-    _assert_one_line_error(runner.invoke(app, ["plan", "--model", str(tmp_path / "nope")]),
-                           "--model", "nope: no such directory")
+    _assert_one_line_error(
+        runner.invoke(app, ["plan", "--model", str(tmp_path / "nope")]),
+        "--model",
+        "nope: no such directory",
+    )
     (tmp_path / "f").write_text("x")
-    _assert_one_line_error(runner.invoke(app, ["plan", "--model", str(tmp_path / "f")]),
-                           "--model", "f: is a file")
+    _assert_one_line_error(
+        runner.invoke(app, ["plan", "--model", str(tmp_path / "f")]), "--model", "f: is a file"
+    )
 
 
 def test_plan_model_pairs_rows_are_checked_before_planning(runner, online_model_dir, tmp_path):
@@ -340,13 +369,19 @@ def test_plan_model_pairs_rows_are_checked_before_planning(runner, online_model_
     pairs = tmp_path / "p.csv"
     pairs.write_text("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0,-1,0,-1\n")
     args = ["plan", "--model", str(online_model_dir), "--out", str(out / "x.parquet")]
-    _assert_one_line_error(runner.invoke(app, [*args, "--pairs", str(pairs)]),
-                           "row 2: start and goal coincide (0, -1)")
+    _assert_one_line_error(
+        runner.invoke(app, [*args, "--pairs", str(pairs)]), "row 2: start and goal coincide (0, -1)"
+    )
     pairs.write_text("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0,-1,0.3,-1.5\n")
-    _assert_one_line_error(runner.invoke(app, [*args, "--pairs", str(pairs)]),
-                           "rows 1 and 2 are the same move")
-    _assert_one_line_error(runner.invoke(app, [*args, "--pairs", str(pairs), "--start", "0",
-                                               "-1"]), "--pairs", "--start", "not both")
+    _assert_one_line_error(
+        runner.invoke(app, [*args, "--pairs", str(pairs)]), "rows 1 and 2 are the same move"
+    )
+    _assert_one_line_error(
+        runner.invoke(app, [*args, "--pairs", str(pairs), "--start", "0", "-1"]),
+        "--pairs",
+        "--start",
+        "not both",
+    )
     assert not out.exists()
 
 
@@ -355,14 +390,18 @@ def test_plan_bad_pairs_file_and_model_folder(runner, online_model_dir, tmp_path
     bad.write_text("x0,y0,xT\n0,-1,0.2\n")
     _assert_one_line_error(
         runner.invoke(app, ["plan", "--model", str(online_model_dir), "--pairs", str(bad)]),
-        "missing column(s) yT")
+        "missing column(s) yT",
+    )
     worse = tmp_path / "worse.csv"
     worse.write_text("x0,y0,xT,yT\n0,-1,0.2,abc\n")
     _assert_one_line_error(
         runner.invoke(app, ["plan", "--model", str(online_model_dir), "--pairs", str(worse)]),
-        "row 1, column yT", "'abc' is not a number")
-    _assert_one_line_error(runner.invoke(app, ["plan", "--model", str(tmp_path)]),
-                           "no proposal models")
+        "row 1, column yT",
+        "'abc' is not a number",
+    )
+    _assert_one_line_error(
+        runner.invoke(app, ["plan", "--model", str(tmp_path)]), "no proposal models"
+    )
     _assert_one_line_error(runner.invoke(app, ["plan", "--no-refine"]), "need --model")
 
 
@@ -373,7 +412,12 @@ def test_join_passages_reads_both_spellings() -> None:
     from cli.common import join_poses as join_passages
 
     assert join_passages(["--passage", "0", "-1.4", "--passage", "0.4 -1.1", "--json"]) == [
-        "--passage", "0 -1.4", "--passage", "0.4 -1.1", "--json"]
+        "--passage",
+        "0 -1.4",
+        "--passage",
+        "0.4 -1.1",
+        "--json",
+    ]
     assert join_passages(["--passage=0", "-1.4"]) == ["--passage=0 -1.4"]
     assert join_passages(["--passage", "0.1", "--json"]) == ["--passage", "0.1", "--json"]
     assert join_passages(["--", "--passage", "0", "-1"]) == ["--", "--passage", "0", "-1"]
@@ -411,8 +455,9 @@ def test_passage_x_y_as_spec_writes_it_and_quoted(runner, monkeypatch):
         (["--out", "."], ["--out .", ".parquet"]),
     ],
 )
-def test_output_extensions_are_checked_before_planning(runner, monkeypatch, tmp_path, args,
-                                                       fragments):
+def test_output_extensions_are_checked_before_planning(
+    runner, monkeypatch, tmp_path, args, fragments
+):
     import pkmpipe.ald
 
     def never(problem):
@@ -426,5 +471,7 @@ def test_output_extensions_are_checked_before_planning(runner, monkeypatch, tmp_
 
 def test_output_that_is_a_directory_is_refused(runner, tmp_path):
     (tmp_path / "x.parquet").mkdir()
-    _assert_one_line_error(runner.invoke(app, ["plan", "--out", str(tmp_path / "x.parquet")]),
-                           "is a directory; give a file name")
+    _assert_one_line_error(
+        runner.invoke(app, ["plan", "--out", str(tmp_path / "x.parquet")]),
+        "is a directory; give a file name",
+    )

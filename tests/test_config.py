@@ -266,28 +266,46 @@ def _float_fields() -> list[tuple[str, str]]:
 @pytest.mark.parametrize("value", ["inf", "-inf", "1" + "0" * 400])
 def test_every_float_field_says_finite_for_infinite_values(config, section, key, value):
     """inf is refused as not finite, never as "must be > 0" (nor as a range it misses)."""
-    with pytest.raises(ConfigError, match=rf"{section}\.{key}(\[0\])? = .* is not allowed: "
-                       "expected a finite number") as info:
-        config.with_overrides([f"{section}.{key}={value}"] if not key.startswith(("C_", "tau"))
-                              else [f"{section}.{key}=[{value}, 0.0]"])
+    with pytest.raises(
+        ConfigError,
+        match=rf"{section}\.{key}(\[0\])? = .* is not allowed: "
+        "expected a finite number",
+    ) as info:
+        config.with_overrides(
+            [f"{section}.{key}={value}"]
+            if not key.startswith(("C_", "tau"))
+            else [f"{section}.{key}=[{value}, 0.0]"]
+        )
     assert "> 0" not in str(info.value)
 
 
 @pytest.mark.parametrize(
     ("item", "pattern"),
     [
-        ("problem.N=1001", r"problem\.N = 1001 is not allowed: at most 1000 \(ALD needs ~1000 "
-                           r"B·N² of memory per trajectory, 957 MiB here"),
+        (
+            "problem.N=1001",
+            r"problem\.N = 1001 is not allowed: at most 1000 \(ALD needs ~1000 "
+            r"B·N² of memory per trajectory, 957 MiB here",
+        ),
         ("problem.N=100000", r"at most 1000 .*9\.31e\+03 GiB"),
         ("problem.N=9223372036854775807", r"at most 1000 .*GiB here"),
-        ("dataset.n_trajectories=1000000000000", r"dataset\.n_trajectories = 1000000000000 must "
-                                                 r"lie in \[1, 1000000\] \(the data set is assembled"),
+        (
+            "dataset.n_trajectories=1000000000000",
+            r"dataset\.n_trajectories = 1000000000000 must "
+            r"lie in \[1, 1000000\] \(the data set is assembled",
+        ),
         ("problem.substeps=1001", r"problem\.substeps = 1001 must lie in \[1, 1000\]"),
         ("evaluate.table2_N=[10, 5000]", r"evaluate\.table2_N = \[10, 5000\] .*\[2, 1000\]"),
-        ("train.seed=-1", r"train\.seed = -1 is not allowed: seeds are integers in \[0, 2\*\*63 - 1\]"),
+        (
+            "train.seed=-1",
+            r"train\.seed = -1 is not allowed: seeds are integers in \[0, 2\*\*63 - 1\]",
+        ),
         ("evaluate.seed=9223372036854775808", r"evaluate\.seed = 9223372036854775808 .*64 bits"),
-        ("solver.max_inner=" + "9" * 4000, r"solver\.max_inner = 99999999999999999999… \(4000 digits\) "
-                                           r"is not allowed: integers here fit in 64 bits"),
+        (
+            "solver.max_inner=" + "9" * 4000,
+            r"solver\.max_inner = 99999999999999999999… \(4000 digits\) "
+            r"is not allowed: integers here fit in 64 bits",
+        ),
         ("problem.N=" + "9" * 5000, r"--set problem\.N: an integer has more than 4300 digits"),
         ("problem.integrator=" + "x" * 5000, r"problem\.integrator = 'x{58}… is not allowed"),
     ],
@@ -345,7 +363,9 @@ def test_invalid_sections_rejected_on_construction():
     with pytest.raises(ConfigError, match=r"not reachable by machine\.kind = biglide"):
         Config(machine=MachineConfig(L=1.0))
     # a workspace that the short legs can reach is fine
-    Config(machine=MachineConfig(L=1.0), workspace=WorkspaceConfig.box(x=(-0.3, 0.3), y=(-1.72, -0.72)))
+    Config(
+        machine=MachineConfig(L=1.0), workspace=WorkspaceConfig.box(x=(-0.3, 0.3), y=(-1.72, -0.72))
+    )
 
 
 # --- load_config --------------------------------------------------------------------------------
@@ -460,20 +480,31 @@ def test_toml_round_trip_of_every_kind(kind):
 
 
 KIND_ERRORS = [
-    (["machine.kind=delta"], r"machine\.kind = 'delta' is not allowed; allowed: biglide, .*stewart"),
+    (
+        ["machine.kind=delta"],
+        r"machine\.kind = 'delta' is not allowed; allowed: biglide, .*stewart",
+    ),
     (["machine.kind=3"], r"machine\.kind = 3 is not allowed; allowed: biglide"),
-    (["machine.kind=stewart", "machine.r=0.5"],
-     r"unknown key machine\.r for machine\.kind = stewart; allowed: .*r_b"),
-    (["machine.kind=stewart", "workspace.z_max=4.0"],
-     r"workspace box \(.*z in \[1\.9, 4\.0\].*not reachable by machine\.kind = stewart"),
-    (["machine.kind=stewart", "limits.tau_max=[1.0, 2.0]"],
-     r"limits\.tau_max = \[1\.0, 2\.0\] is not allowed: expected 6 values, one per actuator"),
+    (
+        ["machine.kind=stewart", "machine.r=0.5"],
+        r"unknown key machine\.r for machine\.kind = stewart; allowed: .*r_b",
+    ),
+    (
+        ["machine.kind=stewart", "workspace.z_max=4.0"],
+        r"workspace box \(.*z in \[1\.9, 4\.0\].*not reachable by machine\.kind = stewart",
+    ),
+    (
+        ["machine.kind=stewart", "limits.tau_max=[1.0, 2.0]"],
+        r"limits\.tau_max = \[1\.0, 2\.0\] is not allowed: expected 6 values, one per actuator",
+    ),
     (["limits.omega_max=1.0"], r"unknown key limits\.omega_max for machine\.kind = biglide"),
     (["workspace.z_min=0.0"], r"unknown key workspace\.z_min for machine\.kind = biglide"),
 ]
 
 
-@pytest.mark.parametrize(("overrides", "pattern"), KIND_ERRORS, ids=[" ".join(o) for o, _ in KIND_ERRORS])
+@pytest.mark.parametrize(
+    ("overrides", "pattern"), KIND_ERRORS, ids=[" ".join(o) for o, _ in KIND_ERRORS]
+)
 def test_kind_errors_name_the_field(overrides, pattern):
     with pytest.raises(ConfigError, match=pattern) as info:
         load_config(overrides=overrides)
@@ -481,5 +512,7 @@ def test_kind_errors_name_the_field(overrides, pattern):
 
 
 def test_sections_that_do_not_fit_the_machine_are_refused():
-    with pytest.raises(ConfigError, match=r"workspace: the box is over \(x, y\); machine\.kind = stewart"):
+    with pytest.raises(
+        ConfigError, match=r"workspace: the box is over \(x, y\); machine\.kind = stewart"
+    ):
         Config(machine=kind_config("stewart").machine)

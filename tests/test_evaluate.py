@@ -38,15 +38,27 @@ PIPELINE_SET = [
     "train.epochs=3",
     "evaluate.table2_N=[10, 15]",
 ]
-EVALUATE_SET = [*PIPELINE_SET, "solver.max_outer=2", "solver.max_inner=15",
-                "evaluate.robustness_m_ee=[200, 250]", "evaluate.robustness_friction=[2]"]
+EVALUATE_SET = [
+    *PIPELINE_SET,
+    "solver.max_outer=2",
+    "solver.max_inner=15",
+    "evaluate.robustness_m_ee=[200, 250]",
+    "evaluate.robustness_friction=[2]",
+]
 
 #: Short moves (m): x0, y0, xT, yT; the split (seed 2024) puts 6 in train, 1 in test, 1 in check.
-PAIRS = np.array([
-    [-0.5, -1.5, -0.1, -1.3], [0.2, -1.0, 0.5, -1.3], [-0.3, -0.9, 0.0, -1.2],
-    [0.4, -1.6, 0.1, -1.3], [-0.6, -1.2, -0.3, -1.5], [0.0, -1.5, 0.3, -1.1],
-    [0.5, -0.9, 0.2, -0.8], [-0.2, -1.4, 0.2, -1.6],
-])
+PAIRS = np.array(
+    [
+        [-0.5, -1.5, -0.1, -1.3],
+        [0.2, -1.0, 0.5, -1.3],
+        [-0.3, -0.9, 0.0, -1.2],
+        [0.4, -1.6, 0.1, -1.3],
+        [-0.6, -1.2, -0.3, -1.5],
+        [0.0, -1.5, 0.3, -1.1],
+        [0.5, -0.9, 0.2, -0.8],
+        [-0.2, -1.4, 0.2, -1.6],
+    ]
+)
 
 FIGURES = (
     "fig06_07_paper_case.png",
@@ -110,7 +122,9 @@ def test_every_file_is_written(run: tuple[Path, Config, EvaluateResult]) -> None
         assert sha256_file(out / name) == entry["sha256"]
     # the upstream hashes it was made from
     ds = read_manifest(run_dir / "dataset")
-    assert manifest["inputs"]["dataset/samples.parquet"] == ds["outputs"]["samples.parquet"]["sha256"]
+    assert (
+        manifest["inputs"]["dataset/samples.parquet"] == ds["outputs"]["samples.parquet"]["sha256"]
+    )
     assert "model/params.npz" in manifest["inputs"]
     # report.md is the metrics, rendered; it shows every figure
     text = (out / "report.md").read_text()
@@ -118,8 +132,18 @@ def test_every_file_is_written(run: tuple[Path, Config, EvaluateResult]) -> None
     assert text == render_markdown(EvaluationReport.from_dict(stored))
     for name in FIGURES:
         assert f"]({name})" in text
-    for heading in ("Table II", "Fig. 8", "Fig. 9", "Fig. 10", "Tables III–IV", "Fig. 13",
-                    "closed loop", "Speed", "Paper anchors", "Robustness"):
+    for heading in (
+        "Table II",
+        "Fig. 8",
+        "Fig. 9",
+        "Fig. 10",
+        "Tables III–IV",
+        "Fig. 13",
+        "closed loop",
+        "Speed",
+        "Paper anchors",
+        "Robustness",
+    ):
         assert heading in text
 
 
@@ -154,14 +178,35 @@ def test_a_metrics_json_of_another_layout_is_not_loaded(tmp_path: Path) -> None:
 def test_every_metric_is_present_and_finite(run: tuple[Path, Config, EvaluateResult]) -> None:
     run_dir, _, _ = run
     m = json.loads((run_dir / "report" / "metrics.json").read_text())
-    for key in ("table2", "paper_case", "time_energy", "passages", "mass_sensitivity", "models",
-                "rms", "circle", "closed_loop", "robustness", "speed", "anchors", "figures",
-                "dataset"):
+    for key in (
+        "table2",
+        "paper_case",
+        "time_energy",
+        "passages",
+        "mass_sensitivity",
+        "models",
+        "rms",
+        "circle",
+        "closed_loop",
+        "robustness",
+        "speed",
+        "anchors",
+        "figures",
+        "dataset",
+    ):
         assert key in m, key
     assert [r["N"] for r in m["table2"]] == [10, 15]
     for r in m["table2"]:
-        for k in ("status", "n_outer", "n_inner", "cpu_seconds", "travel_time", "energy",
-                  "eq_precision", "ineq_precision"):
+        for k in (
+            "status",
+            "n_outer",
+            "n_inner",
+            "cpu_seconds",
+            "travel_time",
+            "energy",
+            "eq_precision",
+            "ineq_precision",
+        ):
             assert k in r, k
     assert "percent_faster" in m["time_energy"]
     assert len(m["passages"]["passage_errors"]) == 3
@@ -175,23 +220,35 @@ def test_every_metric_is_present_and_finite(run: tuple[Path, Config, EvaluateRes
     for v in ("state", "state+goal"):
         assert m["speed"][v]["speedup_query_vs_ald"] > 1.0
     diverged = {
-        f".closed_loop.pairs[{i}].{v}" for i, p in enumerate(cl["pairs"]) for v in p
+        f".closed_loop.pairs[{i}].{v}"
+        for i, p in enumerate(cl["pairs"])
+        for v in p
         if isinstance(p[v], dict) and p[v].get("diverged")
     }
     # with the capped solver no testing move has a converged ALD optimum: no cost ratio
     assert m["online"]["n_reference"] == 0
-    no_reference = (".online.planners", ".online.warm_start.cost_gap",
-                    ".online.warm_start.share_same_optimum")
+    no_reference = (
+        ".online.planners",
+        ".online.warm_start.cost_gap",
+        ".online.warm_start.share_same_optimum",
+    )
     # robustness: the true-plant ALD optima are capped too, so no cost ratio; the open loop
     # computes nothing per sample; a diverged step-wise move has no error
-    rob = {f".robustness.rows[{i}].controllers.{c}" for i, r in enumerate(m["robustness"]["rows"])
-           for c, s in r["controllers"].items() if s["n_diverged"]}
+    rob = {
+        f".robustness.rows[{i}].controllers.{c}"
+        for i, r in enumerate(m["robustness"]["rows"])
+        for c, s in r["controllers"].items()
+        if s["n_diverged"]
+    }
     rob |= {".robustness.plan_seconds"}
 
     def allowed(path: str) -> bool:
         if path.startswith(".robustness"):
-            return ("cost_ratio" in path or ("open_loop.plan_seconds" in path)
-                    or any(path.startswith(r) for r in rob))
+            return (
+                "cost_ratio" in path
+                or ("open_loop.plan_seconds" in path)
+                or any(path.startswith(r) for r in rob)
+            )
         if path.startswith(no_reference):
             return "cost_ratio" in path or "warm_start" in path
         return any(path.startswith(d) for d in diverged)
@@ -207,7 +264,9 @@ def test_every_metric_is_present_and_finite(run: tuple[Path, Config, EvaluateRes
     assert m["anchors_paper"]["rms_train"] == 0.0154
 
 
-def _split_arrays(run_dir: Path, inputs: tuple[str, ...]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _split_arrays(
+    run_dir: Path, inputs: tuple[str, ...]
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per-split inputs/outputs of converged trajectories, read straight from the Parquet files."""
     s = pq.read_table(run_dir / "dataset" / "samples.parquet").to_pandas()
     t = pq.read_table(run_dir / "dataset" / "trajectories.parquet").to_pandas()
@@ -223,8 +282,10 @@ def test_rms_recomputed_from_the_saved_model(run: tuple[Path, Config, EvaluateRe
     run_dir, cfg, _ = run
     m = json.loads((run_dir / "report" / "metrics.json").read_text())
     trained = json.loads((run_dir / "model" / "metrics.json").read_text())
-    for variant, model_dir in (("state", run_dir / "model"),
-                               ("state+goal", run_dir / "report" / "variant-goal" / "model")):
+    for variant, model_dir in (
+        ("state", run_dir / "model"),
+        ("state+goal", run_dir / "report" / "variant-goal" / "model"),
+    ):
         planner = OnlinePlanner.load(model_dir)
         span = planner.output_bounds[1] - planner.output_bounds[0]
         data = _split_arrays(run_dir, planner.input_names)
@@ -245,7 +306,9 @@ def test_rms_recomputed_from_the_saved_model(run: tuple[Path, Config, EvaluateRe
         vi = 0 if variant == "state" else 1
         for si, split in enumerate(("test", "check")):
             X, Y = data[split]
-            rng = np.random.default_rng(np.random.SeedSequence(cfg.evaluate.seed, spawn_key=(vi, si)))
+            rng = np.random.default_rng(
+                np.random.SeedSequence(cfg.evaluate.seed, spawn_key=(vi, si))
+            )
             # each raw input's training range (the offset-frame planner's input_bounds are
             # those of its features)
             ispan = data["train"][0].max(axis=0) - data["train"][0].min(axis=0)
@@ -273,14 +336,17 @@ def test_closed_loop_and_ald_numbers_match_the_artifacts(
     goals = test[["xT", "yT"]].to_numpy()
     ro = closed_loop_batch(planner.predict, starts, goals, cfg)
     for p, r in zip(pairs, ro, strict=True):
-        assert p["state"]["final_position_error"] == pytest.approx(r.final_position_error, rel=1e-12)
+        assert p["state"]["final_position_error"] == pytest.approx(
+            r.final_position_error, rel=1e-12
+        )
         assert p["state"]["cost"] == pytest.approx(r.cost, rel=1e-12)
         assert p["state"]["cost_ratio"] == pytest.approx(r.cost / p["ald"]["cost"], rel=1e-12)
     # Table II's row at N = problem.N is the paper case of Fig. 6-7
     row = next(r for r in m["table2"] if r["N"] == cfg.problem.N)
     assert row["cost"] == m["paper_case"]["cost"]
     assert m["time_energy"]["percent_faster"] == pytest.approx(
-        100 * (m["time_energy"]["energy_only"]["travel_time"] - row["travel_time"])
+        100
+        * (m["time_energy"]["energy_only"]["travel_time"] - row["travel_time"])
         / m["time_energy"]["energy_only"]["travel_time"]
     )
     assert m["time_energy"]["energy_only"]["periods"] == pytest.approx(
@@ -305,8 +371,14 @@ def test_cli_prints_tables_and_skips(run: tuple[Path, Config, EvaluateResult]) -
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
     assert "up to date" in res.output
-    for title in ("Paper anchors", "Table II", "RMS error per split", "closed loop", "Robustness",
-                  "Speed"):
+    for title in (
+        "Paper anchors",
+        "Table II",
+        "RMS error per split",
+        "closed loop",
+        "Robustness",
+        "Speed",
+    ):
         assert title in res.output
 
 
@@ -395,7 +467,9 @@ def test_online_section(run: tuple[Path, Config, EvaluateResult]) -> None:
     assert "Multi-stage online planning" in (run_dir / "report" / "report.md").read_text()
 
 
-def test_online_planner_plan_from_the_model_folder(run: tuple[Path, Config, EvaluateResult]) -> None:
+def test_online_planner_plan_from_the_model_folder(
+    run: tuple[Path, Config, EvaluateResult],
+) -> None:
     """``OnlinePlanner.load(DIR).plan(...)``: whole moves with the planner `pkm train` saved
     beside the step-wise model, whose ``predict`` is unchanged."""
     from pkmpipe.online.planner import MovePlan, PlanStatus
@@ -412,9 +486,11 @@ def test_online_planner_plan_from_the_model_folder(run: tuple[Path, Config, Eval
             assert p.worst_violation <= 1e-6
             assert p.final_position_error <= 1e-9
     np.testing.assert_array_equal(
-        planner.predict(np.array([[-0.2, -1.2, 0.0, 0.0]]), extrapolate="ignore"), before)
-    fresh = OnlinePlanner(planner.input_bounds, planner.output_bounds, planner.a, planner.b,
-                          p=planner.p, s=planner.s)
+        planner.predict(np.array([[-0.2, -1.2, 0.0, 0.0]]), extrapolate="ignore"), before
+    )
+    fresh = OnlinePlanner(
+        planner.input_bounds, planner.output_bounds, planner.a, planner.b, p=planner.p, s=planner.s
+    )
     with pytest.raises(ArtifactError, match="not loaded from a model folder"):
         fresh.plan([-0.2, -1.2], [0.1, -1.4])
 
@@ -426,8 +502,13 @@ def test_robustness_sweep_of_the_testing_moves(run: tuple[Path, Config, Evaluate
     assert labels == ["m_ee = 200 kg", "m_ee = 250 kg", "friction × 2"]  # EVALUATE_SET's
     assert (r["kp"], r["kd"]) == (cfg.execute.kp, cfg.execute.kd)
     n = r["n_moves"]
-    assert n == len([s for s in pq.read_table(run_dir / "dataset" / "trajectories.parquet")
-                     .to_pylist() if s["split"] == "test" and s["status"] == "converged"])
+    assert n == len(
+        [
+            s
+            for s in pq.read_table(run_dir / "dataset" / "trajectories.parquet").to_pylist()
+            if s["split"] == "test" and s["status"] == "converged"
+        ]
+    )
     for row in r["rows"]:
         assert set(row["controllers"]) == {"replan", "open_loop", "stepwise"}
         replan = row["controllers"]["replan"]

@@ -56,8 +56,11 @@ def plans():
 
 def nominal_of(plans) -> Nominal:
     return Nominal(
-        np.stack([r.trajectory.h for r in plans]), np.stack([r.trajectory.v for r in plans]),
-        ("ald",) * len(plans), ("converged",) * len(plans), np.array([r.cost for r in plans]),
+        np.stack([r.trajectory.h for r in plans]),
+        np.stack([r.trajectory.v for r in plans]),
+        ("ald",) * len(plans),
+        ("converged",) * len(plans),
+        np.array([r.cost for r in plans]),
     )
 
 
@@ -90,16 +93,23 @@ def test_one_period_matches_scipy_dop853():
     out = advance(plant, X0, Xd0, h, law, PeriodNoise.none(2, N_ACT, n))
     assert out.saturation.max() < 1.0
     for b in range(2):
-        one = ComputedTorque(CONFIG.machine, law.X0[b : b + 1], Xd0[b : b + 1], v[b : b + 1],
-                             400.0, 40.0)
+        one = ComputedTorque(
+            CONFIG.machine, law.X0[b : b + 1], Xd0[b : b + 1], v[b : b + 1], 400.0, 40.0
+        )
 
         def rhs(t: float, z: np.ndarray, one: ComputedTorque = one) -> np.ndarray:
             X, Xd = z[None, :2], z[None, 2:]
             tau = one.forces(*one.reference(np.array([t])), X, Xd)
             return np.concatenate([Xd[0], forward_dynamics(X, Xd, tau, HEAVY)[0]])
 
-        ref = solve_ivp(rhs, (0.0, h[b]), np.concatenate([X0[b], Xd0[b]]), method="DOP853",
-                        rtol=1e-13, atol=1e-15).y[:, -1]
+        ref = solve_ivp(
+            rhs,
+            (0.0, h[b]),
+            np.concatenate([X0[b], Xd0[b]]),
+            method="DOP853",
+            rtol=1e-13,
+            atol=1e-15,
+        ).y[:, -1]
         np.testing.assert_allclose(out.X[b], ref[:2], rtol=0, atol=1e-11)
         np.testing.assert_allclose(out.Xd[b], ref[2:], rtol=0, atol=1e-10)
 
@@ -112,8 +122,9 @@ def integration_differences(plans, rows: slice) -> list[tuple[float, float, floa
     nom = nominal_of(plans)
     h, v, starts, goals = nom.h[rows], nom.v[rows], S[rows], G[rows]
     draws = noise_draws(5, 3, N, N_ACT, n)[rows]
-    base = dataclasses.replace(Plant.of(CONFIG, dataclasses.replace(HEAVY, m_ee=300.0)),
-                               force_noise=0.02)
+    base = dataclasses.replace(
+        Plant.of(CONFIG, dataclasses.replace(HEAVY, m_ee=300.0)), force_noise=0.02
+    )
     assert base.tolerance == CONFIG.execute.tolerance == 1e-12
     fine = dataclasses.replace(base, tolerance=base.tolerance / 1000)
     out = []
@@ -125,8 +136,13 @@ def integration_differences(plans, rows: slice) -> list[tuple[float, float, floa
         b = run_controller(make(), fine, starts, goals, N, draws, N_ACT)
         assert a.saturation.max() > 1.0 or make().name == "open_loop"
         ca, cb = score(a, CONFIG).cost, score(b, CONFIG).cost
-        out.append((float(np.abs(a.X - b.X).max()), float(np.abs(a.Xd - b.Xd).max()),
-                    float(np.abs(ca / cb - 1.0).max())))
+        out.append(
+            (
+                float(np.abs(a.X - b.X).max()),
+                float(np.abs(a.Xd - b.Xd).max()),
+                float(np.abs(ca / cb - 1.0).max()),
+            )
+        )
     return out
 
 
@@ -157,9 +173,14 @@ def test_saturation_clips_at_the_limits_and_is_measured():
     np.testing.assert_allclose(out.saturation, [2.0])
     # what the plant received is the limit: the motion under the constant limit force
     ref = solve_ivp(
-        lambda t, z: np.concatenate([z[2:], forward_dynamics(z[None, :2], z[None, 2:],
-                                                             tmax[None], CONFIG.machine)[0]]),
-        (0.0, 0.05), np.concatenate([X[0], Xd[0]]), method="DOP853", rtol=1e-13, atol=1e-15,
+        lambda t, z: np.concatenate(
+            [z[2:], forward_dynamics(z[None, :2], z[None, 2:], tmax[None], CONFIG.machine)[0]]
+        ),
+        (0.0, 0.05),
+        np.concatenate([X[0], Xd[0]]),
+        method="DOP853",
+        rtol=1e-13,
+        atol=1e-15,
     ).y[:, -1]
     np.testing.assert_allclose(out.X[0], ref[:2], rtol=0, atol=1e-10)
 
@@ -168,8 +189,9 @@ def test_noise_is_seeded_per_move_and_has_its_spread():
     a, b = noise_draws(3, 5, N, N_ACT, n), noise_draws(3, 2, N, N_ACT, n)
     np.testing.assert_array_equal(a[:2], b)  # move b's noise does not depend on the others
     assert not np.array_equal(noise_draws(4, 2, N, N_ACT, n), b)
-    plant = dataclasses.replace(Plant.of(CONFIG), force_noise=0.02, sensor_noise_X=1e-5,
-                                sensor_noise_Xd=2e-4)
+    plant = dataclasses.replace(
+        Plant.of(CONFIG), force_noise=0.02, sensor_noise_X=1e-5, sensor_noise_Xd=2e-4
+    )
     big = noise_draws(0, 2000, N, N_ACT, n).reshape(-1, N_ACT + 2 * n)
     pn = PeriodNoise.of(plant, big, N_ACT)
     assert pn.gain.mean() == pytest.approx(1.0, abs=1e-3)
@@ -182,10 +204,18 @@ def test_a_move_runs_the_same_alone_and_in_a_batch(plans):
     nom = nominal_of(plans)
     plant = dataclasses.replace(Plant.of(CONFIG, HEAVY), force_noise=0.02)
     draws = noise_draws(1, 3, N, N_ACT, n)
-    batch = run_controller(ShrinkingHorizon(CONFIG, nom.h, nom.v, G, 2500.0, 100.0),
-                           plant, S, G, N, draws, N_ACT)
-    one = run_controller(ShrinkingHorizon(CONFIG, nom.h[2:], nom.v[2:], G[2:], 2500.0,
-                                          100.0), plant, S[2:], G[2:], N, draws[2:], N_ACT)
+    batch = run_controller(
+        ShrinkingHorizon(CONFIG, nom.h, nom.v, G, 2500.0, 100.0), plant, S, G, N, draws, N_ACT
+    )
+    one = run_controller(
+        ShrinkingHorizon(CONFIG, nom.h[2:], nom.v[2:], G[2:], 2500.0, 100.0),
+        plant,
+        S[2:],
+        G[2:],
+        N,
+        draws[2:],
+        N_ACT,
+    )
     np.testing.assert_allclose(one.X[0], batch.X[2], rtol=0, atol=1e-13)
 
 
@@ -213,8 +243,10 @@ def test_a_perfect_plant_executes_the_plan_exactly(plans):
     nom = nominal_of(plans)
     plant = Plant.of(CONFIG)
     Xr, Xdr = exact_rollout(nom.h, nom.v, S, np.zeros_like(S))
-    for ctrl in (ShrinkingHorizon(CONFIG, nom.h, nom.v, G, 2500.0, 100.0),
-                 OpenLoop(CONFIG, nom.h, nom.v, S)):
+    for ctrl in (
+        ShrinkingHorizon(CONFIG, nom.h, nom.v, G, 2500.0, 100.0),
+        OpenLoop(CONFIG, nom.h, nom.v, S),
+    ):
         e = run_controller(ctrl, plant, S, G, N, zero_draws(), N_ACT)
         np.testing.assert_allclose(e.X, Xr, rtol=0, atol=1e-12)
         np.testing.assert_allclose(e.Xd, Xdr, rtol=0, atol=1e-12)
@@ -263,8 +295,9 @@ def test_every_replan_reaches_the_goal_at_rest_from_the_measured_state(plans):
         calls.append((h.copy(), np.asarray(out).copy(), X0.copy(), Xd0.copy(), goal.copy()))
         return out
 
-    plant = dataclasses.replace(Plant.of(CONFIG, HEAVY), force_noise=0.02, sensor_noise_X=1e-5,
-                                sensor_noise_Xd=1e-4)
+    plant = dataclasses.replace(
+        Plant.of(CONFIG, HEAVY), force_noise=0.02, sensor_noise_X=1e-5, sensor_noise_Xd=1e-4
+    )
     ctrl = ShrinkingHorizon(CONFIG, nom.h, nom.v, G, 2500.0, 100.0, project=recording)
     e = run_controller(ctrl, plant, S, G, N, noise_draws(2, 3, N, N_ACT, n), N_ACT)
     assert len(calls) == N - 1  # samples 0 … N-2: the last period is the tail
@@ -337,8 +370,10 @@ def test_the_force_reserve_stretches_periods_within_bounds_and_keeps_the_goal(pl
 
     def worst(h, v, X0, Xd0):
         X, Xd = exact_rollout(h, v, X0, Xd0)
-        taus = [decoupling_force(X[:, :-1], Xd[:, :-1], v, CONFIG.machine),
-                decoupling_force(X[:, 1:], Xd[:, 1:], v, CONFIG.machine)]
+        taus = [
+            decoupling_force(X[:, :-1], Xd[:, :-1], v, CONFIG.machine),
+            decoupling_force(X[:, 1:], Xd[:, 1:], v, CONFIG.machine),
+        ]
         return max(np.where(t >= 0, t / tmax, t / tmin).max() for t in taus)
 
     reserve = 0.3
@@ -366,12 +401,21 @@ def test_replanning_brings_a_mismatched_plant_to_the_goal(plans):
     nom = nominal_of(plans)
     plant = Plant.of(CONFIG, HEAVY)
     draws = zero_draws()
-    pd = score(run_controller(ShrinkingHorizon(CONFIG, nom.h, nom.v, G, 2500.0, 100.0),
-                              plant, S, G, N, draws, N_ACT), CONFIG)
-    pure = score(run_controller(ShrinkingHorizon(CONFIG, nom.h, nom.v, G, 0.0, 0.0),
-                                plant, S, G, N, draws, N_ACT), CONFIG)
-    ol = score(run_controller(OpenLoop(CONFIG, nom.h, nom.v, S), plant, S, G, N, draws,
-                              N_ACT), CONFIG)
+    pd = score(
+        run_controller(
+            ShrinkingHorizon(CONFIG, nom.h, nom.v, G, 2500.0, 100.0), plant, S, G, N, draws, N_ACT
+        ),
+        CONFIG,
+    )
+    pure = score(
+        run_controller(
+            ShrinkingHorizon(CONFIG, nom.h, nom.v, G, 0.0, 0.0), plant, S, G, N, draws, N_ACT
+        ),
+        CONFIG,
+    )
+    ol = score(
+        run_controller(OpenLoop(CONFIG, nom.h, nom.v, S), plant, S, G, N, draws, N_ACT), CONFIG
+    )
     assert pd.final_position_error.max() < 1e-4
     assert pd.final_speed.max() < 1e-3
     assert ol.final_position_error.min() > 1e-2  # the plan alone misses by centimetres
@@ -414,8 +458,19 @@ def test_execute_moves_reports_every_controller(plans):
     assert 0.99 < s.cost_ratio["median"] < 1.05
     table = rep.samples_table()
     assert table.num_rows == 3 * 3 * N
-    assert {"traj_id", "controller", "k", "x", "y", "ax", "ay", "h", "tau1", "tau2_end",
-            "x_true"} <= set(table.column_names)
+    assert {
+        "traj_id",
+        "controller",
+        "k",
+        "x",
+        "y",
+        "ax",
+        "ay",
+        "h",
+        "tau1",
+        "tau2_end",
+        "x_true",
+    } <= set(table.column_names)
     rows = table.filter(
         (table.column("controller").to_numpy(zero_copy_only=False) == "replan")
         & (table.column("traj_id").to_numpy() == 1)
@@ -428,7 +483,8 @@ def test_execute_moves_reports_every_controller(plans):
     assert (meta["kp"], meta["kd"]) == (CONFIG.execute.kp, CONFIG.execute.kd)
     assert meta["plant_machine"]["m_ee"] == 250.0
     assert meta["moves"][0]["replan"]["final_position_error"] == pytest.approx(
-        float(rep.scores["replan"].final_position_error[0]))
+        float(rep.scores["replan"].final_position_error[0])
+    )
 
 
 @pytest.mark.parametrize(
@@ -460,14 +516,19 @@ def test_plant_settings_apply_and_noise_is_bounded():
         CONFIG.with_overrides(["execute.force_reserve=1.0"])
     with pytest.raises(ConfigError, match=r"execute\.min_free = 1"):
         CONFIG.with_overrides(["execute.min_free=1"])
-    assert math.isclose(CONFIG.with_overrides(["execute.force_noise=0.5"]).execute.force_noise,
-                        0.5)
+    assert math.isclose(CONFIG.with_overrides(["execute.force_noise=0.5"]).execute.force_noise, 0.5)
 
 
 def test_moves_outside_the_workspace_are_refused(plans):
     with pytest.raises(ConfigError, match=r"move 1: goal = \(0\.9, -1\.0\) is outside"):
-        execute_moves(S[:2], [[0.0, -1.0], [0.9, -1.0]], CONFIG, nominal=nominal_of(plans),
-                      controllers=("open_loop",), optimum=False)
+        execute_moves(
+            S[:2],
+            [[0.0, -1.0], [0.9, -1.0]],
+            CONFIG,
+            nominal=nominal_of(plans),
+            controllers=("open_loop",),
+            optimum=False,
+        )
     with pytest.raises(ConfigError, match="controllers"):
         execute_moves(S, G, CONFIG, nominal=nominal_of(plans), controllers=("pid",))
 
@@ -477,5 +538,7 @@ def test_feedforward_is_the_decoupling_law_along_the_reference():
     law = Feedforward(CONFIG.machine, X0, Xd0, v)
     s = np.array([0.3])
     Xr = X0 + 0.3 * Xd0 + 0.045 * v
-    np.testing.assert_allclose(law.forces(*law.reference(s), X0 * 0, X0 * 0),
-                               decoupling_force(Xr, Xd0 + 0.3 * v, v, CONFIG.machine))
+    np.testing.assert_allclose(
+        law.forces(*law.reference(s), X0 * 0, X0 * 0),
+        decoupling_force(Xr, Xd0 + 0.3 * v, v, CONFIG.machine),
+    )

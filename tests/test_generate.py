@@ -42,8 +42,13 @@ from pkmpipe.ocp.problem import make_problem
 
 N = 6
 N_TRAJ = 6
-FAST = [f"problem.N={N}", "solver.max_outer=2", "solver.max_inner=10", "solver.batch_size=2",
-        f"dataset.n_trajectories={N_TRAJ}"]
+FAST = [
+    f"problem.N={N}",
+    "solver.max_outer=2",
+    "solver.max_inner=10",
+    "solver.batch_size=2",
+    f"dataset.n_trajectories={N_TRAJ}",
+]
 DATA = ("samples.parquet", "trajectories.parquet")
 runner = CliRunner()
 
@@ -91,12 +96,15 @@ def test_tables_have_the_spec_schema_and_content(reference: Path) -> None:
     assert samples.num_rows == N_TRAJ * N
     assert trajs.num_rows == N_TRAJ == timings.num_rows
     s = samples.to_pandas()
-    assert list(zip(s.traj_id, s.k, strict=True)) == [(i, k) for i in range(N_TRAJ) for k in range(N)]
+    assert list(zip(s.traj_id, s.k, strict=True)) == [
+        (i, k) for i in range(N_TRAJ) for k in range(N)
+    ]
     t = trajs.to_pandas()
     assert t.traj_id.tolist() == list(range(N_TRAJ))
     cfg = fast_config()
-    np.testing.assert_array_equal(t[["x0", "y0", "xT", "yT"]].to_numpy(),
-                                  draw_pairs(N_TRAJ, cfg.dataset.seed, cfg.workspace))
+    np.testing.assert_array_equal(
+        t[["x0", "y0", "xT", "yT"]].to_numpy(), draw_pairs(N_TRAJ, cfg.dataset.seed, cfg.workspace)
+    )
     assert t.split.tolist() == split_labels(N_TRAJ, cfg.dataset.seed).tolist()
     # one split per trajectory, the same in both tables
     assert s.groupby("traj_id").split.nunique().eq(1).all()
@@ -159,12 +167,26 @@ def test_the_workers_used_are_recorded_and_shown() -> None:
     assert _workers("loky", 1000, None, 0) == 0
     assert _workers("dask", 1, None, 5) == 1
     assert _workers("dask", 4, "tcp://x:1", 5) == 4  # replaced by the cluster's, once connected
-    run = {"jobs": 1000, "workers": 2, "backend": "loky", "scheduler": None, "planned": 6,
-           "reused": 0, "replanned_parts": [], "wall_seconds": 1.0}
-    summary = {"n_trajectories": 6, "n_samples": 36, "run": run,
-               "status_counts": {"converged": 6},
-               "solve_seconds": {"median": 0.1, "max": 0.2, "total": 0.6},
-               "cost_range": None, "travel_time_range": None, "active_constraints": {}}
+    run = {
+        "jobs": 1000,
+        "workers": 2,
+        "backend": "loky",
+        "scheduler": None,
+        "planned": 6,
+        "reused": 0,
+        "replanned_parts": [],
+        "wall_seconds": 1.0,
+    }
+    summary = {
+        "n_trajectories": 6,
+        "n_samples": 36,
+        "run": run,
+        "status_counts": {"converged": 6},
+        "solve_seconds": {"median": 0.1, "max": 0.2, "total": 0.6},
+        "cost_range": None,
+        "travel_time_range": None,
+        "active_constraints": {},
+    }
     from rich.console import Console
 
     from cli.generate import _summary_table
@@ -172,8 +194,10 @@ def test_the_workers_used_are_recorded_and_shown() -> None:
     console = Console(width=300, record=True)
     console.print(_summary_table(GenerateReport(Path("d"), False, summary)))
     text = console.export_text()
-    assert "on 2 loky worker(s) (--jobs 1000: at most one worker per chunk to plan and per core)" \
+    assert (
+        "on 2 loky worker(s) (--jobs 1000: at most one worker per chunk to plan and per core)"
         in text
+    )
     run.update(jobs=1, workers=1)
     console.print(_summary_table(GenerateReport(Path("d"), False, summary)))
     assert "1.0 s in this process" in console.export_text()
@@ -193,19 +217,33 @@ def test_dask_scheduler_address(reference: Path, tmp_path: Path) -> None:
     process (``processes=False``: worker processes take ~15 s to start on two cores)."""
     from dask.distributed import LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                      dashboard_address=None) as cluster:
-        generate_dataset(fast_config(), tmp_path, backend="dask",
-                         scheduler=cluster.scheduler_address)
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
+    ) as cluster:
+        generate_dataset(
+            fast_config(), tmp_path, backend="dask", scheduler=cluster.scheduler_address
+        )
         assert data_bytes(tmp_path) == data_bytes(reference)
         assert cluster.scheduler_address  # the stage closed its client, not the cluster
 
 
 def test_cli_gives_identical_bytes_and_records_options(reference: Path, tmp_path: Path) -> None:
     sets = [a for s in FAST if not s.startswith("dataset.") for a in ("--set", s)]
-    result = runner.invoke(app, ["generate", "--n-trajectories", str(N_TRAJ), "--seed",
-                                 str(Config().dataset.seed), "--jobs", "1",
-                                 "--run-dir", str(tmp_path), *sets])
+    result = runner.invoke(
+        app,
+        [
+            "generate",
+            "--n-trajectories",
+            str(N_TRAJ),
+            "--seed",
+            str(Config().dataset.seed),
+            "--jobs",
+            "1",
+            "--run-dir",
+            str(tmp_path),
+            *sets,
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert data_bytes(tmp_path) == data_bytes(reference)
     assert "max_iter" in result.stdout
@@ -227,13 +265,17 @@ def test_batch_composition_changes_results_at_round_off_only() -> None:
         assert (alone.n_outer, alone.n_inner) == (batch[j].n_outer, batch[j].n_inner)
         a, b = alone.trajectory, batch[j].trajectory
         for name in ("h", "v", "X", "Xd", "tau_start", "tau_end", "kappa"):
-            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-9, atol=1e-9,
-                                       err_msg=name)
+            np.testing.assert_allclose(
+                getattr(a, name), getattr(b, name), rtol=1e-9, atol=1e-9, err_msg=name
+            )
 
 
-@pytest.mark.xfail(reason="solve_batch is not bit-for-bit independent of the batch "
-                   "composition (reported to the ALD author); the stage therefore cuts chunks "
-                   "from the configuration alone", strict=True)
+@pytest.mark.xfail(
+    reason="solve_batch is not bit-for-bit independent of the batch "
+    "composition (reported to the ALD author); the stage therefore cuts chunks "
+    "from the configuration alone",
+    strict=True,
+)
 @pytest.mark.filterwarnings("ignore::pkmpipe.exceptions.ConvergenceWarning")
 def test_batch_composition_is_bit_identical() -> None:
     from pkmpipe.ald import solve_batch
@@ -261,11 +303,18 @@ def test_batch_composition_keeps_status_and_iterations_at_default_tolerances() -
     for j in range(3):
         alone = solve_batch([problems[j]])[0]
         assert (alone.status, alone.n_outer, alone.n_inner) == (
-            batch[j].status, batch[j].n_outer, batch[j].n_inner)
+            batch[j].status,
+            batch[j].n_outer,
+            batch[j].n_inner,
+        )
         for name in ("h", "v", "tau_start", "tau_end"):
-            np.testing.assert_allclose(getattr(alone.trajectory, name),
-                                       getattr(batch[j].trajectory, name),
-                                       rtol=1e-8, atol=1e-6, err_msg=name)
+            np.testing.assert_allclose(
+                getattr(alone.trajectory, name),
+                getattr(batch[j].trajectory, name),
+                rtol=1e-8,
+                atol=1e-6,
+                err_msg=name,
+            )
 
 
 # --- resume ------------------------------------------------------------------------------------
@@ -359,9 +408,7 @@ def test_a_removed_final_table_is_rebuilt_from_the_parts(reference: Path, copy: 
     assert data_bytes(copy) == data_bytes(reference)
 
 
-def test_rerun_is_up_to_date_and_plans_nothing(
-    copy: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_rerun_is_up_to_date_and_plans_nothing(copy: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The up-to-date path by what it does (its speed is measured in bench.generate): no chunk
     planned, no worker started, no file touched."""
     import pkmpipe.dataset.generate as gen
@@ -373,8 +420,17 @@ def test_rerun_is_up_to_date_and_plans_nothing(
     monkeypatch.setattr(gen, "_executor", refuse)
     files = sorted((copy / "dataset").rglob("*"))
     before = stats(files)
-    result = runner.invoke(app, ["generate", "--run-dir", str(copy), "--jobs", "1",
-                                 *[a for s in FAST for a in ("--set", s)]])
+    result = runner.invoke(
+        app,
+        [
+            "generate",
+            "--run-dir",
+            str(copy),
+            "--jobs",
+            "1",
+            *[a for s in FAST for a in ("--set", s)],
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert "up to date" in result.stdout
     assert stats(files) == before
@@ -387,8 +443,17 @@ def test_rerun_is_up_to_date_and_plans_nothing(
 def test_a_different_configuration_is_refused_naming_the_keys(copy: Path) -> None:
     with pytest.raises(ArtifactError, match=r"problem\.N: 6 -> 5.*use --force"):
         generate_dataset(fast_config("problem.N=5"), copy, jobs=1)
-    result = runner.invoke(app, ["generate", "--run-dir", str(copy), "--seed", "1",
-                                 *[a for s in FAST for a in ("--set", s)]])
+    result = runner.invoke(
+        app,
+        [
+            "generate",
+            "--run-dir",
+            str(copy),
+            "--seed",
+            "1",
+            *[a for s in FAST for a in ("--set", s)],
+        ],
+    )
     assert result.exit_code == 1
     assert result.stderr.count("\n") == 1
     assert "Traceback" not in result.stderr
@@ -400,10 +465,23 @@ def test_a_different_configuration_is_refused_naming_the_keys(copy: Path) -> Non
 def test_later_stages_settings_leave_the_data_set_up_to_date(copy: Path) -> None:
     files = sorted((copy / "dataset").rglob("*"))
     before = stats(files)
-    late = ["cluster.radius=0.45", "train.epochs=7", "train.inputs=state+goal",
-            "evaluate.perturbation=0.1"]
-    result = runner.invoke(app, ["generate", "--run-dir", str(copy), "--jobs", "1",
-                                 *[a for s in (*FAST, *late) for a in ("--set", s)]])
+    late = [
+        "cluster.radius=0.45",
+        "train.epochs=7",
+        "train.inputs=state+goal",
+        "evaluate.perturbation=0.1",
+    ]
+    result = runner.invoke(
+        app,
+        [
+            "generate",
+            "--run-dir",
+            str(copy),
+            "--jobs",
+            "1",
+            *[a for s in (*FAST, *late) for a in ("--set", s)],
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert "up to date" in result.stdout
     assert stats(files) == before
@@ -412,32 +490,47 @@ def test_later_stages_settings_leave_the_data_set_up_to_date(copy: Path) -> None
 def test_force_replaces_a_different_data_set(copy: Path, tmp_path: Path) -> None:
     pairs = tmp_path / "pairs.csv"
     pairs.write_text("x0,y0,xT,yT\n-0.5,-1.2,0.5,-1.5\n0.1,-0.8,-0.3,-1.6\n")
-    args = ["generate", "--run-dir", str(copy), "--pairs", str(pairs), "--jobs", "1",
-            *[a for s in FAST for a in ("--set", s)]]
+    args = [
+        "generate",
+        "--run-dir",
+        str(copy),
+        "--pairs",
+        str(pairs),
+        "--jobs",
+        "1",
+        *[a for s in FAST for a in ("--set", s)],
+    ]
     refused = runner.invoke(app, args)
     assert refused.exit_code == 1
     assert "dataset.n_trajectories: 6 -> 2" in refused.stderr
     result = runner.invoke(app, [*args, "--force"])
     assert result.exit_code == 0, result.output
     t = pq.read_table(copy / "dataset" / "trajectories.parquet").to_pandas()
-    np.testing.assert_array_equal(t[["x0", "y0", "xT", "yT"]].to_numpy(),
-                                  [[-0.5, -1.2, 0.5, -1.5], [0.1, -0.8, -0.3, -1.6]])
+    np.testing.assert_array_equal(
+        t[["x0", "y0", "xT", "yT"]].to_numpy(), [[-0.5, -1.2, 0.5, -1.5], [0.1, -0.8, -0.3, -1.6]]
+    )
     assert sorted(p.name for p in (copy / "dataset" / "parts").iterdir()) == [
-        "part-00000.json", "part-00000.parquet"]
+        "part-00000.json",
+        "part-00000.parquet",
+    ]
     assert read_manifest(copy / "dataset")["extra"]["pairs"]["source"] == str(pairs)
 
 
-def test_a_solver_exception_is_an_error_row(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_solver_exception_is_an_error_row(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     cfg = fast_config()
     bad_x0 = float(draw_pairs(N_TRAJ, cfg.dataset.seed, cfg.workspace)[3, 0])
-    (tmp_path / "flaky_solver.py").write_text(textwrap.dedent(f"""
+    (tmp_path / "flaky_solver.py").write_text(
+        textwrap.dedent(f"""
         from pkmpipe.ald import solve_batch as real
 
         def solve_batch(problems):
             if any(p.start[0] == {bad_x0!r} for p in problems):
                 raise RuntimeError("solver crashed")
             return real(problems)
-    """))
+    """)
+    )
     monkeypatch.syspath_prepend(str(tmp_path))
     report = generate_dataset(cfg, tmp_path / "run", jobs=1, solver="flaky_solver:solve_batch")
     assert report.summary["status_counts"]["error"] == 1
@@ -467,7 +560,9 @@ def test_option_errors() -> None:
         generate_dataset(fast_config(), "unused", jobs=0)
 
 
-def test_missing_dask_gives_the_install_hint(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_missing_dask_gives_the_install_hint(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setitem(sys.modules, "dask.distributed", None)  # import fails
     with pytest.raises(ConfigError, match=r'pip install "pkmpipe\[dask\]"'):
         generate_dataset(fast_config(), tmp_path, backend="dask", jobs=1)
@@ -477,11 +572,15 @@ def test_missing_dask_gives_the_install_hint(tmp_path: Path, monkeypatch: pytest
     ("text", "fragments"),
     [
         ("x0,y0,xT\n0,-1,0\n", ["missing column(s) yT"]),
-        ("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0.2,-1,zero,-1.5\n",
-         ["row 2, column xT", "value 'zero' is not a number", "[-0.8, 0.8]"]),
+        (
+            "x0,y0,xT,yT\n0,-1,0.3,-1.5\n0.2,-1,zero,-1.5\n",
+            ["row 2, column xT", "value 'zero' is not a number", "[-0.8, 0.8]"],
+        ),
         ("x0,y0,xT,yT\n0,NaN,0.3,-1.5\n", ["row 1, column y0", "missing (NaN)", "[-1.72, -0.72]"]),
-        ("x0,y0,xT,yT\n0,-1,0.3,-0.5\n",
-         ["row 1, column yT", "value -0.5 is outside the workspace", "yT in [-1.72, -0.72] m"]),
+        (
+            "x0,y0,xT,yT\n0,-1,0.3,-0.5\n",
+            ["row 1, column yT", "value -0.5 is outside the workspace", "yT in [-1.72, -0.72] m"],
+        ),
     ],
 )
 def test_cli_pairs_validation_is_one_line(tmp_path: Path, text: str, fragments: list[str]) -> None:
@@ -502,8 +601,10 @@ def test_cli_pairs_validation_is_one_line(tmp_path: Path, text: str, fragments: 
 def test_cli_n_trajectories_and_pairs_exclude_each_other(tmp_path: Path) -> None:
     pairs = tmp_path / "pairs.csv"
     pairs.write_text("x0,y0,xT,yT\n0,-1,0.3,-1.5\n")
-    result = runner.invoke(app, ["generate", "--pairs", str(pairs), "--n-trajectories", "3",
-                                 "--run-dir", str(tmp_path)])
+    result = runner.invoke(
+        app,
+        ["generate", "--pairs", str(pairs), "--n-trajectories", "3", "--run-dir", str(tmp_path)],
+    )
     assert result.exit_code == 1
     assert "--n-trajectories and --pairs exclude each other" in result.stderr
 
@@ -537,8 +638,20 @@ def test_two_writer_processes_never_mix_and_the_second_is_refused_or_waits(
 ) -> None:
     """Two real processes into one run-dir (the issue's corruption: another seed, --force)."""
     first = subprocess.Popen([sys.executable, "-c", HOLDING_RUN, str(tmp_path), *FAST])
-    cli = [sys.executable, "-m", "cli.main", "generate", "--run-dir", str(tmp_path), "--jobs",
-           "1", *[a for s in FAST for a in ("--set", s)], "--seed", "5", "--force"]
+    cli = [
+        sys.executable,
+        "-m",
+        "cli.main",
+        "generate",
+        "--run-dir",
+        str(tmp_path),
+        "--jobs",
+        "1",
+        *[a for s in FAST for a in ("--set", s)],
+        "--seed",
+        "5",
+        "--force",
+    ]
     try:
         lock = tmp_path / ".dataset.lock"
         deadline = time.monotonic() + 120
@@ -565,8 +678,9 @@ def test_two_writer_processes_never_mix_and_the_second_is_refused_or_waits(
         meta = pq.read_schema(tmp_path / "dataset" / name).metadata
         assert meta[b"pkmpipe.seed"] == b"5"
     t = pq.read_table(tmp_path / "dataset" / "trajectories.parquet").to_pandas()
-    np.testing.assert_array_equal(t[["x0", "y0", "xT", "yT"]].to_numpy(),
-                                  draw_pairs(N_TRAJ, 5, Config().workspace))
+    np.testing.assert_array_equal(
+        t[["x0", "y0", "xT", "yT"]].to_numpy(), draw_pairs(N_TRAJ, 5, Config().workspace)
+    )
     assert data_bytes(tmp_path) != data_bytes(reference)
 
 
@@ -580,9 +694,11 @@ def solve_batch(problems):
 
 def test_loky_workers_exit_when_generate_is_killed(tmp_path: Path) -> None:
     (tmp_path / "sleepy_solver.py").write_text(SLEEPY)
-    code = ("import sys\nfrom pkmpipe.config import Config\nfrom pkmpipe.dataset.generate import"
-            " generate_dataset\ngenerate_dataset(Config().with_overrides(sys.argv[2:]), sys.argv[1],"
-            " jobs=2, solver='sleepy_solver:solve_batch')\n")
+    code = (
+        "import sys\nfrom pkmpipe.config import Config\nfrom pkmpipe.dataset.generate import"
+        " generate_dataset\ngenerate_dataset(Config().with_overrides(sys.argv[2:]), sys.argv[1],"
+        " jobs=2, solver='sleepy_solver:solve_batch')\n"
+    )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path])}
     if default_jobs() < 2:
         pytest.skip("one core: the stage plans in its own process")
@@ -640,7 +756,10 @@ def test_pairs_given_as_an_array_are_checked_like_a_file(tmp_path: Path) -> None
     pairs = np.array([[0.0, -1.0, 0.3, -1.5], [0.1, -1.1, 0.4, -1.6], [0.0, -1.0, 0.3, -1.5]])
     with pytest.raises(DataError, match=r"pairs: rows 1 and 3 are the same move"):
         generate_dataset(fast_config(), tmp_path, pairs=pairs)
-    with pytest.raises(DataError, match=r"row 2: start and goal are 0 m apart, closer than "
-                       r"dataset\.min_distance = 0\.2 m"):
+    with pytest.raises(
+        DataError,
+        match=r"row 2: start and goal are 0 m apart, closer than "
+        r"dataset\.min_distance = 0\.2 m",
+    ):
         generate_dataset(fast_config(), tmp_path, pairs=[[0, -1, 0.3, -1.5], [0, -1, 0, -1]])
     assert not any(tmp_path.iterdir())  # refused before anything was written

@@ -45,8 +45,23 @@ def five_bar_reference():
 def test_names_of_the_papers_machine_are_todays_columns():
     m = Config().machine
     assert names.sample_columns(m) == (
-        "t", "x", "y", "xd", "yd", "ax", "ay", "tau1", "tau2", "tau1_end", "tau2_end",
-        "h", "q1", "q2", "q1d", "q2d", "kappa",
+        "t",
+        "x",
+        "y",
+        "xd",
+        "yd",
+        "ax",
+        "ay",
+        "tau1",
+        "tau2",
+        "tau1_end",
+        "tau2_end",
+        "h",
+        "q1",
+        "q2",
+        "q1d",
+        "q2d",
+        "kappa",
     )
     assert names.pair_columns(m) == ("x0", "y0", "xT", "yT")
     assert names.state_goal_inputs(m) == ("x", "y", "xd", "yd", "xT", "yT")
@@ -95,9 +110,15 @@ def test_pairs_redraw_inadmissible_ends_and_stay_specs_on_the_papers_machine():
 @pytest.mark.parametrize(
     ("start", "pattern"),
     [
-        ((0.0, 0.25), r"start = \(0\.0, 0\.25\) lies in the singular zone: the other assembly mode"),
-        ((0.0, 0.45), r"start = \(0\.0, 0\.45\) lies in the singular zone: kappa = [0-9.]+ > "
-                      r"limits\.kappa_max = 8"),
+        (
+            (0.0, 0.25),
+            r"start = \(0\.0, 0\.25\) lies in the singular zone: the other assembly mode",
+        ),
+        (
+            (0.0, 0.45),
+            r"start = \(0\.0, 0\.45\) lies in the singular zone: kappa = [0-9.]+ > "
+            r"limits\.kappa_max = 8",
+        ),
         ((0.0, 1.2), r"start = \(0\.0, 1\.2\) is outside the workspace"),
     ],
 )
@@ -107,8 +128,11 @@ def test_a_start_in_the_singular_zone_is_refused(start, pattern):
 
 
 def test_an_unreachable_box_is_refused_naming_the_field():
-    with pytest.raises(ConfigError, match=r"workspace box \(x in \[-0\.8, 0\.8\], y in \[-0\.3, 1\.9\]\) "
-                                          r"is not reachable by machine\.kind = five_bar"):
+    with pytest.raises(
+        ConfigError,
+        match=r"workspace box \(x in \[-0\.8, 0\.8\], y in \[-0\.3, 1\.9\]\) "
+        r"is not reachable by machine\.kind = five_bar",
+    ):
         FIVE.with_overrides(["workspace.y_max=1.9"])
 
 
@@ -124,8 +148,9 @@ def test_detours_only_where_a_straight_line_crosses_a_singularity():
     path = route(FIVE, [a, b])
     assert len(path) > 2
     np.testing.assert_array_equal(path[[0, -1]], [a, b])
-    lines = np.concatenate([straight_paths(np.concatenate([p, q])[None])[0]
-                            for p, q in itertools.pairwise(path)])
+    lines = np.concatenate(
+        [straight_paths(np.concatenate([p, q])[None])[0] for p, q in itertools.pairwise(path)]
+    )
     assert admissible(FIVE.machine, lines, FIVE.limits.kappa_max).all()
 
 
@@ -183,7 +208,9 @@ def test_a_sample_in_the_other_assembly_mode_is_infinitely_infeasible():
 
     tr = Transcription(FIVE, (), False)
     N = FIVE.problem.N
-    starts = torch.tensor([[-0.5, 0.6], [0.0, 0.6]], dtype=DTYPE)  # the second rolls into the pocket
+    starts = torch.tensor(
+        [[-0.5, 0.6], [0.0, 0.6]], dtype=DTYPE
+    )  # the second rolls into the pocket
     h = torch.full((2, N), 0.2, dtype=DTYPE)
     v = torch.zeros((2, N, 2), dtype=DTYPE)
     v[1, 0, 1] = -1.0  # from y = 0.6 down at 0.2 m/s, through the zone and the pocket

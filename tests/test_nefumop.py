@@ -35,7 +35,11 @@ from pkmpipe.fuzzy.subclust import SubtractiveClustering
 
 
 def direct_outputs(
-    X: np.ndarray, a: np.ndarray, b: np.ndarray, C: np.ndarray, kind: str,
+    X: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    C: np.ndarray,
+    kind: str,
     eps: float = DEFAULT_EPS,
 ) -> np.ndarray:
     """The six layers for one sample and one rule at a time, in plain Python floats."""
@@ -57,7 +61,7 @@ def direct_outputs(
                     wc = min(max(w[j], eps), 1.0 - eps)
                     z = C[j, q] + C[k + j, q] * math.log(wc / (1.0 - wc))
                 else:
-                    row = C[j * (d + 1):(j + 1) * (d + 1), q]
+                    row = C[j * (d + 1) : (j + 1) * (d + 1), q]
                     z = row[0] + sum(row[1 + i] * x[i] for i in range(d))
                 acc += w[j] / total * z
             out[n, q] = acc
@@ -144,8 +148,14 @@ def test_lm_premises_agree_with_scipy_least_squares(noise: float) -> None:
         a, b = theta[:4].reshape(k, d), theta[4:].reshape(k, d)
         return (direct_outputs(X, a, b, C, "tsukamoto") - Y).ravel()
 
-    ref = least_squares(residual, np.concatenate([a0.ravel(), b0.ravel()]), method="lm",
-                        xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    ref = least_squares(
+        residual,
+        np.concatenate([a0.ravel(), b0.ravel()]),
+        method="lm",
+        xtol=1e-14,
+        ftol=1e-14,
+        gtol=1e-14,
+    )
     ours = lm_premises(X, Y, a0, b0, C, "tsukamoto", max_iter=200)
     assert ours.converged
     assert np.all(np.diff(ours.history) < 0)  # every accepted step lowers the error
@@ -189,8 +199,9 @@ def test_varpro_gradient_matches_finite_differences(ridge: float) -> None:
         return 0.5 * float(res @ res)
 
     h = 1e-6
-    grad_fd = np.array([(f(theta + h * e) - f(theta - h * e)) / (2 * h)
-                        for e in np.eye(theta.size)])
+    grad_fd = np.array(
+        [(f(theta + h * e) - f(theta - h * e)) / (2 * h) for e in np.eye(theta.size)]
+    )
     np.testing.assert_allclose(J.T @ r, grad_fd, rtol=1e-5, atol=1e-9)
 
 
@@ -209,8 +220,14 @@ def test_lm_varpro_agrees_with_scipy_least_squares(ridge: float) -> None:
     def residual(theta: np.ndarray) -> np.ndarray:
         return reduced_residual(X, Y, theta[:4].reshape(k, d), theta[4:].reshape(k, d), ridge)
 
-    ref = least_squares(residual, np.concatenate([a0.ravel(), b0.ravel()]), method="lm",
-                        xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    ref = least_squares(
+        residual,
+        np.concatenate([a0.ravel(), b0.ravel()]),
+        method="lm",
+        xtol=1e-14,
+        ftol=1e-14,
+        gtol=1e-14,
+    )
     ours = lm_varpro(X, Y, a0, b0, ridge=ridge, max_iter=200)
     assert ours.converged
     assert np.all(np.diff(ours.history) < 0)
@@ -221,11 +238,13 @@ def test_lm_varpro_agrees_with_scipy_least_squares(ridge: float) -> None:
 
 def synthetic(rng: np.random.Generator, n: int, noise: float = 0.0) -> tuple[np.ndarray, ...]:
     X = rng.uniform(0, 1, size=(n, 3))
-    Y = np.column_stack([
-        np.sin(3 * X[:, 0]) * X[:, 1],
-        np.cos(2 * X[:, 1]) + X[:, 2] ** 2,
-        np.tanh(2 * X[:, 0] - X[:, 2]),
-    ])
+    Y = np.column_stack(
+        [
+            np.sin(3 * X[:, 0]) * X[:, 1],
+            np.cos(2 * X[:, 1]) + X[:, 2] ** 2,
+            np.tanh(2 * X[:, 0] - X[:, 2]),
+        ]
+    )
     Y = (Y + 1.0) / 2.5 + noise * rng.standard_normal(Y.shape)
     return X, Y
 
@@ -265,7 +284,8 @@ def test_varpro_trains_faster_than_alternating(problem: dict[str, np.ndarray], k
     P = problem
     rms = {
         step: NeFuMOP(consequent=kind, epochs=15, premise_step=step)
-        .fit(P["X"], P["Y"], P["C"], P["S"]).history_[-1, 0]
+        .fit(P["X"], P["Y"], P["C"], P["S"])
+        .history_[-1, 0]
         for step in ("varpro", "alternating")
     }
     assert rms["varpro"] < 0.5 * rms["alternating"]  # measured: 1/8 and 1/40
@@ -297,8 +317,16 @@ def test_fit_nefumop_uses_the_config(problem: dict[str, np.ndarray]) -> None:
     P = problem
     cfg = TrainConfig(consequent="sugeno", epochs=3, lm_damping=0.1)
     calls: list[int] = []
-    model = fit_nefumop(P["X"], P["Y"], P["Xc"], P["Yc"], P["C"], P["S"], cfg,
-                        callback=lambda e, *_: calls.append(e))
+    model = fit_nefumop(
+        P["X"],
+        P["Y"],
+        P["Xc"],
+        P["Yc"],
+        P["C"],
+        P["S"],
+        cfg,
+        callback=lambda e, *_: calls.append(e),
+    )
     assert model.consequent == "sugeno"
     assert model.coef_ is not None
     assert model.coef_.shape == (P["C"].shape[0], 4, 3)

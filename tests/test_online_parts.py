@@ -33,8 +33,9 @@ def test_move_frame_is_orthonormal_and_points_along_the_move(rng, n):
     L, E = move_frame(S, G)
     np.testing.assert_allclose(L, np.linalg.norm(G - S, axis=1))
     np.testing.assert_allclose(E[:, :, 0], (G - S) / L[:, None], atol=1e-15)
-    np.testing.assert_allclose(np.einsum("bij,bik->bjk", E, E), np.broadcast_to(np.eye(n),
-                               E.shape), atol=1e-14)
+    np.testing.assert_allclose(
+        np.einsum("bij,bik->bjk", E, E), np.broadcast_to(np.eye(n), E.shape), atol=1e-14
+    )
 
 
 def test_coincident_start_and_goal_are_refused():
@@ -100,8 +101,9 @@ def test_stretched_periods_bring_the_forces_inside_the_margin(rng):
     h = rng.uniform(0.05, 0.3, (B, N))
     tau = inverse_dynamics(X, Xd, v, m)
     rest = inverse_dynamics(X, Xd, 0 * v, m)
-    hs = repair.stretch_periods(h, (tau,), (rest,), np.array(lim.tau_min),
-                                np.array(lim.tau_max), 0.01, 10.0)
+    hs = repair.stretch_periods(
+        h, (tau,), (rest,), np.array(lim.tau_min), np.array(lim.tau_max), 0.01, 10.0
+    )
     assert np.all(hs >= h)
     # at fixed velocities the acceleration over a stretched period is v h / hs
     after = inverse_dynamics(X, Xd, v * (h / hs)[..., None], m)
@@ -127,8 +129,9 @@ def test_rbf_regressor_is_scipys_thin_plate_spline_and_its_loo_is_exact(rng):
     errs = []
     for i in range(len(X)):
         keep = np.arange(len(X)) != i
-        r = RBFInterpolator(Z[keep], Y[keep], kernel="thin_plate_spline",
-                            smoothing=m.smoothing_, degree=1)
+        r = RBFInterpolator(
+            Z[keep], Y[keep], kernel="thin_plate_spline", smoothing=m.smoothing_, degree=1
+        )
         errs.append(r(Z[i : i + 1])[0] - Y[i])
     assert m.loo_rms_ == pytest.approx(float(np.sqrt(np.mean(np.square(errs)))), rel=1e-6)
 
@@ -140,11 +143,14 @@ def test_rbf_scales_find_the_input_that_does_not_matter(rng):
     assert m.scales_[1] <= 0.1 * m.scales_.max()
 
 
-@pytest.mark.parametrize("make", [
-    lambda: RBFRegressor(sweeps=1),
-    lambda: KNNRegressor(4, "distance"),
-    lambda: MLPRegressor(hidden=(8,), epochs=50),
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: RBFRegressor(sweeps=1),
+        lambda: KNNRegressor(4, "distance"),
+        lambda: MLPRegressor(hidden=(8,), epochs=50),
+    ],
+)
 def test_state_round_trip_predicts_the_same(rng, make):
     X = rng.uniform(size=(30, 3))
     Y = np.stack([X.sum(1), X[:, 0] * X[:, 1]], 1)

@@ -48,8 +48,9 @@ def _check_plan(cfg: Config, start, goal, h, v, tol=1e-6):
     for k in range(N):
         X[k + 1] = X[k] + h[k] * Xd[k] + 0.5 * h[k] ** 2 * v[k]
         Xd[k + 1] = Xd[k] + h[k] * v[k]
-    tau = np.concatenate([inverse_dynamics(X[:-1], Xd[:-1], v, m),
-                          inverse_dynamics(X[1:], Xd[1:], v, m)])
+    tau = np.concatenate(
+        [inverse_dynamics(X[:-1], Xd[:-1], v, m), inverse_dynamics(X[1:], Xd[1:], v, m)]
+    )
     assert np.all(tau <= np.array(lim.tau_max) * (1 + tol))
     assert np.all(tau >= np.array(lim.tau_min) * (1 + tol))
     assert np.abs(Xd).max() <= lim.v_max * (1 + tol)
@@ -95,8 +96,11 @@ def test_plan_refines_where_asked_and_reaches_the_optimum(online_planner, fresh)
 def test_unverified_moves_are_refined_or_say_so(online_planner, fresh):
     pairs, _ = fresh
     # a margin of zero leaves active constraints on the edge: some proposals fail verification
-    tight = online_planner.config.replace(online=dataclasses.replace(
-        online_planner.config.online, speed_margin=0.0, force_margin=0.0, repair_rounds=1))
+    tight = online_planner.config.replace(
+        online=dataclasses.replace(
+            online_planner.config.online, speed_margin=0.0, force_margin=0.0, repair_rounds=1
+        )
+    )
     planner = MultiStagePlanner(tight, online_planner.proposals, default_models=("knn",))
     learned = planner.plan(pairs[:, :2], pairs[:, 2:], refine=False)
     refined = planner.plan(pairs[:, :2], pairs[:, 2:], refine=True)
@@ -147,8 +151,9 @@ def test_a_model_of_another_problem_is_refused(online_model_dir):
     with pytest.raises(ConfigError, match=r"another machine or problem \(machine\.m_ee"):
         MultiStagePlanner.load(online_model_dir, heavy)
     # other planner settings are taken
-    loaded = MultiStagePlanner.load(online_model_dir,
-                                    Config().with_overrides(["online.speed_margin=0.02"]))
+    loaded = MultiStagePlanner.load(
+        online_model_dir, Config().with_overrides(["online.speed_margin=0.02"])
+    )
     assert loaded.config.online.speed_margin == 0.02
 
 
@@ -157,12 +162,15 @@ def test_a_folder_without_proposals_is_an_artifact_error(tmp_path):
         MultiStagePlanner.load(tmp_path)
 
 
-@pytest.mark.parametrize(("starts", "goals", "match"), [
-    ([0.9, -1.0], [0.0, -1.2], r"starts\[0\] = \(0\.9, -1\.0\) is outside the workspace"),
-    ([[0.0, -1.0], [0.1, -1.1]], [[0.2, -1.2], [0.1, -0.5]], r"goals\[1\] = .* outside"),
-    ([0.0, -1.0, 3.0], [0.0, -1.2], r"starts has shape \(3,\)"),
-    ([0.0, np.nan], [0.0, -1.2], r"starts\[0\].*outside the workspace"),
-])
+@pytest.mark.parametrize(
+    ("starts", "goals", "match"),
+    [
+        ([0.9, -1.0], [0.0, -1.2], r"starts\[0\] = \(0\.9, -1\.0\) is outside the workspace"),
+        ([[0.0, -1.0], [0.1, -1.1]], [[0.2, -1.2], [0.1, -0.5]], r"goals\[1\] = .* outside"),
+        ([0.0, -1.0, 3.0], [0.0, -1.2], r"starts has shape \(3,\)"),
+        ([0.0, np.nan], [0.0, -1.2], r"starts\[0\].*outside the workspace"),
+    ],
+)
 def test_bad_moves_are_named(online_planner, starts, goals, match):
     with pytest.raises(ConfigError, match=match):
         online_planner.plan(starts, goals)

@@ -28,7 +28,9 @@ from pkmpipe.exceptions import DataError
 WS = WorkspaceConfig()
 
 
-def spec_pairs(n: int, seed: int, ws: WorkspaceConfig, min_distance: float) -> tuple[np.ndarray, int]:
+def spec_pairs(
+    n: int, seed: int, ws: WorkspaceConfig, min_distance: float
+) -> tuple[np.ndarray, int]:
     """SPEC §6, literally: default_rng(seed); per pair x0, y0, xT, yT uniform in the box; a pair
     closer than min_distance is redrawn whole. Also returns how many pairs were redrawn."""
     rng = np.random.default_rng(seed)
@@ -73,7 +75,10 @@ def test_split_by_trajectory_80_10_10_reproducible() -> None:
     assert labels.shape == (200,)
     values, counts = np.unique(labels, return_counts=True)
     assert dict(zip(values.tolist(), counts.tolist(), strict=True)) == {
-        "train": 160, "test": 20, "check": 20}
+        "train": 160,
+        "test": 20,
+        "check": 20,
+    }
     np.testing.assert_array_equal(labels, split_labels(200, 2024, 0.8, 0.1))
     other = split_labels(200, 2025, 0.8, 0.1)
     assert not np.array_equal(labels, other)
@@ -130,14 +135,19 @@ def test_read_pairs_csv_and_parquet(tmp_path: Path) -> None:
     ("text", "match"),
     [
         ("x0,y0,xT\n0,-1,0.5\n", r"missing column\(s\) yT; the file needs columns x0, y0, xT, yT"),
-        ("x0,y0,xT,yT\n0,-1,0.5,-1.2\n0,abc,0.5,-1.2\n",
-         r"row 2, column y0: value 'abc' is not a number; expected y0 in \[-1.72, -0.72\] m"),
-        ("x0,y0,xT,yT\n0,-1,nan,-1.2\n",
-         r"row 1, column xT: value is missing \(NaN\); expected a number in \[-0.8, 0.8\] m"),
-        ("x0,y0,xT,yT\n0,-1,0.5,\n",
-         r"row 1, column yT: value is missing \(NaN\)"),
-        ("x0,y0,xT,yT\n0,-1,0.5,-1.2\n0,-1,0.95,-1.2\n",
-         r"row 2, column xT: value 0.95 is outside the workspace; allowed: xT in \[-0.8, 0.8\] m"),
+        (
+            "x0,y0,xT,yT\n0,-1,0.5,-1.2\n0,abc,0.5,-1.2\n",
+            r"row 2, column y0: value 'abc' is not a number; expected y0 in \[-1.72, -0.72\] m",
+        ),
+        (
+            "x0,y0,xT,yT\n0,-1,nan,-1.2\n",
+            r"row 1, column xT: value is missing \(NaN\); expected a number in \[-0.8, 0.8\] m",
+        ),
+        ("x0,y0,xT,yT\n0,-1,0.5,\n", r"row 1, column yT: value is missing \(NaN\)"),
+        (
+            "x0,y0,xT,yT\n0,-1,0.5,-1.2\n0,-1,0.95,-1.2\n",
+            r"row 2, column xT: value 0.95 is outside the workspace; allowed: xT in \[-0.8, 0.8\] m",
+        ),
         ("x0,y0,xT,yT\n", r"no rows"),
     ],
 )
@@ -149,16 +159,23 @@ def test_read_pairs_errors_name_row_column_value_and_range(
 
 
 def test_read_pairs_parquet_errors(tmp_path: Path) -> None:
-    pq.write_table(pa.table({"x0": [0.1, 0.2], "y0": [-1.0, float("nan")], "xT": [0.0, 0.0],
-                             "yT": [-1.5, -1.5]}), tmp_path / "nan.parquet")
+    pq.write_table(
+        pa.table(
+            {"x0": [0.1, 0.2], "y0": [-1.0, float("nan")], "xT": [0.0, 0.0], "yT": [-1.5, -1.5]}
+        ),
+        tmp_path / "nan.parquet",
+    )
     with pytest.raises(DataError, match=r"row 2, column y0: value is missing \(NaN\)"):
         read_pairs(tmp_path / "nan.parquet", WS)
-    pq.write_table(pa.table({"x0": ["0.1"], "y0": ["-2.0"], "xT": ["0"], "yT": ["-1"]}),
-                   tmp_path / "text.parquet")
+    pq.write_table(
+        pa.table({"x0": ["0.1"], "y0": ["-2.0"], "xT": ["0"], "yT": ["-1"]}),
+        tmp_path / "text.parquet",
+    )
     with pytest.raises(DataError, match=r"row 1, column y0: value -2.0 is outside the workspace"):
         read_pairs(tmp_path / "text.parquet", WS)
-    pq.write_table(pa.table({"x0": [True], "y0": [-1.0], "xT": [0.0], "yT": [-1.0]}),
-                   tmp_path / "bool.parquet")
+    pq.write_table(
+        pa.table({"x0": [True], "y0": [-1.0], "xT": [0.0], "yT": [-1.0]}), tmp_path / "bool.parquet"
+    )
     with pytest.raises(DataError, match=r"row 1, column x0: value True is not a number"):
         read_pairs(tmp_path / "bool.parquet", WS)
 
@@ -176,14 +193,23 @@ def test_read_pairs_bad_files(tmp_path: Path) -> None:
 def test_check_pairs_refuses_duplicates_and_short_moves_naming_the_rows() -> None:
     good = [[0.0, -1.0, 0.3, -1.5], [0.3, -1.5, 0.0, -1.0]]  # a move and its return: distinct
     np.testing.assert_array_equal(check_pairs(good, WS, 0.2), good)
-    with pytest.raises(DataError, match=r"^src: rows 2 and 4 are the same move \(0\.1, -1\.1, "
-                       r"0\.4, -1\.6\); each pair must appear once"):
-        check_pairs([good[0], [0.1, -1.1, 0.4, -1.6], good[1], [0.1, -1.1, 0.4, -1.6]], WS, 0.2,
-                    "src")
-    with pytest.raises(DataError, match=r"row 2: start and goal are 0 m apart, closer than "
-                       r"dataset\.min_distance = 0\.2 m; lower dataset\.min_distance"):
+    with pytest.raises(
+        DataError,
+        match=r"^src: rows 2 and 4 are the same move \(0\.1, -1\.1, "
+        r"0\.4, -1\.6\); each pair must appear once",
+    ):
+        check_pairs(
+            [good[0], [0.1, -1.1, 0.4, -1.6], good[1], [0.1, -1.1, 0.4, -1.6]], WS, 0.2, "src"
+        )
+    with pytest.raises(
+        DataError,
+        match=r"row 2: start and goal are 0 m apart, closer than "
+        r"dataset\.min_distance = 0\.2 m; lower dataset\.min_distance",
+    ):
         check_pairs([good[0], [0.0, -1.0, 0.0, -1.0]], WS, 0.2)
-    with pytest.raises(DataError, match=r"row 1: start and goal are 0\.1 m apart, .*\(and 1 more row\)"):
+    with pytest.raises(
+        DataError, match=r"row 1: start and goal are 0\.1 m apart, .*\(and 1 more row\)"
+    ):
         check_pairs([[0.0, -1.0, 0.1, -1.0], [0.2, -1.0, 0.3, -1.0]], WS, 0.2)
     assert check_pairs([[0.0, -1.0, 0.0, -1.0]], WS, 0.0).shape == (1, 4)  # allowed at 0
     with pytest.raises(DataError, match=r"shape \(3,\); expected \(n, 4\)"):

@@ -230,8 +230,18 @@ def test_contact_in_the_dynamics_is_not_covered() -> None:
 # --- the generic fallback: automatic differentiation of the same block ----------------------
 
 
-@pytest.mark.parametrize("case", ["default", "left", "friction_gravity", "contact",
-                                  "passages_exact", "circle_tol", "tight_kappa"])
+@pytest.mark.parametrize(
+    "case",
+    [
+        "default",
+        "left",
+        "friction_gravity",
+        "contact",
+        "passages_exact",
+        "circle_tol",
+        "tight_kappa",
+    ],
+)
 def test_autodiff_fallback_matches_the_closed_form(case: str) -> None:
     """The generic fallback (any machine) and the biglide's closed form agree to round-off."""
     overrides, kw = CASES[case]
@@ -252,6 +262,14 @@ def test_autodiff_fallback_refuses_the_travel_time_row() -> None:
     tr, data, U, rho, sigma, mu, weights = _point(_problems(Config()), 4)
     with pytest.raises(ValueError, match="travel-time row"):
         period_al_derivatives_autodiff(
-            tr, U[..., 0:2], U[..., 2:4], U[..., 4:6], U[..., 6], data, rho, sigma, mu,
+            tr,
+            U[..., 0:2],
+            U[..., 2:4],
+            U[..., 4:6],
+            U[..., 6],
+            data,
+            rho,
+            sigma,
+            mu,
             torch.ones_like(weights),
         )

@@ -115,8 +115,9 @@ def test_state_goal_planner_takes_six_inputs(tmp_path: Path) -> None:
     planner, model, xn, yn = train(6, "tsukamoto")
     X, _ = physical_data(np.random.default_rng(3), 50, 6)
     expected = yn.inverse_transform(model.predict(xn.transform(X)))
-    np.testing.assert_allclose(planner.predict(X), expected, rtol=1e-9,
-                               atol=1e-9 * np.abs(expected).max())
+    np.testing.assert_allclose(
+        planner.predict(X), expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max()
+    )
     assert planner.input_names == ("x", "y", "xd", "yd", "xT", "yT")
     assert planner.predict(X[0]).shape == (1, 3)
     with pytest.raises(DataError, match=r"\(n, 6\)"):
@@ -133,7 +134,9 @@ def test_goal_frame_transform_is_the_offset_of_the_goal() -> None:
     expected = np.column_stack([X[:, :4], X[:, 4] - X[:, 0], X[:, 5] - X[:, 1]])
     np.testing.assert_array_equal(X @ T, expected)
     assert goal_frame_transform(("x", "y", "xd", "yd", "xT", "yT"), "absolute") == (
-        None, ("x", "y", "xd", "yd", "xT", "yT"))
+        None,
+        ("x", "y", "xd", "yd", "xT", "yT"),
+    )
     assert goal_frame_transform(("x", "y", "xd", "yd"), "offset") == (None, ("x", "y", "xd", "yd"))
     with pytest.raises(DataError, match="goal_frame = 'polar' is not allowed"):
         goal_frame_transform(("x", "y"), "polar")
@@ -163,8 +166,9 @@ def test_offset_frame_planner_on_raw_inputs_equals_model_on_features(
     got = planner.predict(Xq, extrapolate="ignore")
     np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
     for i in (0, 3):  # the lean one-query path applies the transform too
-        np.testing.assert_allclose(planner.predict(Xq[i], extrapolate="ignore"), got[i:i + 1],
-                                   rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(
+            planner.predict(Xq[i], extrapolate="ignore"), got[i : i + 1], rtol=1e-9, atol=1e-9
+        )
 
     directory = planner.save(tmp_path / "offset")
     loaded = OnlinePlanner.load(directory)
@@ -193,8 +197,11 @@ def test_version_1_files_load_where_a_manifest_vouches_for_them(
     for key in ("features", "n_features", "params_sha256", "description_sha256"):
         del meta[key]
     (directory / "model.json").write_text(json.dumps({**meta, "version": 1}))
-    with pytest.raises(ArtifactError, match=r"format version 1, which records no content hashes"
-                       r".*nothing verifies .*params\.npz"):
+    with pytest.raises(
+        ArtifactError,
+        match=r"format version 1, which records no content hashes"
+        r".*nothing verifies .*params\.npz",
+    ):
         OnlinePlanner.load(directory)
     _manifest(directory)
     loaded = OnlinePlanner.load(directory)
@@ -203,8 +210,12 @@ def test_version_1_files_load_where_a_manifest_vouches_for_them(
     X, _ = physical_data(np.random.default_rng(4), 20, 4)
     np.testing.assert_array_equal(loaded.predict(X), planner.predict(X))
     with np.load(directory / "params.npz") as data:
-        np.savez(directory / "params.npz", **{**data, "p": 30 * data["p"]}
-                 if planner.p is not None else {**data, "coef": 30 * data["coef"]})
+        np.savez(
+            directory / "params.npz",
+            **{**data, "p": 30 * data["p"]}
+            if planner.p is not None
+            else {**data, "coef": 30 * data["coef"]},
+        )
     with pytest.raises(ArtifactError, match=r"params\.npz does not match its hash in .*manifest"):
         OnlinePlanner.load(directory)
     (directory / "model.json").write_text(json.dumps({**meta, "version": 4}))
@@ -221,9 +232,11 @@ def test_tampered_weights_and_description_are_refused(trained: Trained, tmp_path
     np.savez(directory / "params.npz", **{**arrays, name: 30 * arrays[name]})  # 30x the forces
     with pytest.raises(ArtifactError) as caught:
         OnlinePlanner.load(directory)
-    assert str(caught.value).startswith(f"{directory / 'params.npz'} does not match the content "
-                                        f"hash in {directory / 'model.json'}: the model is half-"
-                                        "written (interrupted save) or was edited")
+    assert str(caught.value).startswith(
+        f"{directory / 'params.npz'} does not match the content "
+        f"hash in {directory / 'model.json'}: the model is half-"
+        "written (interrupted save) or was edited"
+    )
     planner.save(directory)
     meta = json.loads((directory / "model.json").read_text())
     (directory / "model.json").write_text(json.dumps({**meta, "eps": 0.01}))
@@ -235,8 +248,16 @@ def test_a_save_interrupted_between_the_two_files_is_refused(
     trained: Trained, tmp_path: Path
 ) -> None:
     old = trained[0]
-    new = OnlinePlanner(old.input_bounds, old.output_bounds, old.a, 1.5 * old.b, old.consequent,
-                        old.p, old.s, old.coef)
+    new = OnlinePlanner(
+        old.input_bounds,
+        old.output_bounds,
+        old.a,
+        1.5 * old.b,
+        old.consequent,
+        old.p,
+        old.s,
+        old.coef,
+    )
     directory = old.save(tmp_path / "m")
     staging = new.save(tmp_path / "new")
     (staging / "params.npz").replace(directory / "params.npz")  # killed before model.json
@@ -256,8 +277,9 @@ def test_predict_edges_empty_non_numeric_and_extrapolation(trained: Trained) -> 
     for junk in ("abc", [["a", "b", "c", "d"]], [{}, 1, 2, 3]):
         with pytest.raises(DataError, match=r"inputs must be numbers, an array of shape \(n, 4\)"):
             planner.predict(junk)
-    with pytest.raises(DataError, match="extrapolate = 'maybe' is not allowed; allowed: warn, "
-                       "raise, clip, ignore"):
+    with pytest.raises(
+        DataError, match="extrapolate = 'maybe' is not allowed; allowed: warn, raise, clip, ignore"
+    ):
         planner.predict(np.zeros(4), extrapolate="maybe")
 
     lo, hi = planner.input_bounds
@@ -268,25 +290,40 @@ def test_predict_edges_empty_non_numeric_and_extrapolation(trained: Trained) -> 
         planner.predict(edge)
         planner.predict(far[:1])
     for q in (far, far[1]):
-        with pytest.warns(ExtrapolationWarning, match=r"x = 50 m \(row \d\) lies outside the "
-                          r"trusted box \[-?[\d.]+, [\d.]+\] m"):
+        with pytest.warns(
+            ExtrapolationWarning,
+            match=r"x = 50 m \(row \d\) lies outside the "
+            r"trusted box \[-?[\d.]+, [\d.]+\] m",
+        ):
             warned = planner.predict(q)
         np.testing.assert_array_equal(warned, planner.predict(q, extrapolate="ignore"))
         with pytest.raises(DataError, match=r"x = 50 m .* extrapolation; pass extrapolate="):
             planner.predict(q, extrapolate="raise")
     clamped = np.array([edge[0], -1.2, 0.0, 0.0])
-    np.testing.assert_allclose(planner.predict(far[1], extrapolate="clip"),
-                               planner.predict(clamped), rtol=1e-12)
-    np.testing.assert_allclose(planner.predict(far, extrapolate="clip"),
-                               planner.predict(np.stack([far[0], clamped])), rtol=1e-12)
+    np.testing.assert_allclose(
+        planner.predict(far[1], extrapolate="clip"), planner.predict(clamped), rtol=1e-12
+    )
+    np.testing.assert_allclose(
+        planner.predict(far, extrapolate="clip"),
+        planner.predict(np.stack([far[0], clamped])),
+        rtol=1e-12,
+    )
     with pytest.warns(ExtrapolationWarning, match=r"\(1 of 2 rows are\)"):
         planner.predict(far)
 
 
 def test_transform_of_the_wrong_shape_is_rejected(trained: Trained) -> None:
     p = trained[0]
-    args = dict(input_bounds=p.input_bounds, output_bounds=p.output_bounds, a=p.a, b=p.b,
-                consequent=p.consequent, p=p.p, s=p.s, coef=p.coef)
+    args = dict(
+        input_bounds=p.input_bounds,
+        output_bounds=p.output_bounds,
+        a=p.a,
+        b=p.b,
+        consequent=p.consequent,
+        p=p.p,
+        s=p.s,
+        coef=p.coef,
+    )
     with pytest.raises(DataError, match=r"transform has shape \(4, 3\)"):
         OnlinePlanner(**args, transform=np.ones((4, 3)))
     with pytest.raises(DataError, match="3 feature names for 4 features"):
@@ -300,8 +337,9 @@ def _rehash(directory: Path) -> None:
     """Make model.json's hashes agree with the files again: a consistent but malformed model."""
     meta = json.loads((directory / "model.json").read_text())
     meta["params_sha256"] = sha256_file(directory / "params.npz")
-    meta["description_sha256"] = sha256_bytes(canonical_json(
-        {k: v for k, v in meta.items() if k != "description_sha256"}).encode())
+    meta["description_sha256"] = sha256_bytes(
+        canonical_json({k: v for k, v in meta.items() if k != "description_sha256"}).encode()
+    )
     (directory / "model.json").write_text(json.dumps(meta))
 
 

@@ -101,8 +101,9 @@ def test_frozen_components_do_not_move(move):
 def test_numpy_and_torch_agree(move):
     h, v, X0, Xd0, goal = move
     t = [torch.as_tensor(a, dtype=torch.float64) for a in move]
-    np.testing.assert_allclose(project_to_goal(*t).numpy(), project_to_goal(h, v, X0, Xd0, goal),
-                               atol=1e-14)
+    np.testing.assert_allclose(
+        project_to_goal(*t).numpy(), project_to_goal(h, v, X0, Xd0, goal), atol=1e-14
+    )
     cn, An = final_state_jacobian(h, v, X0, Xd0, goal)
     ct, At = final_state_jacobian(*t)
     np.testing.assert_array_equal(At.numpy(), An)

@@ -34,8 +34,15 @@ def _through_json(record: object) -> dict:
 
 
 def test_a_record_survives_json() -> None:
-    r = Outer(3, Inner(1.5, ("x", "y")), {"p": Inner(-2.0, ())}, Skipped("no reason"),
-              ((0.1, 0.2), (0.3, 0.4)), 7.0, {"k": 2})
+    r = Outer(
+        3,
+        Inner(1.5, ("x", "y")),
+        {"p": Inner(-2.0, ())},
+        Skipped("no reason"),
+        ((0.1, 0.2), (0.3, 0.4)),
+        7.0,
+        {"k": 2},
+    )
     d = _through_json(r)
     assert d["case"] == {"skipped": "no reason"}
     assert d["inner"] == {"a": 1.5, "names": ["x", "y"]}

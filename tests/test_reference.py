@@ -82,7 +82,9 @@ def _mass(cfg: MachineConfig, x: float) -> np.ndarray:
     M = np.empty((2, 2))
     for i in range(2):
         for j in range(2):
-            M[i, j] = _kinetic(cfg, x, e[i] + e[j]) - _kinetic(cfg, x, e[i]) - _kinetic(cfg, x, e[j])
+            M[i, j] = (
+                _kinetic(cfg, x, e[i] + e[j]) - _kinetic(cfg, x, e[i]) - _kinetic(cfg, x, e[j])
+            )
     return M
 
 
@@ -130,8 +132,17 @@ def loop_check(
     Xd = [np.zeros(2)]
     cost = 0.0
     worst = dict.fromkeys(
-        ("period", "acceleration", "final", "force", "workspace", "velocity", "kappa",
-         "time", "passage"),
+        (
+            "period",
+            "acceleration",
+            "final",
+            "force",
+            "workspace",
+            "velocity",
+            "kappa",
+            "time",
+            "passage",
+        ),
         0.0,
     )
 
@@ -318,8 +329,10 @@ def test_ipopt_and_slsqp_agree_on_ten_random_moves(cfg: Config, planners: dict) 
         case = (f"random{i}", tuple(p[:2]), tuple(p[2:]), (), (), False)
         gaps.append(_compare(cfg, planners, case)["gap"])
     gaps_arr = np.abs(gaps)
-    print(f"|gap| median {np.median(gaps_arr):.1e}, max {gaps_arr.max():.1e}, "
-          f"within {AGREE:g}: {np.sum(gaps_arr <= AGREE)}/10")
+    print(
+        f"|gap| median {np.median(gaps_arr):.1e}, max {gaps_arr.max():.1e}, "
+        f"within {AGREE:g}: {np.sum(gaps_arr <= AGREE)}/10"
+    )
     assert np.sum(gaps_arr <= AGREE) >= 8
 
 
@@ -344,8 +357,10 @@ def test_time_energy_is_faster_than_energy_only(cfg: Config, planners: dict) -> 
     assert eo.travel_time == pytest.approx(cfg.limits.T_max)
     assert te.travel_time < eo.travel_time
     faster = 1.0 - te.travel_time / eo.travel_time
-    print(f"paper case: tf {te.travel_time:.4f} s (cost {te.cost:.6f}) vs energy-only "
-          f"{eo.travel_time:.1f} s (cost {eo.cost:.6f}): {100 * faster:.2f}% faster")
+    print(
+        f"paper case: tf {te.travel_time:.4f} s (cost {te.cost:.6f}) vs energy-only "
+        f"{eo.travel_time:.1f} s (cost {eo.cost:.6f}): {100 * faster:.2f}% faster"
+    )
     assert faster == pytest.approx(0.168, abs=0.002)  # measured 16.76%
 
 

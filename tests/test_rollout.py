@@ -135,8 +135,10 @@ def test_one_constant_force_step_by_hand() -> None:
     J = np.array([[p, 1.0], [q, 1.0]])
     M = np.array(
         [
-            [m.m_ee + 2 * m.m_leg / 3 + (m.m_s + m.m_leg / 3) * (p * p + q * q),
-             (m.m_s + m.m_leg / 2) * (p + q)],
+            [
+                m.m_ee + 2 * m.m_leg / 3 + (m.m_s + m.m_leg / 3) * (p * p + q * q),
+                (m.m_s + m.m_leg / 2) * (p + q),
+            ],
             [(m.m_s + m.m_leg / 2) * (p + q), m.m_ee + 2 * m.m_s + 2 * m.m_leg],
         ]
     )
@@ -162,8 +164,11 @@ def test_batch_equals_one_by_one(optimum: tuple[Config, PlanResult]) -> None:
 
     def planner(x: np.ndarray) -> np.ndarray:  # a smooth state feedback towards (0, -1.3)
         return np.column_stack(
-            [-800 * (x[:, 0] - 0.0) - 2000 * x[:, 2], -900 * (x[:, 1] + 1.3) - 2500 * x[:, 3],
-             0.3 + 0.1 * np.tanh(x[:, 0])]
+            [
+                -800 * (x[:, 0] - 0.0) - 2000 * x[:, 2],
+                -900 * (x[:, 1] + 1.3) - 2500 * x[:, 3],
+                0.3 + 0.1 * np.tanh(x[:, 0]),
+            ]
         )
 
     starts = np.array([START, (0.5, -0.9), (-0.6, -1.6)])

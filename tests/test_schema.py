@@ -29,12 +29,43 @@ from pkmpipe.machine.biglide import Biglide
 from pkmpipe.result import PlanResult, Status, Trajectory
 
 SAMPLE_COLUMNS = [
-    "traj_id", "k", "split", "t", "x", "y", "xd", "yd", "ax", "ay", "tau1", "tau2",
-    "tau1_end", "tau2_end", "h", "q1", "q2", "q1d", "q2d", "kappa",
+    "traj_id",
+    "k",
+    "split",
+    "t",
+    "x",
+    "y",
+    "xd",
+    "yd",
+    "ax",
+    "ay",
+    "tau1",
+    "tau2",
+    "tau1_end",
+    "tau2_end",
+    "h",
+    "q1",
+    "q2",
+    "q1d",
+    "q2d",
+    "kappa",
 ]
 TRAJECTORY_COLUMNS = [
-    "traj_id", "split", "x0", "y0", "xT", "yT", "status", "cost", "cost_energy",
-    "cost_kinetic", "cost_time", "tf", "max_violation", "n_outer", "n_inner",
+    "traj_id",
+    "split",
+    "x0",
+    "y0",
+    "xT",
+    "yT",
+    "status",
+    "cost",
+    "cost_energy",
+    "cost_kinetic",
+    "cost_time",
+    "tf",
+    "max_violation",
+    "n_outer",
+    "n_inner",
 ]
 
 
@@ -48,9 +79,19 @@ def hand_result(status: Status = Status.CONVERGED) -> PlanResult:
     kappa = np.array([4.0, 4.1, 4.2, 4.3])
     tr = Trajectory(h=h, v=v, X=X, Xd=Xd, tau_start=tau_s, tau_end=tau_e, kappa=kappa)
     return PlanResult(
-        status=status, trajectory=tr, initial=tr, cost=3.5, cost_energy=1.0,
-        cost_kinetic=0.5, cost_time=2.0, max_violation=1e-9, violations={"force": 0.0},
-        active={"period": 1, "velocity": 2}, kkt_residual=1e-8, n_outer=7, n_inner=42,
+        status=status,
+        trajectory=tr,
+        initial=tr,
+        cost=3.5,
+        cost_energy=1.0,
+        cost_kinetic=0.5,
+        cost_time=2.0,
+        max_violation=1e-9,
+        violations={"force": 0.0},
+        active={"period": 1, "velocity": 2},
+        kkt_residual=1e-8,
+        n_outer=7,
+        n_inner=42,
         cpu_seconds=0.3,
     )
 

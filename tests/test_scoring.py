@@ -45,16 +45,25 @@ def _independent(cfg: Config, h, v, S, G):
         hk = h[:, k, None]
         X[:, k + 1] = X[:, k] + hk * Xd[:, k] + 0.5 * hk * hk * v[:, k]
         Xd[:, k + 1] = Xd[:, k] + hk * v[:, k]
-    tau = np.concatenate([inverse_dynamics(X[:, :-1], Xd[:, :-1], v, cfg.machine),
-                          inverse_dynamics(X[:, 1:], Xd[:, 1:], v, cfg.machine)], 1)
+    tau = np.concatenate(
+        [
+            inverse_dynamics(X[:, :-1], Xd[:, :-1], v, cfg.machine),
+            inverse_dynamics(X[:, 1:], Xd[:, 1:], v, cfg.machine),
+        ],
+        1,
+    )
     tmax, tmin = np.array(lim.tau_max), np.array(lim.tau_min)
     force = np.maximum(((tau - tmax) / tmax).max((1, 2)), ((tmin - tau) / -tmin).max((1, 2)))
     speed = np.abs(Xd[:, 1:N]).max((1, 2)) / lim.v_max - 1.0
     period = np.maximum(lim.h_min - h.min(1), h.max(1) - lim.h_max)
     final = np.abs(np.concatenate([X[:, -1] - G, Xd[:, -1]], 1)).max(1)
-    return {"force": np.maximum(force, 0), "velocity": np.maximum(speed, 0),
-            "period": np.maximum(period, 0), "final_state": final,
-            "travel_time": np.maximum(h.sum(1) / lim.T_max - 1.0, 0)}
+    return {
+        "force": np.maximum(force, 0),
+        "velocity": np.maximum(speed, 0),
+        "period": np.maximum(period, 0),
+        "final_state": final,
+        "travel_time": np.maximum(h.sum(1) / lim.T_max - 1.0, 0),
+    }
 
 
 def test_scores_match_an_independent_computation(rng):
@@ -77,16 +86,39 @@ def test_numpy_and_torch_transcriptions_agree(rng):
     tr = Transcription(cfg, (), False)
     h, v, S, G = _plans(rng)
     en = evaluate(tr, h, v, BatchData.from_arrays(S, G))
-    et = evaluate(tr, torch.as_tensor(h, dtype=DTYPE), torch.as_tensor(v, dtype=DTYPE),
-                  BatchData.from_arrays(S, G, xp=torch))
-    for name in ("X", "Xd", "tau_start", "tau_end", "kappa", "cost_energy", "cost_kinetic",
-                 "cost_time", "g", "final"):
-        np.testing.assert_allclose(getattr(en, name), getattr(et, name).numpy(), rtol=1e-13,
-                                   atol=1e-12, err_msg=name)
+    et = evaluate(
+        tr,
+        torch.as_tensor(h, dtype=DTYPE),
+        torch.as_tensor(v, dtype=DTYPE),
+        BatchData.from_arrays(S, G, xp=torch),
+    )
+    for name in (
+        "X",
+        "Xd",
+        "tau_start",
+        "tau_end",
+        "kappa",
+        "cost_energy",
+        "cost_kinetic",
+        "cost_time",
+        "g",
+        "final",
+    ):
+        np.testing.assert_allclose(
+            getattr(en, name), getattr(et, name).numpy(), rtol=1e-13, atol=1e-12, err_msg=name
+        )
     # the batch-fastest memory layout the online planner uses gives the same numbers
-    eF = evaluate(tr, np.asfortranarray(h), np.asfortranarray(v),
-                  BatchData(np.asfortranarray(S), np.zeros((len(S), 2), order="F"),
-                            np.asfortranarray(G), np.zeros((len(S), 0, 2))))
+    eF = evaluate(
+        tr,
+        np.asfortranarray(h),
+        np.asfortranarray(v),
+        BatchData(
+            np.asfortranarray(S),
+            np.zeros((len(S), 2), order="F"),
+            np.asfortranarray(G),
+            np.zeros((len(S), 0, 2)),
+        ),
+    )
     np.testing.assert_allclose(eF.g, en.g, rtol=0, atol=1e-14)  # summation order aside
     np.testing.assert_allclose(eF.X, en.X, rtol=0, atol=1e-15)
 
@@ -98,8 +130,12 @@ def test_an_ald_result_reports_what_score_gives():
         warnings.simplefilter("ignore", ConvergenceWarning)
         res = solve(problem)
     tr = res.trajectory
-    sc = score(Transcription.of(problem), tr.h[None], tr.v[None],
-               BatchData.from_arrays(np.array([problem.start]), np.array([problem.goal])))
+    sc = score(
+        Transcription.of(problem),
+        tr.h[None],
+        tr.v[None],
+        BatchData.from_arrays(np.array([problem.start]), np.array([problem.goal])),
+    )
     assert sc.violations_of(0) == pytest.approx(res.violations, abs=1e-12)
     # ALD counts a constraint active also where its multiplier is positive: never fewer
     for kind, count in sc.active_of(0).items():

@@ -52,6 +52,7 @@ def wide_console(monkeypatch: pytest.MonkeyPatch) -> None:
 
     monkeypatch.setattr(common.console, "_width", 400)
 
+
 N = 10
 N_TRAJ = 30
 EPOCHS = 4
@@ -90,20 +91,47 @@ def write_dataset(run_dir: Path, seed: int = 0, config: Config | None = None) ->
         cols.update(t=t * h.sum(), x=x, y=y, xd=xd, yd=yd, tau1=tau1, tau2=tau2, h=h)
         if status == "error":
             cols = {k: np.full(N, np.nan) for k in cols}
-        samples.append(pa.Table.from_pydict(
-            {"traj_id": np.full(N, i, np.int32), "k": np.arange(N, dtype=np.int16),
-             "split": [_split(i)] * N, **cols},
-            schema=SAMPLES_SCHEMA,
-        ))
-        rows.append({"traj_id": i, "split": _split(i), "x0": x0, "y0": y0, "xT": xT, "yT": yT,
-                     "status": status, "cost": 1.0, "cost_energy": 0.1, "cost_kinetic": 0.2,
-                     "cost_time": tf, "tf": tf, "max_violation": 0.0, "n_outer": 5,
-                     "n_inner": 20})
+        samples.append(
+            pa.Table.from_pydict(
+                {
+                    "traj_id": np.full(N, i, np.int32),
+                    "k": np.arange(N, dtype=np.int16),
+                    "split": [_split(i)] * N,
+                    **cols,
+                },
+                schema=SAMPLES_SCHEMA,
+            )
+        )
+        rows.append(
+            {
+                "traj_id": i,
+                "split": _split(i),
+                "x0": x0,
+                "y0": y0,
+                "xT": xT,
+                "yT": yT,
+                "status": status,
+                "cost": 1.0,
+                "cost_energy": 0.1,
+                "cost_kinetic": 0.2,
+                "cost_time": tf,
+                "tf": tf,
+                "max_violation": 0.0,
+                "n_outer": 5,
+                "n_inner": 20,
+            }
+        )
     out = run_dir / "dataset"
     atomic_write_table(pa.concat_tables(samples), out / "samples.parquet")
     atomic_write_table(trajectories_table(rows, Config().machine), out / "trajectories.parquet")
-    write_manifest(out, "generate", config, {}, ["samples.parquet", "trajectories.parquet"],
-                   seed=config.dataset.seed)
+    write_manifest(
+        out,
+        "generate",
+        config,
+        {},
+        ["samples.parquet", "trajectories.parquet"],
+        seed=config.dataset.seed,
+    )
     return config
 
 
@@ -126,10 +154,13 @@ def invoke(command: str, run_dir: Path, *args: str) -> tuple[int, str]:
 def independent_data(run_dir: Path, goal: bool) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Inputs and outputs per split, read and joined here with pyarrow (converged only)."""
     s = pq.read_table(run_dir / "dataset" / "samples.parquet").to_pylist()
-    t = {r["traj_id"]: r for r in pq.read_table(run_dir / "dataset" / "trajectories.parquet")
-         .to_pylist()}
+    t = {
+        r["traj_id"]: r
+        for r in pq.read_table(run_dir / "dataset" / "trajectories.parquet").to_pylist()
+    }
     out: dict[str, tuple[list[list[float]], list[list[float]]]] = {
-        sp: ([], []) for sp in ("train", "test", "check")}
+        sp: ([], []) for sp in ("train", "test", "check")
+    }
     for r in s:
         tr = t[r["traj_id"]]
         if tr["status"] != "converged":
@@ -165,8 +196,9 @@ def test_load_training_data_rejects_a_table_without_a_column(run_dir: Path) -> N
     path = run_dir / "dataset" / "samples.parquet"
     table = pq.read_table(path).drop(["yd"])
     atomic_write_table(table, path)
-    write_manifest(run_dir / "dataset", "generate", Config(), {},
-                   ["samples.parquet", "trajectories.parquet"])
+    write_manifest(
+        run_dir / "dataset", "generate", Config(), {}, ["samples.parquet", "trajectories.parquet"]
+    )
     with pytest.raises(DataError, match="lacks the columns yd"):
         load_training_data(run_dir, cfg())
 
@@ -196,8 +228,13 @@ def test_cluster_writes_artifacts_and_manifest(run_dir: Path) -> None:
     desc = json.loads((out / "clusters.json").read_text())
     assert desc["columns"] == ["x", "y", "xd", "yd", "tau1", "tau2", "h"]
     assert desc["n_rules"] == res.n_rules == arrays["centers"].shape[0] >= 1
-    assert desc["parameters"] == {"radius": 0.9, "squash_factor": 0.5, "accept_ratio": 1.0,
-                                  "reject_ratio": 0.7, "block_size": config.cluster.block_size}
+    assert desc["parameters"] == {
+        "radius": 0.9,
+        "squash_factor": 0.5,
+        "accept_ratio": 1.0,
+        "reject_ratio": 0.7,
+        "block_size": config.cluster.block_size,
+    }
 
     # cross-check: bounds are the training split's, centres are training rows, same rules as
     # subtractive clustering run here on the normalized joint training data
@@ -205,8 +242,9 @@ def test_cluster_writes_artifacts_and_manifest(run_dir: Path) -> None:
     Z = np.hstack(ref)
     np.testing.assert_array_equal(arrays["bounds"], np.stack([Z.min(0), Z.max(0)]))
     Zn = (Z - Z.min(0)) / (Z.max(0) - Z.min(0))
-    sc = SubtractiveClustering(radius=0.9, squash_factor=0.5, accept_ratio=1.0,
-                               reject_ratio=0.7).fit(Zn)
+    sc = SubtractiveClustering(
+        radius=0.9, squash_factor=0.5, accept_ratio=1.0, reject_ratio=0.7
+    ).fit(Zn)
     np.testing.assert_allclose(arrays["centers"], sc.centers_, atol=1e-12)
     np.testing.assert_allclose(arrays["centers_physical"], Z[sc.center_indices_], rtol=1e-12)
     np.testing.assert_allclose(arrays["sigmas"], 0.9 / math.sqrt(8.0))
@@ -271,9 +309,12 @@ def test_cli_end_to_end_model_predicts_and_rms_is_reproduced(run_dir: Path, inpu
     model_dir = run_dir / "model"
     man = read_manifest(model_dir)
     assert man["stage"] == "train"
-    assert man["inputs"]["clusters/clusters.npz"] == sha256_file(run_dir / "clusters" / "clusters.npz")
+    assert man["inputs"]["clusters/clusters.npz"] == sha256_file(
+        run_dir / "clusters" / "clusters.npz"
+    )
     assert man["inputs"]["dataset/samples.parquet"] == sha256_file(
-        run_dir / "dataset" / "samples.parquet")
+        run_dir / "dataset" / "samples.parquet"
+    )
     assert set(man["outputs"]) == {"params.npz", "model.json", "history.json", "metrics.json"}
 
     planner = OnlinePlanner.load(model_dir)
@@ -294,9 +335,12 @@ def test_cli_end_to_end_model_predicts_and_rms_is_reproduced(run_dir: Path, inpu
         assert metrics[split]["n"] == len(X)
         np.testing.assert_allclose(
             [metrics[split]["physical"][o] for o in ("tau1", "tau2", "h")],
-            np.sqrt(np.mean(err**2, axis=0)), rtol=1e-9)
+            np.sqrt(np.mean(err**2, axis=0)),
+            rtol=1e-9,
+        )
         np.testing.assert_allclose(
-            metrics[split]["normalized"]["all"], np.sqrt(np.mean((err / span) ** 2)), rtol=1e-9)
+            metrics[split]["normalized"]["all"], np.sqrt(np.mean((err / span) ** 2)), rtol=1e-9
+        )
         assert f"{metrics[split]['normalized']['all']:.4g}" in out
 
     # history: EPOCHS rows at most; the kept epoch has the lowest checking RMS
@@ -348,12 +392,17 @@ def test_without_checking_rows_train_says_so_and_selects_nothing(tmp_path: Path)
     t.loc[t.split == "check", "split"] = "test"  # no checking split at all
     s = pq.read_table(tmp_path / "dataset" / "samples.parquet").to_pandas()
     s.loc[s.split == "check", "split"] = "test"
-    atomic_write_table(pa.Table.from_pandas(s, schema=SAMPLES_SCHEMA, preserve_index=False),
-                       tmp_path / "dataset" / "samples.parquet")
-    atomic_write_table(trajectories_table(t.to_dict("records"), config.machine),
-                       tmp_path / "dataset" / "trajectories.parquet")
-    write_manifest(tmp_path / "dataset", "generate", config, {},
-                   ["samples.parquet", "trajectories.parquet"])
+    atomic_write_table(
+        pa.Table.from_pandas(s, schema=SAMPLES_SCHEMA, preserve_index=False),
+        tmp_path / "dataset" / "samples.parquet",
+    )
+    atomic_write_table(
+        trajectories_table(t.to_dict("records"), config.machine),
+        tmp_path / "dataset" / "trajectories.parquet",
+    )
+    write_manifest(
+        tmp_path / "dataset", "generate", config, {}, ["samples.parquet", "trajectories.parquet"]
+    )
     sets = ["--set", "dataset.test_fraction=0.2"]
     assert invoke("cluster", tmp_path, *sets)[0] == 0
     code, out = invoke("train", tmp_path, *sets)
@@ -416,8 +465,9 @@ def test_train_killed_at_random_points_never_leaves_a_trusted_mix(tmp_path: Path
         shutil.copytree(base, run)
         marker = tmp_path / f"writing-{i}"
         pause = 1 if i == 1 else 0
-        proc = subprocess.Popen([sys.executable, "-c", KILLED_TRAIN, str(run), str(marker),
-                                 str(pause), *new])
+        proc = subprocess.Popen(
+            [sys.executable, "-c", KILLED_TRAIN, str(run), str(marker), str(pause), *new]
+        )
         try:
             deadline = time.monotonic() + 120
             if i == 0:
@@ -448,8 +498,9 @@ def test_train_killed_at_random_points_never_leaves_a_trusted_mix(tmp_path: Path
         result = run_train(run, Config().with_overrides(new))
         # an interrupted stage is never up to date; only one killed after its manifest is
         assert not result.skipped or outcomes[-1] == "new"
-        np.testing.assert_array_equal(result.planner.predict(X, extrapolate="ignore"),
-                                      expected["new"])
+        np.testing.assert_array_equal(
+            result.planner.predict(X, extrapolate="ignore"), expected["new"]
+        )
     assert outcomes[:2] == ["old", "refused"], outcomes
 
 
@@ -519,7 +570,9 @@ def test_damaged_outputs_upstream_and_own(run_dir: Path) -> None:
     assert res.reasons == ("metrics.json missing or changed",)
     # an upstream file edited behind its manifest: refused, naming the command to rerun
     (run_dir / "clusters" / "clusters.json").write_text("{}")
-    with pytest.raises(ArtifactError, match=r"clusters\.json missing or changed.*pkm cluster --force"):
+    with pytest.raises(
+        ArtifactError, match=r"clusters\.json missing or changed.*pkm cluster --force"
+    ):
         run_train(run_dir, cfg())
     assert run_cluster(run_dir, cfg()).reasons == ("clusters.json missing or changed",)
 
@@ -540,9 +593,21 @@ def generated(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real data set: `pkm generate` with 8 trajectories of N = 10 (a few seconds)."""
     run_dir = tmp_path_factory.mktemp("generated")
     subprocess.run(
-        [sys.executable, "-m", "cli.main", "generate", "--n-trajectories", "8", "--run-dir",
-         str(run_dir), "--set", "problem.N=10"],
-        check=True, capture_output=True, text=True,
+        [
+            sys.executable,
+            "-m",
+            "cli.main",
+            "generate",
+            "--n-trajectories",
+            "8",
+            "--run-dir",
+            str(run_dir),
+            "--set",
+            "problem.N=10",
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
     )
     return run_dir
 
@@ -551,11 +616,13 @@ def test_real_generate_then_cluster_and_train_both_inputs(generated: Path) -> No
     statuses = pq.read_table(generated / "dataset" / "trajectories.parquet").column("status")
     assert "converged" in statuses.to_pylist()
     for inputs in ("state", "state+goal"):
-        code, out = invoke("cluster", generated, "--set", f"train.inputs={inputs}",
-                           "--set", "problem.N=10")
+        code, out = invoke(
+            "cluster", generated, "--set", f"train.inputs={inputs}", "--set", "problem.N=10"
+        )
         assert code == 0, out
-        code, out = invoke("train", generated, "--set", f"train.inputs={inputs}",
-                           "--set", "problem.N=10")
+        code, out = invoke(
+            "train", generated, "--set", f"train.inputs={inputs}", "--set", "problem.N=10"
+        )
         assert code == 0, out
         planner = OnlinePlanner.load(generated / "model")
         d = 6 if inputs == "state+goal" else 4
@@ -570,8 +637,10 @@ def test_real_generate_then_cluster_and_train_both_inputs(generated: Path) -> No
             P = planner.predict(X, extrapolate="ignore")
             assert P.shape == (len(X), 3)
             np.testing.assert_allclose(
-                metrics[split]["normalized"]["all"], np.sqrt(np.mean(((P - Y) / span) ** 2)),
-                rtol=1e-9)
+                metrics[split]["normalized"]["all"],
+                np.sqrt(np.mean(((P - Y) / span) ** 2)),
+                rtol=1e-9,
+            )
     # the clusters are now those of state+goal: a state model cannot be trained from them
     code, out = invoke("train", generated, "--set", "problem.N=10")
     assert code == 1
@@ -580,5 +649,7 @@ def test_real_generate_then_cluster_and_train_both_inputs(generated: Path) -> No
     for command in ("cluster", "train"):
         code, out = invoke(command, generated)
         assert code == 1
-        assert f"was generated for another problem (problem.N: 10 -> 20): pass the same " \
-               f"settings to `pkm {command}`" in out
+        assert (
+            f"was generated for another problem (problem.N: 10 -> 20): pass the same "
+            f"settings to `pkm {command}`" in out
+        )

@@ -50,29 +50,55 @@ def test_the_config_file_brings_the_kind_defaults_and_the_learning_inputs():
 
 
 def test_join_poses_reads_six_numbers_and_leaves_the_rest():
-    args = ["--start", "0.1", "0", "2", "0", "-0.05", "0.1", "--goal", "0", "0", "2", "0", "0",
-            "0", "--json"]
-    assert join_poses(args) == ["--start", "0.1 0 2 0 -0.05 0.1", "--goal", "0 0 2 0 0 0",
-                                "--json"]
+    args = [
+        "--start",
+        "0.1",
+        "0",
+        "2",
+        "0",
+        "-0.05",
+        "0.1",
+        "--goal",
+        "0",
+        "0",
+        "2",
+        "0",
+        "0",
+        "0",
+        "--json",
+    ]
+    assert join_poses(args) == ["--start", "0.1 0 2 0 -0.05 0.1", "--goal", "0 0 2 0 0 0", "--json"]
     assert join_poses(["--start=0", "-1", "--json"]) == ["--start=0 -1", "--json"]
     assert join_poses(["--set", "problem.N=4", "--start", "1"]) == [
-        "--set", "problem.N=4", "--start", "1"]
+        "--set",
+        "problem.N=4",
+        "--start",
+        "1",
+    ]
 
 
 @pytest.mark.parametrize(
     ("args", "fragments"),
     [
         # a pose outside the box (psi beyond its 0.2 rad)
-        (["--start", "0", "0", "2", "0", "0", "0.5", "--goal", "0", "0", "2", "0", "0", "0"],
-         ["start = (0.0, 0.0, 2.0, 0.0, 0.0, 0.5)", "outside the workspace", "psi in"]),
-        (["--goal", "0", "0", "1.5", "0", "0", "0", "--start", "0", "0", "2", "0", "0", "0"],
-         ["goal = (0.0, 0.0, 1.5, 0.0, 0.0, 0.0)", "outside the workspace"]),
+        (
+            ["--start", "0", "0", "2", "0", "0", "0.5", "--goal", "0", "0", "2", "0", "0", "0"],
+            ["start = (0.0, 0.0, 2.0, 0.0, 0.0, 0.5)", "outside the workspace", "psi in"],
+        ),
+        (
+            ["--goal", "0", "0", "1.5", "0", "0", "0", "--start", "0", "0", "2", "0", "0", "0"],
+            ["goal = (0.0, 0.0, 1.5, 0.0, 0.0, 0.0)", "outside the workspace"],
+        ),
         # five numbers for a six-axis machine
-        (["--start", "0", "0", "2", "0", "0", "--goal", "0", "0", "2", "0", "0", "0"],
-         ["--start '0 0 2 0 0'", "expected 6 numbers"]),
+        (
+            ["--start", "0", "0", "2", "0", "0", "--goal", "0", "0", "2", "0", "0", "0"],
+            ["--start '0 0 2 0 0'", "expected 6 numbers"],
+        ),
         # a box that reaches beyond the tilt limit, or legs beyond their stroke
-        (["--set", "workspace.phi_max=0.4", "--set", "workspace.theta_max=0.4"],
-         ["workspace", "phi in [-0.12, 0.4]", "tilt limit machine.tilt_max"]),
+        (
+            ["--set", "workspace.phi_max=0.4", "--set", "workspace.theta_max=0.4"],
+            ["workspace", "phi in [-0.12, 0.4]", "tilt limit machine.tilt_max"],
+        ),
         (["--set", "machine.l_max=3.0"], ["machine.l_max = 3.0", "not reachable"]),
         (["--set", "machine.tilt_max=2.0"], ["machine.tilt_max = 2.0"]),
     ],
@@ -83,17 +109,47 @@ def test_bad_stewart_input_is_a_one_line_error_naming_the_field(runner, args, fr
 
 def test_execute_reads_poses_of_the_machines_dimension(runner, tmp_path):
     # the pose is parsed before the model is read: a wrong count is named first
-    result = runner.invoke(app, ["execute", "--model", str(tmp_path), "--config", STEWART_TOML,
-                                 "--start", "0", "0", "2", "--goal", "0", "0", "2", "0", "0",
-                                 "0"])
+    result = runner.invoke(
+        app,
+        [
+            "execute",
+            "--model",
+            str(tmp_path),
+            "--config",
+            STEWART_TOML,
+            "--start",
+            "0",
+            "0",
+            "2",
+            "--goal",
+            "0",
+            "0",
+            "2",
+            "0",
+            "0",
+            "0",
+        ],
+    )
     assert result.exit_code == 1
     assert "Traceback" not in result.output
 
 
 def test_recheck_dataset_agrees_with_the_solver_and_catches_a_tampered_sample(runner, tmp_path):
     run = tmp_path / "run"
-    result = runner.invoke(app, ["generate", "--run-dir", str(run), "--n-trajectories", "4",
-                                 "--jobs", "1", "--set", "problem.N=10"])
+    result = runner.invoke(
+        app,
+        [
+            "generate",
+            "--run-dir",
+            str(run),
+            "--n-trajectories",
+            "4",
+            "--jobs",
+            "1",
+            "--set",
+            "problem.N=10",
+        ],
+    )
     assert result.exit_code == 0, result.output
     chk = recheck_dataset(run)
     trajs = pq.read_table(run / "dataset" / "trajectories.parquet").to_pydict()
@@ -109,11 +165,15 @@ def test_recheck_dataset_agrees_with_the_solver_and_catches_a_tampered_sample(ru
     samples = pq.read_table(run / "dataset" / "samples.parquet")
     cols = samples.to_pydict()
     tid = next(iter(chk.violations))
-    row = next(i for i, (t, k) in enumerate(zip(cols["traj_id"], cols["k"], strict=True))
-               if t == tid and k == 3)
+    row = next(
+        i
+        for i, (t, k) in enumerate(zip(cols["traj_id"], cols["k"], strict=True))
+        if t == tid and k == 3
+    )
     cols["ax"][row] += 0.5
-    pq.write_table(type(samples).from_pydict(cols, schema=samples.schema),
-                   run / "dataset" / "samples.parquet")
+    pq.write_table(
+        type(samples).from_pydict(cols, schema=samples.schema), run / "dataset" / "samples.parquet"
+    )
     bad = recheck_dataset(run)
     assert bad.violations[tid] > 1e-3
     assert bad.passed == chk.passed - 1
@@ -129,8 +189,7 @@ def test_recheck_of_a_stewart_pose_sequence_sees_forces_and_workspace():
     assert rest.max_violation == 0.0
     v = np.zeros((N, 6))
     v[0, 2], v[1, 2] = 40.0, -40.0  # 40 m/s² up then down: beyond the force limits
-    jump = recheck(cfg, home, home + np.array([0, 0, 0.5 * 40 * 0.25, 0, 0, 0]),
-                   np.full(N, 0.5), v)
+    jump = recheck(cfg, home, home + np.array([0, 0, 0.5 * 40 * 0.25, 0, 0, 0]), np.full(N, 0.5), v)
     assert jump.violations["force"] > 0.1
     assert jump.violations["acceleration"] > 1.0
 
@@ -148,8 +207,12 @@ def test_the_report_draws_the_platform_its_leg_forces_and_periods():
     v = np.zeros((N, 6))
     v[:3, 0], v[3:, 0] = 0.5, -0.5  # a rest-to-rest move along x
     X, Xd = rollout(m.home, np.zeros(6), h, v)
-    traj = SimpleNamespace(h=h, X=X, tau_start=m.decoupling_force(X[:-1], Xd[:-1], v),
-                           tau_end=m.decoupling_force(X[1:], Xd[1:], v))
+    traj = SimpleNamespace(
+        h=h,
+        X=X,
+        tau_start=m.decoupling_force(X[:-1], Xd[:-1], v),
+        tau_end=m.decoupling_force(X[1:], Xd[1:], v),
+    )
     figs = _spatial_figures(SimpleNamespace(trajectory=traj), cfg, "reference move")
     assert set(figs) == {"fig06_path_3d.png", "fig06_forces.png", "fig06_periods.png"}
     forces = figs["fig06_forces.png"][0]

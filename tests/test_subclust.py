@@ -70,8 +70,18 @@ def reference_subclust(
 
 # Ten points, MATLAB's default options: two plain accepts, then gray-zone accepts and rejects.
 HAND_X = np.array(
-    [[6.4, 2.7], [0.4, 0.2], [8.1, 9.1], [6.1, 7.3], [5.4, 9.4],
-     [8.2, 0.0], [8.6, 0.3], [7.3, 1.8], [8.6, 5.4], [3.0, 4.2]]
+    [
+        [6.4, 2.7],
+        [0.4, 0.2],
+        [8.1, 9.1],
+        [6.1, 7.3],
+        [5.4, 9.4],
+        [8.2, 0.0],
+        [8.6, 0.3],
+        [7.3, 1.8],
+        [8.6, 5.4],
+        [3.0, 4.2],
+    ]
 )
 
 
@@ -79,8 +89,9 @@ def test_hand_case_matches_matlab_rules_with_gray_zone_accept_and_reject() -> No
     chosen, pots, trace = reference_subclust(HAND_X, 0.5, 1.25, 0.5, 0.15)
     assert "gray-accept" in trace
     assert "gray-reject" in trace
-    sc = SubtractiveClustering(radius=0.5, squash_factor=1.25, accept_ratio=0.5,
-                               reject_ratio=0.15).fit(HAND_X)
+    sc = SubtractiveClustering(
+        radius=0.5, squash_factor=1.25, accept_ratio=0.5, reject_ratio=0.15
+    ).fit(HAND_X)
     assert sc.center_indices_.tolist() == chosen
     np.testing.assert_allclose(sc.potentials_, pots, rtol=1e-13)
     np.testing.assert_allclose(sc.centers_, HAND_X[chosen], rtol=0, atol=1e-12)
@@ -127,12 +138,14 @@ def test_potentials_equal_direct_pairwise_sum(
     # spread so that every pair counts (exp(-4 d^2) >= exp(-3)): a pair missed or counted
     # twice moves a potential by more than 0.1 %
     Z = rng.uniform(0, 0.5, size=(37, 3))
-    np.testing.assert_allclose(potentials(Z, block_size=block_size), direct_potentials(Z),
-                               rtol=1e-14)
+    np.testing.assert_allclose(
+        potentials(Z, block_size=block_size), direct_potentials(Z), rtol=1e-14
+    )
     # wide spread (the nearest pairs dominate)
     Z = rng.uniform(0, 2, size=(37, 3))
-    np.testing.assert_allclose(potentials(Z, block_size=block_size), direct_potentials(Z),
-                               rtol=1e-14)
+    np.testing.assert_allclose(
+        potentials(Z, block_size=block_size), direct_potentials(Z), rtol=1e-14
+    )
 
 
 @pytest.mark.parametrize(("block_size", "tile"), TILINGS)
@@ -147,8 +160,7 @@ def test_potentials_count_duplicate_points_exactly(
     Z = Z[np.random.default_rng(3).permutation(len(Z))]
     expect = np.array([sizes[int(np.argmin(np.sum((corners - z) ** 2, axis=1)))] for z in Z])
     assert identity_rtol(Z) < 2e-13  # a point missed or counted twice: 1/16 at least
-    np.testing.assert_allclose(potentials(Z, block_size=block_size), expect,
-                               rtol=identity_rtol(Z))
+    np.testing.assert_allclose(potentials(Z, block_size=block_size), expect, rtol=identity_rtol(Z))
 
 
 @pytest.mark.parametrize("radius", [0.9, 0.3, 0.1])
@@ -181,8 +193,9 @@ def test_recovers_centres_of_well_separated_blobs() -> None:
     rng = np.random.default_rng(5)
     truth = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 5.0], [0.0, 10.0, 10.0], [10.0, 10.0, 0.0]])
     X = np.vstack([rng.normal(c, 0.4, size=(150, 3)) for c in truth])
-    sc = SubtractiveClustering(radius=0.3, squash_factor=1.25, accept_ratio=0.5,
-                               reject_ratio=0.15).fit(X)
+    sc = SubtractiveClustering(
+        radius=0.3, squash_factor=1.25, accept_ratio=0.5, reject_ratio=0.15
+    ).fit(X)
     assert sc.n_clusters_ == 4
     d = np.linalg.norm(sc.centers_[:, None, :] - truth[None], axis=2)
     assert sorted(np.argmin(d, axis=1).tolist()) == [0, 1, 2, 3]  # one centre per blob

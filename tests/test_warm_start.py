@@ -75,8 +75,10 @@ def test_warm_start_from_a_perturbed_optimum_is_cheaper_and_reaches_the_same_opt
     problems, results = cold
     rng = np.random.default_rng(3)
     starts = [
-        (r.trajectory.h * (1 + 0.01 * rng.standard_normal(r.trajectory.h.shape)),
-         r.trajectory.v + 0.003 * rng.standard_normal(r.trajectory.v.shape))
+        (
+            r.trajectory.h * (1 + 0.01 * rng.standard_normal(r.trajectory.h.shape)),
+            r.trajectory.v + 0.003 * rng.standard_normal(r.trajectory.v.shape),
+        )
         for r in results
     ]
     warm = _quiet(solve_batch, problems, warm_start=starts)
@@ -94,7 +96,8 @@ def test_warm_start_from_a_perturbed_optimum_is_cheaper_and_reaches_the_same_opt
 def test_a_warm_start_in_a_mixed_batch_leaves_the_cold_rows_alone(cold):
     problems, results = cold
     mixed = _quiet(
-        solve_batch, problems,
+        solve_batch,
+        problems,
         warm_start=[None, (results[1].trajectory.h, results[1].trajectory.v), None],
     )
     for i in (0, 2):
@@ -128,15 +131,15 @@ def test_kkt_multipliers_make_the_optimum_stationary():
 
     f, g = parts(zz)
     (gf,) = torch.autograd.grad(f, zz, retain_graph=True)
-    G = torch.stack([torch.autograd.grad(g[i], zz, retain_graph=True)[0][0]
-                     for i in range(g.shape[0])])
-    _, A = final_state_jacobian(z[:, :N], z[:, N:].reshape(1, N, 2), data.X0, data.Xd0,
-                                data.goal)
+    G = torch.stack(
+        [torch.autograd.grad(g[i], zz, retain_graph=True)[0][0] for i in range(g.shape[0])]
+    )
+    _, A = final_state_jacobian(z[:, :N], z[:, N:].reshape(1, N, 2), data.X0, data.Xd0, data.goal)
     lo = np.r_[np.full(N, cfg.limits.h_min), np.full(2 * N, -cfg.limits.a_max)]
     hi = np.r_[np.full(N, cfg.limits.h_max), np.full(2 * N, cfg.limits.a_max)]
     free = (z[0].numpy() > lo + 1e-10) & (z[0].numpy() < hi - 1e-10)
     Af = A[0].numpy()[:, free]
-    Zb = np.linalg.svd(Af)[2][Af.shape[0]:].T
+    Zb = np.linalg.svd(Af)[2][Af.shape[0] :].T
 
     def residual(r: np.ndarray) -> float:
         grad = gf[0].numpy() + G.numpy().T @ r
@@ -173,8 +176,12 @@ def test_scaled_trust_region_step_solves_the_ellipsoid_subproblem():
     D = np.exp(rng.uniform(-1.0, 1.0, n))
     t = lambda a: torch.as_tensor(a[None], dtype=DTYPE)  # noqa: E731
     gS, HS, AS = scaled_model(t(g), t(H), t(A), t(D))
-    d = (ReducedModel.of(gS, HS, AS, torch.ones((1, n), dtype=DTYPE))
-         .step(torch.tensor([r], dtype=DTYPE)) / t(D))[0].numpy()
+    d = (
+        ReducedModel.of(gS, HS, AS, torch.ones((1, n), dtype=DTYPE)).step(
+            torch.tensor([r], dtype=DTYPE)
+        )
+        / t(D)
+    )[0].numpy()
     assert np.abs(A @ d).max() <= 1e-12
     assert np.linalg.norm(D * d) == pytest.approx(r, rel=1e-8)
 
@@ -182,10 +189,20 @@ def test_scaled_trust_region_step_solves_the_ellipsoid_subproblem():
         return g @ x + 0.5 * x @ H @ x
 
     best = min(
-        (minimize(q, x0, jac=lambda x: g + H @ x, method="SLSQP", tol=1e-14,
-                  constraints=[{"type": "eq", "fun": lambda x: A @ x},
-                               {"type": "ineq", "fun": lambda x: r * r - np.sum((D * x) ** 2)}])
-         for x0 in rng.standard_normal((8, n)) * 0.05),
+        (
+            minimize(
+                q,
+                x0,
+                jac=lambda x: g + H @ x,
+                method="SLSQP",
+                tol=1e-14,
+                constraints=[
+                    {"type": "eq", "fun": lambda x: A @ x},
+                    {"type": "ineq", "fun": lambda x: r * r - np.sum((D * x) ** 2)},
+                ],
+            )
+            for x0 in rng.standard_normal((8, n)) * 0.05
+        ),
         key=lambda res: res.fun if res.success else np.inf,
     )
     assert q(d) <= best.fun + 1e-9
@@ -246,6 +263,10 @@ def test_batched_results_score_each_row_as_alone(cold):
         np.testing.assert_allclose(r.trajectory.tau_start, ev.tau_start[0].numpy(), rtol=1e-12)
         for k, val in sc.violations_of(0).items():
             assert r.violations[k] == pytest.approx(val, abs=1e-14), k
-        init = evaluate(tr, torch.as_tensor(r.initial.h[None], dtype=DTYPE),
-                        torch.as_tensor(r.initial.v[None], dtype=DTYPE), data)
+        init = evaluate(
+            tr,
+            torch.as_tensor(r.initial.h[None], dtype=DTYPE),
+            torch.as_tensor(r.initial.v[None], dtype=DTYPE),
+            data,
+        )
         np.testing.assert_allclose(r.initial.X, init.X[0].numpy(), atol=1e-14)

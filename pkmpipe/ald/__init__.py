@@ -33,7 +33,6 @@ measures a period's change relative to the period (:data:`WARM_PERIOD_SCALE`); t
 steps are unchanged.
 """
 
-
 from pkmpipe.ald.solver import (
     INFEASIBLE_TOL,
     PROGRESS,

@@ -39,7 +39,6 @@ def bfgs_update(Hinv: Tensor, s: Tensor, y: Tensor) -> Tensor:
     return torch.where(ok[:, None, None], upd, Hinv)
 
 
-
 class BFGSMixin(LagrangianMixin, ManifoldMixin):
     """The BFGS inner loop."""
 

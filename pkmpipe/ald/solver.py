@@ -107,7 +107,9 @@ def _check_warm_starts(
         try:
             h, v = (np.asarray(a, dtype=np.float64) for a in w)
         except (TypeError, ValueError) as e:
-            raise ConfigError(f"warm_start[{i}] must be a pair (h, v) of numeric arrays: {e}") from e
+            raise ConfigError(
+                f"warm_start[{i}] must be a pair (h, v) of numeric arrays: {e}"
+            ) from e
         if h.shape != (p.N,) or v.shape != (p.N, n):
             raise ConfigError(
                 f"warm_start[{i}] has h of shape {h.shape} and v of shape {v.shape}; problem "
@@ -141,7 +143,6 @@ def _solve_groups(
             if progress is not None:
                 progress(len(chunk))
     return [r for r in results if r is not None]
-
 
 
 @dataclass
@@ -181,12 +182,10 @@ class BatchSolver(NewtonMixin, BFGSMixin):
         self.n = (1 + self.d) * self.N
         (hlo, hhi), (vlo, vhi) = self.tr.bounds()
         self.lo = torch.cat(
-            [torch.full((self.N,), hlo, dtype=DTYPE),
-             torch.tensor(vlo, dtype=DTYPE).repeat(self.N)]
+            [torch.full((self.N,), hlo, dtype=DTYPE), torch.tensor(vlo, dtype=DTYPE).repeat(self.N)]
         )
         self.hi = torch.cat(
-            [torch.full((self.N,), hhi, dtype=DTYPE),
-             torch.tensor(vhi, dtype=DTYPE).repeat(self.N)]
+            [torch.full((self.N,), hhi, dtype=DTYPE), torch.tensor(vhi, dtype=DTYPE).repeat(self.N)]
         )
         self.layout = self.tr.layout()
         cfg = self.tr.config
@@ -198,17 +197,17 @@ class BatchSolver(NewtonMixin, BFGSMixin):
         self.period_weights = torch.ones(self.layout.n_ineq, dtype=DTYPE)
         self.period_weights[self.time_col] = 0.0
         # the machine's closed-form per-period derivatives, else automatic differentiation
-        self.period_derivatives = (
-            cfg.machine.period_derivatives() or period_al_derivatives_autodiff
-        )
+        self.period_derivatives = cfg.machine.period_derivatives() or period_al_derivatives_autodiff
         self.step_scale = None  # the Euclidean trust region unless rows are warm-started
 
     def run(self) -> list[PlanResult]:
         B = len(self.problems)
         opts = self.opts
         h0, v0 = zip(
-            *(initial_guess(p) if w is None else w for p, w in zip(self.problems, self.warm,
-                                                                   strict=True)),
+            *(
+                initial_guess(p) if w is None else w
+                for p, w in zip(self.problems, self.warm, strict=True)
+            ),
             strict=False,
         )
         z = torch.cat(
@@ -410,10 +409,7 @@ class BatchSolver(NewtonMixin, BFGSMixin):
             ev = self.evaluate(z, self.data)
         h, v = self.split(z)
         arrays = [a.numpy() for a in (h, v, ev.X, ev.Xd, ev.tau_start, ev.tau_end, ev.kappa)]
-        trajs = [
-            Trajectory(*(a[r].copy() for a in arrays))
-            for r in range(z.shape[0])
-        ]
+        trajs = [Trajectory(*(a[r].copy() for a in arrays)) for r in range(z.shape[0])]
         return trajs, ev
 
     def results(self, rows: _Rows, z_init: Tensor, rho: Tensor) -> list[PlanResult]:
@@ -436,27 +432,28 @@ class BatchSolver(NewtonMixin, BFGSMixin):
                 )
             p = self.problems[r]
             pass_err = (
-                np.hypot.reduce(traj.X[list(p.passage_indices)] - np.array(p.passages),
-                                axis=-1)
+                np.hypot.reduce(traj.X[list(p.passage_indices)] - np.array(p.passages), axis=-1)
                 if p.passages
                 else np.zeros(0)
             )
-            out.append(PlanResult(
-                status=status,
-                trajectory=traj,
-                initial=init,
-                cost=float(costs[0][r]),
-                cost_energy=float(costs[1][r]),
-                cost_kinetic=float(costs[2][r]),
-                cost_time=float(costs[3][r]),
-                max_violation=float(max_violation),
-                violations=violations,
-                active=active,
-                kkt_residual=float(rows.chi[r]),
-                n_outer=int(rows.n_outer[r]),
-                n_inner=int(rows.n_inner[r]),
-                cpu_seconds=float(rows.cpu[r]),
-                history=tuple(rows.history[r]),
-                passage_errors=pass_err,
-            ))
+            out.append(
+                PlanResult(
+                    status=status,
+                    trajectory=traj,
+                    initial=init,
+                    cost=float(costs[0][r]),
+                    cost_energy=float(costs[1][r]),
+                    cost_kinetic=float(costs[2][r]),
+                    cost_time=float(costs[3][r]),
+                    max_violation=float(max_violation),
+                    violations=violations,
+                    active=active,
+                    kkt_residual=float(rows.chi[r]),
+                    n_outer=int(rows.n_outer[r]),
+                    n_inner=int(rows.n_inner[r]),
+                    cpu_seconds=float(rows.cpu[r]),
+                    history=tuple(rows.history[r]),
+                    passage_errors=pass_err,
+                )
+            )
         return out

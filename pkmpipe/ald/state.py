@@ -34,7 +34,6 @@ class ALParams:
         return ALParams(self.data.index(rows), self.rho[rows], self.sigma[rows], self.mu[rows])
 
 
-
 @dataclass(frozen=True)
 class Duals:
     """Multipliers of every row: ``rho`` ``(B, m_ineq)``, ``sigma`` ``(B, m_eq)``, and the

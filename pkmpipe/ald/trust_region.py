@@ -143,6 +143,7 @@ class NewtonCache:
     @classmethod
     def empty(cls, B: int, n: int, m: int) -> NewtonCache:
         """An empty cache of ``B`` rows, ``n`` variables, ``m`` final-state rows."""
+
         def zeros(*shape: int) -> Tensor:
             return torch.zeros(shape, dtype=DTYPE)
 
@@ -179,7 +180,6 @@ class NewtonCache:
         self.f[r], self.g[r], self.H[r], self.A[r] = f[keep], g[keep], H[keep], A[keep]
         self.free[r], self.chi[r] = free[keep], chi[keep]
         self.reduced.put(r, model.index(keep))
-
 
 
 class NewtonMixin(LagrangianMixin, ManifoldMixin):

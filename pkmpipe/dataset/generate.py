@@ -225,7 +225,10 @@ _SOLVE_LOCK = threading.Lock()
 
 
 def _part_record(
-    chunk: Chunk, fingerprint: Mapping[str, str], samples_sha: str, records: list[dict[str, Any]],
+    chunk: Chunk,
+    fingerprint: Mapping[str, str],
+    samples_sha: str,
+    records: list[dict[str, Any]],
     warnings_count: int,
 ) -> dict[str, Any]:
     return {
@@ -247,8 +250,9 @@ def write_part(
     """Write a finished chunk: its samples, then its sidecar (last, so that it marks the part
     complete); both atomically. Returns the sidecar."""
     atomic_write_bytes(parts_dir / f"{chunk.name}.parquet", result.samples)
-    record = _part_record(chunk, fingerprint, sha256_bytes(result.samples), result.records,
-                          result.warnings)
+    record = _part_record(
+        chunk, fingerprint, sha256_bytes(result.samples), result.records, result.warnings
+    )
     atomic_write_text(parts_dir / f"{chunk.name}.json", json.dumps(record) + "\n")
     return record
 
@@ -268,13 +272,20 @@ def read_part(
         return None, "its sidecar is not readable JSON"
     if not isinstance(record, dict):
         return None, "its sidecar is not a part record"
-    for key, expected in (*fingerprint.items(), ("format", PART_FORMAT), ("chunk", chunk.index),
-                          ("first", chunk.first), ("count", len(chunk.splits))):
+    for key, expected in (
+        *fingerprint.items(),
+        ("format", PART_FORMAT),
+        ("chunk", chunk.index),
+        ("first", chunk.first),
+        ("count", len(chunk.splits)),
+    ):
         if record.get(key) != expected:
             return None, f"it was made with {key} = {record.get(key)!r}, expected {expected!r}"
     records = record.get("records")
-    if not isinstance(records, list) or len(records) != len(chunk.splits) or (
-        sha256_bytes(canonical_json(records).encode()) != record.get("records_sha256")
+    if (
+        not isinstance(records, list)
+        or len(records) != len(chunk.splits)
+        or (sha256_bytes(canonical_json(records).encode()) != record.get("records_sha256"))
     ):
         return None, "its trajectory records do not match their hash"
     if not data.is_file():
@@ -378,19 +389,35 @@ def generate_dataset(
     config = data_config(config)
     ds = config.dataset
     if pairs is None:
-        pairs = draw_pairs(ds.n_trajectories, ds.seed, config.workspace, ds.min_distance,
-                           admissible_ends(config))
+        pairs = draw_pairs(
+            ds.n_trajectories, ds.seed, config.workspace, ds.min_distance, admissible_ends(config)
+        )
         source = "random"
     else:
         source = pairs_source or "array"
-        pairs = check_pairs(pairs, config.workspace, ds.min_distance,
-                            "pairs" if pairs_source is None else f"pairs of {pairs_source}",
-                            admissible_ends(config),
-                            ", ".join(sorted(set(config.machine.task_units))))
+        pairs = check_pairs(
+            pairs,
+            config.workspace,
+            ds.min_distance,
+            "pairs" if pairs_source is None else f"pairs of {pairs_source}",
+            admissible_ends(config),
+            ", ".join(sorted(set(config.machine.task_units))),
+        )
         config = config.replace(dataset=dataclasses.replace(ds, n_trajectories=len(pairs)))
     with stage_lock(dataset_dir(run_dir), COMMAND, wait=wait):
-        return _generate(config, run_dir, pairs, source, jobs, backend, scheduler, force,
-                         progress, solver, started)
+        return _generate(
+            config,
+            run_dir,
+            pairs,
+            source,
+            jobs,
+            backend,
+            scheduler,
+            force,
+            progress,
+            solver,
+            started,
+        )
 
 
 def _generate(
@@ -443,8 +470,11 @@ def _generate(
             done[chunk.index] = record
         elif reason is not None:
             replaced.append(chunk.name)
-            warnings.warn(f"{parts_dir / chunk.name}: {reason}; planning it again",
-                          ArtifactWarning, stacklevel=2)
+            warnings.warn(
+                f"{parts_dir / chunk.name}: {reason}; planning it again",
+                ArtifactWarning,
+                stacklevel=2,
+            )
     _remove_foreign_parts(parts_dir, {c.name for c in chunks})
     reused = sum(len(chunks[i].splits) for i in done)
     total = len(pairs)
@@ -470,8 +500,13 @@ def _generate(
     summary = _summary(records, config, source, phash, len(chunks), size)
     summary["solver_warnings"] = sum(int(done[c.index].get("warnings", 0)) for c in chunks)
     summary["run"] = {
-        "jobs": jobs, "workers": workers, "backend": backend, "scheduler": scheduler,
-        "planned": planned, "reused": reused, "replanned_parts": replaced,
+        "jobs": jobs,
+        "workers": workers,
+        "backend": backend,
+        "scheduler": scheduler,
+        "planned": planned,
+        "reused": reused,
+        "replanned_parts": replaced,
         "wall_seconds": round(time.perf_counter() - started, 3),
     }
     _assemble(out, chunks, done, records, config, inputs)
@@ -550,8 +585,11 @@ def _remove_foreign_parts(parts_dir: Path, expected: set[str]) -> None:
         if path.name.startswith(".part-") and path.name.endswith(".tmp"):
             path.unlink()
         elif path.name.startswith("part-") and stem not in expected:
-            warnings.warn(f"{path}: not a part of this data set's layout; removing it",
-                          ArtifactWarning, stacklevel=3)
+            warnings.warn(
+                f"{path}: not a part of this data set's layout; removing it",
+                ArtifactWarning,
+                stacklevel=3,
+            )
             path.unlink()
 
 
@@ -577,14 +615,19 @@ def _assemble(
     meta = table_metadata(STAGE, config, config.dataset.seed, inputs)
     atomic_write_table(samples, out / SAMPLES_FILE, meta)
     atomic_write_table(trajectories, out / TRAJECTORIES_FILE, meta)
-    timings = timings_table([r["row"]["traj_id"] for r in records],
-                            [r["solve_seconds"] for r in records])
+    timings = timings_table(
+        [r["row"]["traj_id"] for r in records], [r["solve_seconds"] for r in records]
+    )
     atomic_write_table(timings, out / TIMINGS_FILE, meta)
 
 
 def _summary(
-    records: Sequence[Mapping[str, Any]], config: Config, source: str, phash: str,
-    n_parts: int, size: int,
+    records: Sequence[Mapping[str, Any]],
+    config: Config,
+    source: str,
+    phash: str,
+    n_parts: int,
+    size: int,
 ) -> dict[str, Any]:
     rows = [r["row"] for r in records]
     counts = {s: 0 for s in STATUSES}
@@ -640,8 +683,10 @@ def _executor(
         with _dask_client(workers, scheduler) as client:
             if scheduler is not None:
                 workers = len(client.scheduler_info().get("workers", {}))
-            yield (lambda config, chunks, solver: _run_dask(client, config, chunks, solver)), (
-                workers)
+            yield (
+                (lambda config, chunks, solver: _run_dask(client, config, chunks, solver)),
+                (workers),
+            )
     elif workers == 1:
         yield (lambda config, chunks, solver: (plan_chunk(config, c, solver) for c in chunks)), 1
     else:
@@ -655,8 +700,13 @@ def _run_loky(
     from joblib.externals.loky import get_reusable_executor
 
     # each worker watches this process from its start: it exits if we die, even by SIGKILL
-    parallel = Parallel(n_jobs=jobs, backend="loky", return_as="generator_unordered",
-                        initializer=exit_with_parent, initargs=(os.getpid(),))
+    parallel = Parallel(
+        n_jobs=jobs,
+        backend="loky",
+        return_as="generator_unordered",
+        initializer=exit_with_parent,
+        initargs=(os.getpid(),),
+    )
     try:
         yield from parallel(delayed(plan_chunk)(config, c, solver) for c in chunks)
     finally:
@@ -691,7 +741,6 @@ def exit_with_parent(parent: int) -> None:
     threading.Thread(target=watch, name="pkmpipe-exit-with-parent", daemon=True).start()
 
 
-
 @contextlib.contextmanager
 def _dask_client(jobs: int, scheduler: str | None) -> Iterator[Any]:
     try:
@@ -714,8 +763,11 @@ def _dask_client(jobs: int, scheduler: str | None) -> Iterator[Any]:
     os.environ.update(env)
     try:
         cluster = LocalCluster(
-            n_workers=jobs, threads_per_worker=1, processes=True,
-            dashboard_address=None, silence_logs=logging.ERROR,
+            n_workers=jobs,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
         )
     finally:
         for k, v in saved.items():
@@ -733,8 +785,9 @@ def _run_dask(
     from dask.distributed import as_completed
 
     futures = [
-        client.submit(plan_chunk, config, c, solver, pure=False,
-                      key=f"pkm-{c.name}-{uuid.uuid4().hex[:12]}")
+        client.submit(
+            plan_chunk, config, c, solver, pure=False, key=f"pkm-{c.name}-{uuid.uuid4().hex[:12]}"
+        )
         for c in chunks
     ]
     try:

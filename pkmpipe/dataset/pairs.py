@@ -165,29 +165,37 @@ def check_pairs(
     except (TypeError, ValueError) as e:
         raise DataError(f"{source}: not an array of numbers ({e})") from e
     if a.ndim != 2 or a.shape[1] != len(columns) or a.shape[0] == 0:
-        raise DataError(f"{source}: shape {a.shape}; expected (n, {len(columns)}) with n >= 1, "
-                        f"columns {', '.join(columns)}")
+        raise DataError(
+            f"{source}: shape {a.shape}; expected (n, {len(columns)}) with n >= 1, "
+            f"columns {', '.join(columns)}"
+        )
     bad = ~np.isfinite(a)
     if bad.any():
         i, j = np.argwhere(bad)[0]
-        raise DataError(f"{source}: row {i + 1}, column {columns[j]}: value {a[i, j]} is "
-                        "not a finite number")
+        raise DataError(
+            f"{source}: row {i + 1}, column {columns[j]}: value {a[i, j]} is not a finite number"
+        )
     lo = np.array(list(workspace.lower) * 2)
     hi = np.array(list(workspace.upper) * 2)
     out = (a < lo) | (a > hi)
     if out.any():
         i, j = np.argwhere(out)[0]
-        raise DataError(f"{source}: row {i + 1}, column {columns[j]}: value {a[i, j]} is "
-                        f"outside the workspace; allowed: {columns[j]} in [{lo[j]}, {hi[j]}]")
+        raise DataError(
+            f"{source}: row {i + 1}, column {columns[j]}: value {a[i, j]} is "
+            f"outside the workspace; allowed: {columns[j]} in [{lo[j]}, {hi[j]}]"
+        )
     if admissible is not None:
         ok = np.asarray(admissible(a.reshape(-1, d))).reshape(-1, 2)
         if not ok.all():
             i, end = np.argwhere(~ok)[0]
             x = a[i, end * d : (end + 1) * d]
             pose = ", ".join(f"{v:g}" for v in x)
-            why = (admissible.reason(x) if isinstance(admissible, AdmissibleEnds) else
-                   "lies in the machine's singular zone (out of reach, in the other assembly "
-                   "mode, or kappa > limits.kappa_max)")
+            why = (
+                admissible.reason(x)
+                if isinstance(admissible, AdmissibleEnds)
+                else "lies in the machine's singular zone (out of reach, in the other assembly "
+                "mode, or kappa > limits.kappa_max)"
+            )
             raise DataError(f"{source}: row {i + 1}: the {('start', 'goal')[end]} ({pose}) {why}")
     if distinct:
         same = np.flatnonzero((a[:, :d] == a[:, d:]).all(axis=1))
@@ -279,15 +287,25 @@ def read_pairs(
                     f"{where}: value is missing (NaN); expected a number in [{lo}, {hi}] {unit}"
                 )
             if not lo <= value <= hi:
-                text = value if not isinstance(raw, str) else (
-                    raw.strip() if len(raw.strip()) <= 30 else shown(raw.strip(), 30))
+                text = (
+                    value
+                    if not isinstance(raw, str)
+                    else (raw.strip() if len(raw.strip()) <= 30 else shown(raw.strip(), 30))
+                )
                 raise DataError(
                     f"{where}: value {text} is outside the workspace; allowed: "
                     f"{name} in [{lo}, {hi}] {unit}"
                 )
             out[i, j] = value
-    return check_pairs(out, workspace, min_distance, f"--pairs {path}", admissible,
-                       unit=", ".join(sorted(set(unit_of))), distinct=distinct)
+    return check_pairs(
+        out,
+        workspace,
+        min_distance,
+        f"--pairs {path}",
+        admissible,
+        unit=", ".join(sorted(set(unit_of))),
+        distinct=distinct,
+    )
 
 
 def _read_table(path: Path, columns: Sequence[str]) -> pa.Table:
@@ -311,8 +329,10 @@ def _read_table(path: Path, columns: Sequence[str]) -> pa.Table:
         except UnicodeDecodeError as e:
             binary = e.start < len(head) - 4  # not a character cut at the block's end
         if binary:
-            raise DataError(f"--pairs {path}: not a text CSV file (binary or not UTF-8 content); "
-                            f"expected a header line {','.join(columns)} and one pair per line")
+            raise DataError(
+                f"--pairs {path}: not a text CSV file (binary or not UTF-8 content); "
+                f"expected a header line {','.join(columns)} and one pair per line"
+            )
     try:
         if suffix == ".csv":
             # every column as text: values are parsed (and reported) one by one

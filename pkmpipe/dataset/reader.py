@@ -16,8 +16,14 @@ import numpy as np
 
 from pkmpipe.artifacts import MANIFEST, check_upstream, read_output_table
 
-__all__ = ["SPLITS", "SplitData", "TrainingData", "input_names", "load_training_data",
-           "output_names"]
+__all__ = [
+    "SPLITS",
+    "SplitData",
+    "TrainingData",
+    "input_names",
+    "load_training_data",
+    "output_names",
+]
 from pkmpipe.config import Config
 from pkmpipe.dataset.pairs import SPLITS
 from pkmpipe.exceptions import ArtifactError, DataError
@@ -39,7 +45,6 @@ def input_names(config: Config) -> tuple[str, ...]:
 def output_names(config: Config) -> tuple[str, ...]:
     """The model's outputs: the machine's actuator forces and the period (``tau1, tau2, h``)."""
     return qn.model_outputs(config.machine)
-
 
 
 # --- the data ---------------------------------------------------------------------------------
@@ -152,9 +157,7 @@ def load_training_data(run_dir: Path | str, config: Config) -> TrainingData:
     known = (pos < t_id.size) & (t_id[np.minimum(pos, t_id.size - 1)] == s_id)
     if not np.all(known):
         missing = int(s_id[~known][0])
-        raise DataError(
-            f"{directory / SAMPLES}: traj_id {missing} has no row in {TRAJECTORIES}"
-        )
+        raise DataError(f"{directory / SAMPLES}: traj_id {missing} has no row in {TRAJECTORIES}")
     s_split = np.asarray(samples["split"], dtype=object)
     if np.any(s_split != t_split[pos]):
         bad = int(s_id[s_split != t_split[pos]][0])

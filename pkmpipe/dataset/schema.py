@@ -54,8 +54,14 @@ def trajectories_schema(machine: Machine) -> pa.Schema:
             pa.field("status", pa.string(), nullable=False),
             *(
                 pa.field(name, _F)
-                for name in ("cost", "cost_energy", "cost_kinetic", "cost_time", "tf",
-                             "max_violation")
+                for name in (
+                    "cost",
+                    "cost_energy",
+                    "cost_kinetic",
+                    "cost_time",
+                    "tf",
+                    "max_violation",
+                )
             ),
             pa.field("n_outer", pa.int32()),
             pa.field("n_inner", pa.int32()),
@@ -160,9 +166,17 @@ def trajectory_row(
     for key, value in zip(pose, (*start, *goal), strict=True):
         row[key] = float(value)
     if result is None:
-        row.update(status=ERROR_STATUS, cost=math.nan, cost_energy=math.nan,
-                   cost_kinetic=math.nan, cost_time=math.nan, tf=math.nan,
-                   max_violation=math.nan, n_outer=0, n_inner=0)
+        row.update(
+            status=ERROR_STATUS,
+            cost=math.nan,
+            cost_energy=math.nan,
+            cost_kinetic=math.nan,
+            cost_time=math.nan,
+            tf=math.nan,
+            max_violation=math.nan,
+            n_outer=0,
+            n_inner=0,
+        )
     else:
         row.update(
             status=result.status.value,
@@ -187,8 +201,10 @@ def trajectories_table(rows: Sequence[Mapping[str, Any]], machine: Machine) -> p
 def timings_table(traj_ids: Sequence[int], solve_seconds: Sequence[float]) -> pa.Table:
     """The ``timings`` table (:data:`TIMINGS_SCHEMA`)."""
     return pa.Table.from_pydict(
-        {"traj_id": np.asarray(traj_ids, dtype=np.int32),
-         "solve_seconds": np.asarray(solve_seconds, dtype=float)},
+        {
+            "traj_id": np.asarray(traj_ids, dtype=np.int32),
+            "solve_seconds": np.asarray(solve_seconds, dtype=float),
+        },
         schema=TIMINGS_SCHEMA,
     )
 

@@ -86,8 +86,9 @@ def plot_plan(
         ("ALD optimum", result.trajectory, "-"),
     ]
     runs += [(label, r.trajectory, ":") for label, r in others]
-    return _plan_panels(runs, (("ALD", result.trajectory), ("initial", result.initial)),
-                        config, title)
+    return _plan_panels(
+        runs, (("ALD", result.trajectory), ("initial", result.initial)), config, title
+    )
 
 
 def plot_move(move: MovePlanLike, config: Config, title: str = "") -> Figure:
@@ -101,8 +102,12 @@ def plot_move(move: MovePlanLike, config: Config, title: str = "") -> Figure:
         runs.append(("ALD refined" if move.stage == "refined" else "ALD", move.trajectory, "-"))
     main = runs[-1][1]
     other = runs[0][1] if len(runs) > 1 else main
-    return _plan_panels(runs, ((runs[-1][0], main), (runs[0][0], other)), config,
-                        title or f"online plan: {move.stage}, {move.status.value}")
+    return _plan_panels(
+        runs,
+        ((runs[-1][0], main), (runs[0][0], other)),
+        config,
+        title or f"online plan: {move.stage}, {move.status.value}",
+    )
 
 
 def _plan_panels(
@@ -135,8 +140,13 @@ def _plan_panels(
         ax.plot(tt, tau[:, i], "-", color=c, label=f"{name} ({main_label})")
         ax.plot(tti, taui[:, i], "--", color="gray", label=f"{name} ({other_label})")
         ax.axhline(lim.tau_max[i], color=c if n_act > 2 else "k", lw=0.8, ls=":")
-        ax.axhline(lim.tau_min[i], color=c if n_act > 2 else "k", lw=0.8, ls=":",
-                   label="limits" if i < 2 else None)
+        ax.axhline(
+            lim.tau_min[i],
+            color=c if n_act > 2 else "k",
+            lw=0.8,
+            ls=":",
+            label="limits" if i < 2 else None,
+        )
         if i < 2 and n_act <= 2:
             ax.set(xlabel="t (s)", ylabel=_actuator(config, i), title=f"actuator {i + 1} force")
         else:
@@ -163,8 +173,7 @@ def plot_path(results: Sequence[tuple[str, PlanResult]], config: Config, title: 
     for label, r in results:
         X = r.trajectory.X
         ax.plot(X[:, 0], X[:, 1], ".-", label=label)
-    ax.set(xlabel=_task(config, 0), ylabel=_task(config, 1), title=title or "path",
-           aspect="equal")
+    ax.set(xlabel=_task(config, 0), ylabel=_task(config, 1), title=title or "path", aspect="equal")
     ax.legend(fontsize=7)
     return fig
 
@@ -185,7 +194,10 @@ def plot_time_energy(
     fig = Figure(figsize=(11, 7.5), layout="constrained")
     axs = fig.subplots(2, 2)
     machine = config.machine
-    runs = (("time-energy", time_energy.trajectory, "-"), ("energy only", energy_only.trajectory, "--"))
+    runs = (
+        ("time-energy", time_energy.trajectory, "-"),
+        ("energy only", energy_only.trajectory, "--"),
+    )
     for label, tr, ls in runs:
         axs[0, 0].step(np.arange(tr.h.size), tr.h, ls, where="post", marker=".", label=label)
         for i, name in enumerate(machine.task_names):
@@ -197,8 +209,11 @@ def plot_time_energy(
     units = ", ".join(sorted(set(machine.task_units)))
     axs[0, 0].axhline(lim.h_max, color="k", lw=0.8, ls=":", label="h_max")
     axs[0, 0].set(xlabel="sample k", ylabel="h_k (s)", title="sampling periods")
-    axs[0, 1].set(xlabel="t (s)", ylabel=f"pose ({units})",
-                  title=", ".join(f"{n}(t)" for n in machine.task_names))
+    axs[0, 1].set(
+        xlabel="t (s)",
+        ylabel=f"pose ({units})",
+        title=", ".join(f"{n}(t)" for n in machine.task_names),
+    )
     axs[1, 0].set(xlabel="t (s)", ylabel=_force_axis(config), title="forces")
     t_te, t_eo = time_energy.travel_time, energy_only.travel_time
     pct = 100.0 * (t_eo - t_te) / t_eo if t_eo > 0 else float("nan")
@@ -282,9 +297,7 @@ def plot_mass_sensitivity(results: Sequence[tuple[str, PlanResult]], config: Con
     return fig
 
 
-def _gaussians(
-    x: np.ndarray, lo: float, hi: float, a: np.ndarray, b: np.ndarray
-) -> np.ndarray:
+def _gaussians(x: np.ndarray, lo: float, hi: float, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``exp(-((x_n - a_j) / b_j)^2)`` for ``x`` (physical) normalized into the training box."""
     xn = (x - lo) / (hi - lo)
     return np.asarray(np.exp(-(((xn[:, None] - a[None, :]) / b[None, :]) ** 2)))
@@ -347,8 +360,12 @@ def plot_training_history(
             ax.axvline(best, color=c, lw=0.8, ls=":")
     for k, (label, value) in enumerate(anchors):
         ax.axhline(value, color="k", lw=0.8, ls=(0, (1 + k, 2)), label=label)
-    ax.set(xlabel="epoch", ylabel="RMS error (normalized)", yscale="log",
-           title="Fig. 12 analogue: RMS per epoch (dotted verticals: kept epoch)")
+    ax.set(
+        xlabel="epoch",
+        ylabel="RMS error (normalized)",
+        yscale="log",
+        title="Fig. 12 analogue: RMS per epoch (dotted verticals: kept epoch)",
+    )
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3, which="both")
     return fig
@@ -371,7 +388,10 @@ def plot_circle(
     axs[0, 0].plot(
         CIRCLE_CENTER[0] + CIRCLE_RADIUS * np.cos(th),
         CIRCLE_CENTER[1] + CIRCLE_RADIUS * np.sin(th),
-        ":", color="k", lw=0.8, label="circle",
+        ":",
+        color="k",
+        lw=0.8,
+        label="circle",
     )
     axs[0, 0].set(xlabel="x (m)", ylabel="y (m)", title="EE path", aspect="equal")
     panels = ((axs[0, 1], 0, "tau1 (N)"), (axs[1, 0], 1, "tau2 (N)"), (axs[1, 1], 2, "h_k (s)"))
@@ -417,13 +437,18 @@ def plot_closed_loop(
         axs[0].plot(ref[-1, 0], ref[-1, 1], "s", color=c, ms=5)
         for j, (label, paths, _) in enumerate(rollouts):
             P = paths[i]
-            axs[0].plot(P[:, 0], P[:, 1], styles[j % 3], color=c, lw=1.0,
-                        label=label if i == 0 else None)
+            axs[0].plot(
+                P[:, 0], P[:, 1], styles[j % 3], color=c, lw=1.0, label=label if i == 0 else None
+            )
     pad = 0.15 * max(ws.upper[0] - ws.lower[0], ws.upper[1] - ws.lower[1])
-    axs[0].set(xlabel=_task(config, 0), ylabel=_task(config, 1), aspect="equal",
-               xlim=(ws.lower[0] - pad, ws.upper[0] + pad),
-               ylim=(ws.lower[1] - pad, ws.upper[1] + pad),
-               title="testing pairs: ALD (solid) vs closed loop (circle start, square goal)")
+    axs[0].set(
+        xlabel=_task(config, 0),
+        ylabel=_task(config, 1),
+        aspect="equal",
+        xlim=(ws.lower[0] - pad, ws.upper[0] + pad),
+        ylim=(ws.lower[1] - pad, ws.upper[1] + pad),
+        title="testing pairs: ALD (solid) vs closed loop (circle start, square goal)",
+    )
     width = 0.8 / max(len(rollouts), 1)
     n = len(references)
     finite = [np.asarray(e, dtype=float) for _, _, e in rollouts]
@@ -431,18 +456,36 @@ def plot_closed_loop(
     for j, (label, _, _) in enumerate(rollouts):
         e = finite[j]
         x = np.arange(n) + j * width
-        axs[1].bar(x, np.where(np.isfinite(e), np.maximum(e, 1e-12), np.nan), width, label=label,
-                   color=f"C{j}")
+        axs[1].bar(
+            x,
+            np.where(np.isfinite(e), np.maximum(e, 1e-12), np.nan),
+            width,
+            label=label,
+            color=f"C{j}",
+        )
         bad = ~np.isfinite(e)
         if bad.any():
-            axs[1].plot(x[bad], np.full(int(bad.sum()), top), "x", color=f"C{j}", ms=8,
-                        label=f"{label}: diverged (left the reachable region)")
-    axs[1].set_xticks(np.arange(n) + 0.4 - width / 2,
-                      list(labels) if labels is not None else [str(i) for i in range(n)],
-                      rotation=90, fontsize=7)
+            axs[1].plot(
+                x[bad],
+                np.full(int(bad.sum()), top),
+                "x",
+                color=f"C{j}",
+                ms=8,
+                label=f"{label}: diverged (left the reachable region)",
+            )
+    axs[1].set_xticks(
+        np.arange(n) + 0.4 - width / 2,
+        list(labels) if labels is not None else [str(i) for i in range(n)],
+        rotation=90,
+        fontsize=7,
+    )
     units = ", ".join(sorted(set(config.machine.task_units)))
-    axs[1].set(xlabel="testing pair (traj_id)", ylabel=f"|X_N - X_T| ({units})", yscale="log",
-               title="final position error of the closed loop")
+    axs[1].set(
+        xlabel="testing pair (traj_id)",
+        ylabel=f"|X_N - X_T| ({units})",
+        yscale="log",
+        title="final position error of the closed loop",
+    )
     axs[0].legend(fontsize=7)
     axs[1].legend(fontsize=7, loc="lower left")
     for ax in axs:
@@ -459,27 +502,38 @@ def plot_robustness(result: RobustnessResult, target: float = 1e-4) -> Figure:
     """
     fig = Figure(figsize=(12, 4.5), layout="constrained")
     axs = fig.subplots(1, 2, sharey=True)
-    panels = (("payload", "payload mass error (plant - model) / model (%)", 100.0),
-              ("friction", "friction factor on F_v and F_c", 1.0))
+    panels = (
+        ("payload", "payload mass error (plant - model) / model (%)", 100.0),
+        ("friction", "friction factor on F_v and F_c", 1.0),
+    )
     markers = {"replan": "o", "open_loop": "s", "stepwise": "^"}
     for ax, (param, xlabel, scale) in zip(axs, panels, strict=True):
         for j, name in enumerate(result.controllers):
             for noisy in (False, True):
-                rows = [r for r in result.rows
-                        if (r.parameter == "friction") == (param == "friction")
-                        and name in r.summaries
-                        and (r.force_noise > 0.0) == noisy]
+                rows = [
+                    r
+                    for r in result.rows
+                    if (r.parameter == "friction") == (param == "friction")
+                    and name in r.summaries
+                    and (r.force_noise > 0.0) == noisy
+                ]
                 if not rows:
                     continue
-                x = np.array([scale * r.relative_error if param == "payload" else r.value
-                              for r in rows])
+                x = np.array(
+                    [scale * r.relative_error if param == "payload" else r.value for r in rows]
+                )
                 med = np.array([r.summaries[name].final_position_error["median"] for r in rows])
                 top = np.array([r.summaries[name].final_position_error["max"] for r in rows])
                 order = np.argsort(x)
                 c = f"C{j}"
-                ax.plot(x[order], np.maximum(med[order], 1e-12), markers.get(name, "o") + "-",
-                        color=c, mfc="none" if noisy else c,
-                        label=name + (" (force noise)" if noisy else ""))
+                ax.plot(
+                    x[order],
+                    np.maximum(med[order], 1e-12),
+                    markers.get(name, "o") + "-",
+                    color=c,
+                    mfc="none" if noisy else c,
+                    label=name + (" (force noise)" if noisy else ""),
+                )
                 ax.vlines(x, np.maximum(med, 1e-12), np.maximum(top, 1e-12), color=c, lw=0.8)
         ax.axhline(target, color="k", ls=":", lw=0.8, label=f"target {target:g} m")
         ax.set(xlabel=xlabel, yscale="log", title=f"{param} sweep")
@@ -577,8 +631,9 @@ def plot_stewart_path(
     for j, k in enumerate(picks):
         c = f"C{j % 10}"
         P = machine.platform_joints(X[k])
-        whole.plot(P[ring, 0], P[ring, 1], P[ring, 2], "-", color=c, lw=1.2,
-                   label=f"t = {t[k]:.2f} s")
+        whole.plot(
+            P[ring, 0], P[ring, 1], P[ring, 2], "-", color=c, lw=1.2, label=f"t = {t[k]:.2f} s"
+        )
         for i in range(len(b)):
             whole.plot(*np.stack([b[i], P[i]], 1), "-", color=c, lw=0.6, alpha=0.7)
         close.plot(*X[k, :3], "o", color=c, ms=5, label=f"t = {t[k]:.2f} s")
@@ -650,7 +705,9 @@ def plot_periods(
     for v in (h_min, h_max):
         if v is not None:
             ax.axhline(v, color="k", lw=0.8, ls=":")
-    ax.set(xlabel="period k", ylabel="h (s)", title=title or f"sampling periods (sum {h.sum():.3f} s)")
+    ax.set(
+        xlabel="period k", ylabel="h (s)", title=title or f"sampling periods (sum {h.sum():.3f} s)"
+    )
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     return fig

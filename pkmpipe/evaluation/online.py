@@ -47,8 +47,12 @@ __all__ = [
 #: The crude floor: this many nearest training moves per query (the issue's baseline).
 CRUDE_NEIGHBOURS = 20
 #: Targets of the learned stage (issue 10), drawn on the figure.
-TARGETS = {"cost_ratio_median": 1.003, "cost_ratio_p95": 1.01, "cost_ratio_max": 1.03,
-           "feasible_share": 0.98}
+TARGETS = {
+    "cost_ratio_median": 1.003,
+    "cost_ratio_p95": 1.01,
+    "cost_ratio_max": 1.03,
+    "feasible_share": 0.98,
+}
 
 
 def _q(a: np.ndarray) -> dict[str, float]:
@@ -56,8 +60,11 @@ def _q(a: np.ndarray) -> dict[str, float]:
     a = a[np.isfinite(a)]
     if a.size == 0:
         return {"median": float("nan"), "p95": float("nan"), "max": float("nan")}
-    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
-            "max": float(a.max())}
+    return {
+        "median": float(np.median(a)),
+        "p95": float(np.percentile(a, 95)),
+        "max": float(a.max()),
+    }
 
 
 @dataclass(frozen=True)
@@ -77,12 +84,33 @@ class PlannerFigures:
     cost_ratios: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
 
     @classmethod
-    def of(cls, name: str, feasible: np.ndarray, cost: np.ndarray, optimum: np.ndarray,
-           final_err: np.ndarray, final_speed: np.ndarray, worst: np.ndarray,
-           seconds_single: float, seconds_batch: float, note: str = "") -> PlannerFigures:
+    def of(
+        cls,
+        name: str,
+        feasible: np.ndarray,
+        cost: np.ndarray,
+        optimum: np.ndarray,
+        final_err: np.ndarray,
+        final_speed: np.ndarray,
+        worst: np.ndarray,
+        seconds_single: float,
+        seconds_batch: float,
+        note: str = "",
+    ) -> PlannerFigures:
         ratio = np.where(feasible, np.asarray(cost) / np.asarray(optimum), np.nan)
-        return cls(name, int(feasible.size), float(np.mean(feasible)), _q(ratio), _q(final_err),
-                   _q(final_speed), _q(worst), seconds_single, seconds_batch, note, ratio)
+        return cls(
+            name,
+            int(feasible.size),
+            float(np.mean(feasible)),
+            _q(ratio),
+            _q(final_err),
+            _q(final_speed),
+            _q(worst),
+            seconds_single,
+            seconds_batch,
+            note,
+            ratio,
+        )
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -136,8 +164,13 @@ class WarmStartFigures:
         return self.cpu_cold / max(self.cpu_warm, 1e-300)
 
     def to_dict(self) -> dict[str, Any]:
-        return {**asdict(self), "inner_ratio": self.inner_ratio, "time_ratio": self.time_ratio,
-                "batch_time_ratio": self.batch_time_ratio, "cpu_ratio": self.cpu_ratio}
+        return {
+            **asdict(self),
+            "inner_ratio": self.inner_ratio,
+            "time_ratio": self.time_ratio,
+            "batch_time_ratio": self.batch_time_ratio,
+            "cpu_ratio": self.cpu_ratio,
+        }
 
 
 @dataclass(frozen=True)
@@ -175,8 +208,15 @@ class OnlineEvaluation:
     def from_dict(cls, d: Mapping[str, Any]) -> OnlineEvaluation:
         """The figures of :meth:`to_dict` (``metrics.json``); the moves and paths themselves
         (arrays) are not stored there and come back empty."""
-        return from_dict(cls, {**d, "warm": d.get("warm_start"),
-                               "starts": np.zeros((0, 0)), "goals": np.zeros((0, 0))})
+        return from_dict(
+            cls,
+            {
+                **d,
+                "warm": d.get("warm_start"),
+                "starts": np.zeros((0, 0)),
+                "goals": np.zeros((0, 0)),
+            },
+        )
 
 
 def timed(fn: Callable[[], object], repeats: int = 5) -> float:
@@ -191,8 +231,14 @@ def timed(fn: Callable[[], object], repeats: int = 5) -> float:
 
 
 def crude_knn(
-    config: Config, train_starts: np.ndarray, train_goals: np.ndarray, train_h: np.ndarray,
-    train_v: np.ndarray, starts: np.ndarray, goals: np.ndarray, k: int = CRUDE_NEIGHBOURS,
+    config: Config,
+    train_starts: np.ndarray,
+    train_goals: np.ndarray,
+    train_h: np.ndarray,
+    train_v: np.ndarray,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    k: int = CRUDE_NEIGHBOURS,
 ) -> tuple[np.ndarray, np.ndarray, Scores]:
     """The issue's floor: per move, the ``k`` nearest training moves in ``(start, goal)``, each
     with its periods scaled by ``sqrt(L / L_i)`` (the length ratio), clipped and projected onto
@@ -214,8 +260,11 @@ def crude_knn(
     tr = Transcription(config, (), False)
     sc = score(tr, h, v, BatchData.from_arrays(S, G))
     feas = sc.feasible.reshape(B, k)
-    pick = np.where(feas.any(1), np.where(feas, sc.cost.reshape(B, k), np.inf).argmin(1),
-                    sc.worst_scaled_violation.reshape(B, k).argmin(1))
+    pick = np.where(
+        feas.any(1),
+        np.where(feas, sc.cost.reshape(B, k), np.inf).argmin(1),
+        sc.worst_scaled_violation.reshape(B, k).argmin(1),
+    )
     rows = np.arange(B) * k + pick
     keep = score(tr, h[rows], v[rows], BatchData.from_arrays(starts, goals))
     return h[rows], v[rows], keep
@@ -256,8 +305,9 @@ def evaluate_online(
         cold = solve_batch(problems)
         wall_cold = time.perf_counter() - t0
         ald_batch = wall_cold / len(problems)
-        ald_single = float(np.median([timed(functools.partial(solve, p), repeats=1)
-                                      for p in problems[:3]]))
+        ald_single = float(
+            np.median([timed(functools.partial(solve, p), repeats=1) for p in problems[:3]])
+        )
     # moves where ALD did not converge keep their figures but get no cost ratio
     opt_ok = np.array([r.success for r in cold])
     ref = np.where(opt_ok, np.array([r.cost for r in cold]), np.nan)
@@ -270,13 +320,29 @@ def evaluate_online(
     def learned_figures(name: str, models: tuple[str, ...] | None) -> Any:
         lb = planner.learned(S, G, models)
         batch = timed(functools.partial(planner.learned, S, G, models), repeats) / len(sel)
-        single = float(np.median([timed(functools.partial(planner.learned, S[i], G[i], models),
-                                        repeats) for i in singles]))
+        single = float(
+            np.median(
+                [
+                    timed(functools.partial(planner.learned, S[i], G[i], models), repeats)
+                    for i in singles
+                ]
+            )
+        )
         sc = lb.scores
-        figures.append(PlannerFigures.of(
-            name, sc.feasible, sc.cost, ref, sc.final_position_error, sc.final_speed,
-            sc.worst_scaled_violation, single, batch,
-            note="ensemble of every model" if models is not None and len(models) > 1 else ""))
+        figures.append(
+            PlannerFigures.of(
+                name,
+                sc.feasible,
+                sc.cost,
+                ref,
+                sc.final_position_error,
+                sc.final_speed,
+                sc.worst_scaled_violation,
+                single,
+                batch,
+                note="ensemble of every model" if models is not None and len(models) > 1 else "",
+            )
+        )
         paths[name] = lb.evaluation.X
         return lb
 
@@ -292,32 +358,60 @@ def evaluate_online(
             return crude_knn(cfg, tr.starts, tr.goals, tr.h, tr.v, S, G)
 
         def crude_one(i: int) -> Any:
-            return crude_knn(cfg, tr.starts, tr.goals, tr.h, tr.v, S[i:i + 1], G[i:i + 1])
+            return crude_knn(cfg, tr.starts, tr.goals, tr.h, tr.v, S[i : i + 1], G[i : i + 1])
 
         _, _, sc = crude()
         batch = timed(crude, repeats) / len(sel)
-        single = float(np.median([timed(functools.partial(crude_one, int(i)), repeats)
-                                  for i in singles]))
-        figures.append(PlannerFigures.of(
-            f"crude k-NN ({CRUDE_NEIGHBOURS} nearest, floor)", sc.feasible, sc.cost, ref,
-            sc.final_position_error, sc.final_speed, sc.worst_scaled_violation, single, batch))
+        single = float(
+            np.median([timed(functools.partial(crude_one, int(i)), repeats) for i in singles])
+        )
+        figures.append(
+            PlannerFigures.of(
+                f"crude k-NN ({CRUDE_NEIGHBOURS} nearest, floor)",
+                sc.feasible,
+                sc.cost,
+                ref,
+                sc.final_position_error,
+                sc.final_speed,
+                sc.worst_scaled_violation,
+                single,
+                batch,
+            )
+        )
     for label, (fn, inputs) in (stepwise or {}).items():
         figures.append(_stepwise(label, fn, inputs, cfg, S, G, ref, singles, repeats))
-    warm_figs = (_warm_start(planner, chosen, problems, cold, wall_cold, len(singles),
-                             warm_repeats) if warm else None)
+    warm_figs = (
+        _warm_start(planner, chosen, problems, cold, wall_cold, len(singles), warm_repeats)
+        if warm
+        else None
+    )
     return OnlineEvaluation(
-        source=source, n_moves=len(sel),
+        source=source,
+        n_moves=len(sel),
         n_training_moves=int(planner.metadata.get("n_training_moves", 0)),
         n_reference=int(opt_ok.sum()),
-        selected=tuple(planner.default_models), planners=tuple(figures),
-        ald_seconds_single=ald_single, ald_seconds_batch=ald_batch, warm=warm_figs,
-        starts=S, goals=G, paths=paths,
+        selected=tuple(planner.default_models),
+        planners=tuple(figures),
+        ald_seconds_single=ald_single,
+        ald_seconds_batch=ald_batch,
+        warm=warm_figs,
+        starts=S,
+        goals=G,
+        paths=paths,
     )
 
 
-def _stepwise(label: str, fn: Callable[[np.ndarray], np.ndarray], inputs: str, cfg: Config,
-              S: np.ndarray, G: np.ndarray, ref: np.ndarray, singles: np.ndarray,
-              repeats: int) -> PlannerFigures:
+def _stepwise(
+    label: str,
+    fn: Callable[[np.ndarray], np.ndarray],
+    inputs: str,
+    cfg: Config,
+    S: np.ndarray,
+    G: np.ndarray,
+    ref: np.ndarray,
+    singles: np.ndarray,
+    repeats: int,
+) -> PlannerFigures:
     """The paper's step-wise planner in closed loop (:mod:`pkmpipe.evaluation.rollout`)."""
     from pkmpipe.evaluation.rollout import closed_loop_batch, plan_online
 
@@ -325,27 +419,57 @@ def _stepwise(label: str, fn: Callable[[np.ndarray], np.ndarray], inputs: str, c
     err = np.array([r.final_position_error for r in ro])
     speed = np.array([r.final_speed for r in ro])
     worst = np.array([r.max_violation for r in ro])
-    feasible = (np.nan_to_num(worst, nan=np.inf) <= 1e-6) & (np.nan_to_num(err, nan=np.inf)
-                                                             <= 1e-9) & (speed <= 1e-9)
+    feasible = (
+        (np.nan_to_num(worst, nan=np.inf) <= 1e-6)
+        & (np.nan_to_num(err, nan=np.inf) <= 1e-9)
+        & (speed <= 1e-9)
+    )
+
     def run(i: int | None) -> Any:
         rows = slice(None) if i is None else slice(i, i + 1)
         return plan_online(fn, S[rows], G[rows], cfg, inputs=inputs)
 
     batch = timed(functools.partial(run, None), repeats) / len(S)
-    single = float(np.median([timed(functools.partial(run, int(i)), repeats)
-                              for i in singles[:5]]))
+    single = float(np.median([timed(functools.partial(run, int(i)), repeats) for i in singles[:5]]))
     cost = np.array([r.cost for r in ro])
     diverged = int(sum(r.diverged for r in ro))
-    fig = PlannerFigures.of(label, feasible, cost, ref, err, speed, worst, single, batch,
-                            note=f"closed loop; {diverged} diverged")
+    fig = PlannerFigures.of(
+        label,
+        feasible,
+        cost,
+        ref,
+        err,
+        speed,
+        worst,
+        single,
+        batch,
+        note=f"closed loop; {diverged} diverged",
+    )
     # its cost ratios over every move that did not diverge (it never reaches the goal exactly)
-    return PlannerFigures(fig.name, fig.n, fig.feasible_share, _q(cost / ref),
-                          fig.final_position_error, fig.final_speed, fig.worst_violation,
-                          single, batch, fig.note, cost / ref)
+    return PlannerFigures(
+        fig.name,
+        fig.n,
+        fig.feasible_share,
+        _q(cost / ref),
+        fig.final_position_error,
+        fig.final_speed,
+        fig.worst_violation,
+        single,
+        batch,
+        fig.note,
+        cost / ref,
+    )
 
 
-def _warm_start(planner: Any, lb: Any, problems: list, cold: list, wall_cold: float,
-                n_single: int, repeats: int = 1) -> WarmStartFigures:
+def _warm_start(
+    planner: Any,
+    lb: Any,
+    problems: list,
+    cold: list,
+    wall_cold: float,
+    n_single: int,
+    repeats: int = 1,
+) -> WarmStartFigures:
     """ALD from the planner's learned plans against the cold start (same moves); the cost gap
     over the moves where both converged. ``cold``, ``wall_cold``: the cold batched solve
     already made (one of the ``repeats``)."""
@@ -391,8 +515,11 @@ def _warm_start(planner: Any, lb: Any, problems: list, cold: list, wall_cold: fl
         cpu_warm=float(np.median([r.cpu_seconds for r in warm])),
         single_cold=float(np.median(single_cold)) if single_cold else np.nan,
         single_warm=float(np.median(single_warm)) if single_warm else np.nan,
-        n_single=n_single, wall_cold=wall_cold, wall_warm=wall_warm,
-        cost_gap_median=_q(gap)["median"], cost_gap_abs_max=_q(np.abs(gap))["max"],
+        n_single=n_single,
+        wall_cold=wall_cold,
+        wall_warm=wall_warm,
+        cost_gap_median=_q(gap)["median"],
+        cost_gap_abs_max=_q(np.abs(gap))["max"],
         share_same_optimum=float(np.mean(np.abs(gap[both]) <= 1e-6)) if both.any() else np.nan,
         repeats=repeats,
     )
@@ -407,8 +534,11 @@ def plot_online(ev: OnlineEvaluation, config: Config, n_paths: int = 6) -> Any:
     fig = Figure(figsize=(12, 5), layout="constrained")
     axs = fig.subplots(1, 2)
     ws = config.workspace
-    axs[0].add_patch(Rectangle((ws.x_min, ws.y_min), ws.x_max - ws.x_min, ws.y_max - ws.y_min,
-                               fill=False, ls=":"))
+    axs[0].add_patch(
+        Rectangle(
+            (ws.x_min, ws.y_min), ws.x_max - ws.x_min, ws.y_max - ws.y_min, fill=False, ls=":"
+        )
+    )
     planner_name = ev.planners[0].name
     for i in range(min(n_paths, ev.n_moves)):
         c = f"C{i % 10}"
@@ -427,8 +557,9 @@ def plot_online(ev: OnlineEvaluation, config: Config, n_paths: int = 6) -> Any:
     for key, ls in (("cost_ratio_median", ":"), ("cost_ratio_p95", "--"), ("cost_ratio_max", "-.")):
         axs[1].axhline(TARGETS[key] - 1.0, color="k", lw=0.8, ls=ls, label=f"target {key[11:]}")
     axs[1].set_yscale("log")
-    axs[1].set_xticks(range(len(ev.planners)), [p.name for p in ev.planners], rotation=30,
-                      ha="right", fontsize=7)
+    axs[1].set_xticks(
+        range(len(ev.planners)), [p.name for p in ev.planners], rotation=30, ha="right", fontsize=7
+    )
     axs[1].set(ylabel="cost ratio - 1 (to the ALD optimum)", title="cost ratio per move")
     for ax in axs:
         ax.legend(fontsize=7)

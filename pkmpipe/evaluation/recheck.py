@@ -100,12 +100,16 @@ def recheck(
         "acceleration": worst((np.abs(v) - amax) / amax),
         "workspace": worst((X[inner] - hi) / (hi - lo), (lo - X[inner]) / (hi - lo)),
         # kappa <= kappa_max in the chosen mode: 1/kappa >= 1/kappa_max
-        "conditioning": worst(1.0 - lim.kappa_max * s,
-                              (lim.kappa_min - kappa) / max(lim.kappa_min, 1.0)),
+        "conditioning": worst(
+            1.0 - lim.kappa_max * s, (lim.kappa_min - kappa) / max(lim.kappa_min, 1.0)
+        ),
         "travel_time": 0.0 if energy_only else worst(np.array([(h.sum() - lim.T_max) / lim.T_max])),
-        "period": 0.0 if energy_only else worst((lim.h_min - h) / lim.h_min,
-                                                (h - lim.h_max) / lim.h_max),
-        "final_state": float(np.abs(np.concatenate([X[-1] - np.asarray(goal), Xd[-1] / vmax])).max()),
+        "period": 0.0
+        if energy_only
+        else worst((lim.h_min - h) / lim.h_min, (h - lim.h_max) / lim.h_max),
+        "final_state": float(
+            np.abs(np.concatenate([X[-1] - np.asarray(goal), Xd[-1] / vmax])).max()
+        ),
     }
     if len(passages):
         err = np.hypot.reduce(X[list(passage_indices)] - np.asarray(passages, dtype=float), axis=-1)
@@ -159,8 +163,9 @@ def recheck_dataset(run_dir: Any, tol: float = 1e-6) -> DatasetRecheck:
     ids = np.asarray(samples["traj_id"])
     k = np.asarray(samples["k"])
     h_all = np.asarray(samples[names.PERIOD], dtype=float)
-    v_all = np.stack([np.asarray(samples[c], dtype=float)
-                      for c in names.acceleration_names(machine)], -1)
+    v_all = np.stack(
+        [np.asarray(samples[c], dtype=float) for c in names.acceleration_names(machine)], -1
+    )
     starts = np.stack([trajs[c] for c in names.start_names(machine)], -1)
     goals = np.stack([trajs[c] for c in names.goal_names(machine)], -1)
     out: dict[int, float] = {}
@@ -169,6 +174,7 @@ def recheck_dataset(run_dir: Any, tol: float = 1e-6) -> DatasetRecheck:
             continue
         rows = np.flatnonzero(ids == tid)
         rows = rows[np.argsort(k[rows])]
-        out[int(tid)] = recheck(config, starts[row], goals[row], h_all[rows],
-                                v_all[rows]).max_violation
+        out[int(tid)] = recheck(
+            config, starts[row], goals[row], h_all[rows], v_all[rows]
+        ).max_violation
     return DatasetRecheck(len(trajs["traj_id"]), len(out), out, tol)

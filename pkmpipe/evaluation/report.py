@@ -237,8 +237,9 @@ def run_evaluate(
         An upstream folder is missing, damaged or stale, or was made for another problem; the
         message names the command to run.
     """
-    upstream_ready(Path(run_dir), ((DATASET, GENERATE_CMD), (CLUSTERS, CLUSTER_CMD),
-                                   (MODEL, TRAIN_CMD)), wait)
+    upstream_ready(
+        Path(run_dir), ((DATASET, GENERATE_CMD), (CLUSTERS, CLUSTER_CMD), (MODEL, TRAIN_CMD)), wait
+    )
     with stage_lock(Path(run_dir) / REPORT, EVALUATE_CMD, wait=wait):
         return _evaluate(Path(run_dir), config, force, progress)
 
@@ -258,8 +259,11 @@ def _evaluate(
         if loaded is not None:
             return loaded
         stale_layout = True
-    reasons = ([f"{METRICS_JSON} of another layout"] if stale_layout
-               else _reasons(out, config, inputs, force))
+    reasons = (
+        [f"{METRICS_JSON} of another layout"]
+        if stale_layout
+        else _reasons(out, config, inputs, force)
+    )
 
     start_clock = time.perf_counter()
     t2 = list(dict.fromkeys(config.evaluate.table2_N))
@@ -267,8 +271,14 @@ def _evaluate(
     begin_stage(out)  # an interrupted rebuild never looks up to date
 
     steps.start("reading the data set and the models")
-    main = _load_variant(config, config.train.inputs, run_dir / MODEL, manifests[MODEL],
-                         run_dir, f"{run_dir / MODEL} (`{TRAIN_CMD}`)")
+    main = _load_variant(
+        config,
+        config.train.inputs,
+        run_dir / MODEL,
+        manifests[MODEL],
+        run_dir,
+        f"{run_dir / MODEL} (`{TRAIN_CMD}`)",
+    )
     steps.finish()
     steps.start(f"the {other} variant: " + ("loading" if _has_model(given) else "training"))
     second = _other_variant(run_dir, out, config, other, given)
@@ -286,8 +296,7 @@ def _evaluate(
     steps.finish()
     figures: dict[str, tuple[Any, str]] = {}
     ald = _ald_sections(config, refs, t2, cases, solved, figures)
-    conditioning = _conditioning(config, run_dir, manifests[DATASET], solved.get("paper"),
-                                 figures)
+    conditioning = _conditioning(config, run_dir, manifests[DATASET], solved.get("paper"), figures)
 
     # --- learned planners ---------------------------------------------------------------------
     steps.start("NeFuMOP: RMS per split (Tables III-IV), memberships, training history")
@@ -353,12 +362,22 @@ def _evaluate(
         config,
         inputs,
         files,
-        extra={"seconds": round(float(ready["seconds"]), 3), "convergence_warnings": n_warn,
-               "variants": {v: variants[v].source for v in VARIANTS}},
+        extra={
+            "seconds": round(float(ready["seconds"]), 3),
+            "convergence_warnings": n_warn,
+            "variants": {v: variants[v].source for v in VARIANTS},
+        },
         seed=config.evaluate.seed,
     )
-    return EvaluateResult(out, False, tuple(reasons), report, tuple(files),
-                          time.perf_counter() - start_clock, manifest)
+    return EvaluateResult(
+        out,
+        False,
+        tuple(reasons),
+        report,
+        tuple(files),
+        time.perf_counter() - start_clock,
+        manifest,
+    )
 
 
 # --- upstream ----------------------------------------------------------------------------------
@@ -378,14 +397,18 @@ def _check_upstream(run_dir: Path, config: Config) -> dict[str, dict[str, Any]]:
         (MODEL, md, ("cluster", "train"), TRAIN_CMD),
     ):
         old = man.get("config", {})
-        d = config_differences({s: old.get(s, {}) for s in sections},
-                               {s: current[s] for s in sections})
+        d = config_differences(
+            {s: old.get(s, {}) for s in sections}, {s: current[s] for s in sections}
+        )
         if name == CLUSTERS and old.get("train", {}).get("inputs") != config.train.inputs:
             d.append(f"train.inputs: {old.get('train', {}).get('inputs')} -> {config.train.inputs}")
         # clusters made before train.goal_frame existed are in the absolute frame
         old_frame = old.get("train", {}).get("goal_frame", "absolute")
-        if name == CLUSTERS and config.train.inputs == "state+goal" and not d and (
-            old_frame != config.train.goal_frame
+        if (
+            name == CLUSTERS
+            and config.train.inputs == "state+goal"
+            and not d
+            and (old_frame != config.train.goal_frame)
         ):
             d.append(f"train.goal_frame: {old_frame} -> {config.train.goal_frame}")
         if d:
@@ -397,7 +420,9 @@ def _check_upstream(run_dir: Path, config: Config) -> dict[str, dict[str, Any]]:
 
 
 def _check_made_from(
-    directory: Path, manifest: Mapping[str, Any], upstream: Mapping[str, Mapping[str, Any]],
+    directory: Path,
+    manifest: Mapping[str, Any],
+    upstream: Mapping[str, Mapping[str, Any]],
     command: str,
 ) -> None:
     """Every ``stage/file`` input recorded in ``manifest`` must equal the upstream file's hash."""
@@ -458,8 +483,12 @@ def _has_model(directory: Path) -> bool:
 
 
 def _load_variant(
-    config: Config, inputs: str, directory: Path, manifest: Mapping[str, Any],
-    run_dir: Path | None, source: str,
+    config: Config,
+    inputs: str,
+    directory: Path,
+    manifest: Mapping[str, Any],
+    run_dir: Path | None,
+    source: str,
 ) -> _Variant:
     from pkmpipe.fuzzy.stages import input_names
 
@@ -473,9 +502,7 @@ def _load_variant(
     return _Variant(inputs, planner, directory, source, manifest, run_dir)
 
 
-def _other_variant(
-    run_dir: Path, out: Path, config: Config, inputs: str, given: Path
-) -> _Variant:
+def _other_variant(run_dir: Path, out: Path, config: Config, inputs: str, given: Path) -> _Variant:
     """The variant not in ``DIR/model``: from ``given`` if it holds a model, else trained here."""
     if _has_model(given):
         manifest = check_upstream(run_dir, given.name, f"{TRAIN_CMD} (train.inputs = {inputs})")
@@ -489,8 +516,14 @@ def _other_variant(
     cfg = _variant_config(config, inputs)
     run_cluster(sub, cfg)
     result = run_train(sub, cfg)
-    return _Variant(inputs, result.planner, result.directory, f"{result.directory} (trained by "
-                    f"`{EVALUATE_CMD}`: train.inputs = {inputs})", result.manifest, sub)
+    return _Variant(
+        inputs,
+        result.planner,
+        result.directory,
+        f"{result.directory} (trained by `{EVALUATE_CMD}`: train.inputs = {inputs})",
+        result.manifest,
+        sub,
+    )
 
 
 def _variant_config(config: Config, inputs: str) -> Config:
@@ -545,8 +578,10 @@ def _dataset_summary(run_dir: Path, manifest: Mapping[str, Any]) -> DatasetSumma
 
 
 def _with_N(config: Config, N: int) -> Config:
-    return config if N == config.problem.N else config.replace(
-        problem=dataclasses.replace(config.problem, N=int(N))
+    return (
+        config
+        if N == config.problem.N
+        else config.replace(problem=dataclasses.replace(config.problem, N=int(N)))
     )
 
 
@@ -559,13 +594,28 @@ def _mass_pair(config: Config, refs: ReferenceCases) -> tuple[float, float]:
 def _machine_summary(config: Config, refs: ReferenceCases) -> MachineSummary:
     """What the report's tables are laid out by: the machine's names and units, the cases."""
     m = config.machine
-    circle = None if refs.circle is None else CircleGeometry(
-        tuple(float(c) for c in refs.circle[0]), float(refs.circle[1]))
-    cases = CaseGeometry(tuple(refs.start), tuple(refs.goal),
-                         tuple(tuple(p) for p in refs.passages), circle, refs.source)
-    return MachineSummary(m.kind, tuple(m.task_names), tuple(m.task_units),
-                          tuple(m.actuator_names), tuple(m.actuator_units),
-                          tuple(qn.model_outputs(m)), qn.units(m), cases)
+    circle = (
+        None
+        if refs.circle is None
+        else CircleGeometry(tuple(float(c) for c in refs.circle[0]), float(refs.circle[1]))
+    )
+    cases = CaseGeometry(
+        tuple(refs.start),
+        tuple(refs.goal),
+        tuple(tuple(p) for p in refs.passages),
+        circle,
+        refs.source,
+    )
+    return MachineSummary(
+        m.kind,
+        tuple(m.task_names),
+        tuple(m.task_units),
+        tuple(m.actuator_names),
+        tuple(m.actuator_units),
+        tuple(qn.model_outputs(m)),
+        qn.units(m),
+        cases,
+    )
 
 
 def _paper_cases(
@@ -690,7 +740,9 @@ def _ald_sections(
             "sampling periods, forces against their limits, cumulative electric energy.",
         )
         figures.update(_spatial_figures(paper, config, refs.name))
-        runs = [(f"N = {N}", solved[f"table2_N{N}"][0]) for N in table2_N if f"table2_N{N}" in solved]
+        runs = [
+            (f"N = {N}", solved[f"table2_N{N}"][0]) for N in table2_N if f"table2_N{N}" in solved
+        ]
         figures["fig06_paths_table2.png"] = (
             plot_path(runs or [("ALD", paper)], config, "Table II runs: EE paths"),
             f"EE paths of the Table II runs (the {refs.name} planned with each N).",
@@ -708,20 +760,31 @@ def _ald_sections(
             "Fig. 8 analogue: time-energy optimum vs energy-only (w_t = 0, periods frozen at "
             "T_max / N): periods, positions, forces, travel times.",
         )
-    time_energy = TimeEnergy(pm("paper"), pm("energy_only"),
-                             mx.PAPER["time_energy_percent_faster"],
-                             mx.PAPER["time_energy_percent_faster_ipopt"], faster, energy_change)
+    time_energy = TimeEnergy(
+        pm("paper"),
+        pm("energy_only"),
+        mx.PAPER["time_energy_percent_faster"],
+        mx.PAPER["time_energy_percent_faster_ipopt"],
+        faster,
+        energy_change,
+    )
 
-    passages = PassagesCase(tuple(tuple(p) for p in refs.passages), config.limits.tol_pass,
-                            mx.PAPER["passage_precision"], pm("passages"))
+    passages = PassagesCase(
+        tuple(tuple(p) for p in refs.passages),
+        config.limits.tol_pass,
+        mx.PAPER["passage_precision"],
+        pm("passages"),
+    )
     if "passages" in solved:
         r = solved["passages"][0]
         prob = cases["passages"]
         assert isinstance(prob, PlanningProblem)  # solved implies a problem
         passages = dataclasses.replace(
-            passages, passage_indices=tuple(int(k) for k in prob.passage_indices),
+            passages,
+            passage_indices=tuple(int(k) for k in prob.passage_indices),
             passage_errors=tuple(r.passage_errors.tolist()),
-            max_passage_error=float(r.passage_errors.max()) if r.passage_errors.size else 0.0)
+            max_passage_error=float(r.passage_errors.max()) if r.passage_errors.size else 0.0,
+        )
         figures["fig09_passages.png"] = (
             plot_passages(r, refs.passages, config, mx.PAPER["passage_precision"]),
             f"Fig. 9 analogue: the {refs.name} through "
@@ -739,17 +802,16 @@ def _ald_sections(
             100.0 * (b.cost_energy - a.cost_energy) / a.cost_energy if a.cost_energy else math.nan
         )
         figures["fig10_mass.png"] = (
-            plot_mass_sensitivity(
-                [(f"m_ee = {m1:g} kg", a), (f"m_ee = {m2:g} kg", b)], config
-            ),
+            plot_mass_sensitivity([(f"m_ee = {m1:g} kg", a), (f"m_ee = {m2:g} kg", b)], config),
             f"Fig. 10 analogue: the {refs.name} with m_ee = {m1:g} kg and {m2:g} kg.",
         )
     mass = MassSensitivity((m1, m2), pm("paper"), pm("mass"), time_change, mass_energy_change)
     circle = CircleCase(pm("circle"))
     if "circle" in solved:
         r = solved["circle"][0]
-        circle = CircleCase(circle.ald, float(r.passage_errors.max())
-                            if r.passage_errors.size else 0.0)
+        circle = CircleCase(
+            circle.ald, float(r.passage_errors.max()) if r.passage_errors.size else 0.0
+        )
     return _AldSections(table2, paper_case, time_energy, passages, mass, circle)
 
 
@@ -774,8 +836,9 @@ def _spatial_figures(r: PlanResult, config: Config, name: str) -> dict[str, tupl
             "platform centre's path with the platform's x axis and normal, the Euler angles.",
         )
     out["fig06_forces.png"] = (
-        plot_leg_forces(t, tr.tau_start, lim.tau_min, lim.tau_max, tr.tau_end,
-                        title=f"{name}: actuator forces"),
+        plot_leg_forces(
+            t, tr.tau_start, lim.tau_min, lim.tau_max, tr.tau_end, title=f"{name}: actuator forces"
+        ),
         f"The {name}'s actuator forces at both ends of every period against their limits.",
     )
     out["fig06_periods.png"] = (
@@ -811,10 +874,12 @@ def _conditioning(
     directory = run_dir / DATASET
     t = read_output_table(directory, manifest, TRAJECTORIES, GENERATE_CMD).to_pydict()
     task = list(machine.task_names)
-    s = read_output_table(directory, manifest, SAMPLES, GENERATE_CMD,
-                          ["traj_id", "k", "kappa", *task]).to_pydict()
-    converged = {tid for tid, st in zip(t["traj_id"], t["status"], strict=True)
-                 if st == "converged"}
+    s = read_output_table(
+        directory, manifest, SAMPLES, GENERATE_CMD, ["traj_id", "k", "kappa", *task]
+    ).to_pydict()
+    converged = {
+        tid for tid, st in zip(t["traj_id"], t["status"], strict=True) if st == "converged"
+    }
     sid, sk = np.asarray(s["traj_id"]), np.asarray(s["k"])
     kappa = np.asarray(s["kappa"], dtype=float)
     hit = (sk >= 1) & (kappa >= lim.kappa_max * (1.0 - KAPPA_ACTIVE_TOL))
@@ -825,7 +890,8 @@ def _conditioning(
         n_active=len(active_ids),
         active_share=len(active_ids) / len(converged) if converged else math.nan,
         kappa_max_seen=float(np.nanmax(kappa[np.isin(sid, list(converged))]))
-        if converged else math.nan,
+        if converged
+        else math.nan,
         rule=f"active: some sample k >= 1 with kappa >= kappa_max (1 - {KAPPA_ACTIVE_TOL:g})",
     )
     if planar:
@@ -846,14 +912,17 @@ def _conditioning(
         with np.errstate(all="ignore"):
             k_line = np.asarray(machine.condition_number(line), dtype=float)
             s_line = np.asarray(machine.inverse_condition_number(line), dtype=float)
-        out = dataclasses.replace(out, reference=ConditioningReference(
-            status=r.status.value,
-            straight_line_max_kappa=float(np.max(np.where(s_line > 0, k_line, np.inf))),
-            initial_max_kappa=float(np.max(r.initial.kappa[1:-1])),
-            optimum_max_kappa=float(np.max(r.trajectory.kappa[1:-1])),
-            optimum_conditioning_violation=float(r.violations.get("conditioning", math.nan)),
-            active=int(r.active.get("conditioning", 0)),
-        ))
+        out = dataclasses.replace(
+            out,
+            reference=ConditioningReference(
+                status=r.status.value,
+                straight_line_max_kappa=float(np.max(np.where(s_line > 0, k_line, np.inf))),
+                initial_max_kappa=float(np.max(r.initial.kappa[1:-1])),
+                optimum_max_kappa=float(np.max(r.trajectory.kappa[1:-1])),
+                optimum_conditioning_violation=float(r.violations.get("conditioning", math.nan)),
+                active=int(r.active.get("conditioning", 0)),
+            ),
+        )
     if not planar:
         return out
     from pkmpipe.evaluation.figures import plot_kappa_map
@@ -861,16 +930,22 @@ def _conditioning(
     paths: list[tuple[str, np.ndarray]] = []
     if paper is not None:
         r = paper[0]
-        paths += [("reference move: initial guess (straight line)", r.initial.X),
-                  ("reference move: ALD optimum", r.trajectory.X)]
+        paths += [
+            ("reference move: initial guess (straight line)", r.initial.X),
+            ("reference move: ALD optimum", r.trajectory.X),
+        ]
     xy = np.column_stack([np.asarray(s[c], dtype=float) for c in task])
     goal_cols = list(qn.goal_names(machine))
     goals = {tid: [t[c][i] for c in goal_cols] for i, tid in enumerate(t["traj_id"])}
     for j, tid in enumerate(active_ids[:KAPPA_MAP_PATHS]):
         rows = np.flatnonzero(sid == tid)
         rows = rows[np.argsort(sk[rows])]
-        paths.append((f"data set, conditioning active (traj {tid})" if j == 0 else "_nolegend_",
-                      np.vstack([xy[rows], [goals[tid][:d]]])))
+        paths.append(
+            (
+                f"data set, conditioning active (traj {tid})" if j == 0 else "_nolegend_",
+                np.vstack([xy[rows], [goals[tid][:d]]]),
+            )
+        )
     figures["fig17_kappa_map.png"] = (
         plot_kappa_map(machine, ws, lim.kappa_max, paths),
         f"Condition number over the workspace box with the kappa_max = {lim.kappa_max:g} "
@@ -895,12 +970,16 @@ def _history(variant: _Variant) -> tuple[np.ndarray, int, int, float]:
     meta = variant.planner.metadata
     try:
         doc = read_output_json(variant.directory, variant.manifest, "history.json", TRAIN_CMD)
-        rows = np.asarray([[math.nan if v is None else float(v) for v in r[1:4]]
-                           for r in doc["rows"]], dtype=float).reshape(-1, 3)
+        rows = np.asarray(
+            [[math.nan if v is None else float(v) for v in r[1:4]] for r in doc["rows"]],
+            dtype=float,
+        ).reshape(-1, 3)
         best, n = int(doc["best_epoch"]), int(doc["n_epochs"])
     except (ArtifactError, ValueError, KeyError, TypeError):
-        rows = np.asarray([[math.nan if v is None else float(v) for v in r]
-                           for r in meta.get("history", [])], dtype=float).reshape(-1, 3)
+        rows = np.asarray(
+            [[math.nan if v is None else float(v) for v in r] for r in meta.get("history", [])],
+            dtype=float,
+        ).reshape(-1, 3)
         best, n = int(meta.get("best_epoch", 0)), int(meta.get("n_epochs", rows.shape[0]))
     seconds = variant.manifest.get("extra", {}).get("seconds", meta.get("seconds", math.nan))
     return rows, best, n, float(seconds)
@@ -950,8 +1029,9 @@ def _learning(
         raw_bounds = np.stack([d.train.X.min(axis=0), d.train.X.max(axis=0)])
         for split in ("train", "test", "check"):
             part = d.splits[split]
-            entry[split] = RmsSplit.of(_measured(p), part.X, part.Y, p.output_bounds,
-                                       p.output_names)
+            entry[split] = RmsSplit.of(
+                _measured(p), part.X, part.Y, p.output_bounds, p.output_names
+            )
         for si, split in enumerate(("test", "check")):
             part = d.splits[split]
             Xp = mx.perturbed_inputs(part.X, raw_bounds, ev.perturbation, ev.seed, (vi, si))
@@ -965,29 +1045,39 @@ def _learning(
             try:
                 cl = load_clusters(v.run_dir)
                 k = p.n_features
-                initial = (cl.centers[:, :k], math.sqrt(2.0) * np.broadcast_to(
-                    cl.sigmas[:k], cl.centers[:, :k].shape))
+                initial = (
+                    cl.centers[:, :k],
+                    math.sqrt(2.0) * np.broadcast_to(cl.sigmas[:k], cl.centers[:, :k].shape),
+                )
             except ArtifactError:
                 initial = None
         tag = VARIANT_TAG[name]
         figures[f"fig11_memberships_{tag}.png"] = (
-            plot_memberships(p.input_bounds, p.a, p.b, p.feature_names,
-                             [qn.units(config.machine).get(n, "") for n in p.feature_names],
-                             initial,
-                             f"Fig. 11 analogue: memberships after training, {v.label}"),
+            plot_memberships(
+                p.input_bounds,
+                p.a,
+                p.b,
+                p.feature_names,
+                [qn.units(config.machine).get(n, "") for n in p.feature_names],
+                initial,
+                f"Fig. 11 analogue: memberships after training, {v.label}",
+            ),
             f"Fig. 11 analogue: Gaussian membership functions of the {p.n_rules} rules of "
             f"{v.label} after training, per input (physical units).",
         )
     perturbation = Perturbation(
-        ev.perturbation, ev.seed,
+        ev.perturbation,
+        ev.seed,
         "x + fraction * (max - min) * u, u ~ U[-1, 1] per entry (training-split range); "
         "targets unchanged; one stream SeedSequence(seed, spawn_key=(variant, split))",
     )
     figures["fig12_training.png"] = (
         plot_training_history(
             histories,
-            [("paper: training RMS 0.0154", mx.PAPER["rms_train"]),
-             ("paper: testing RMS 0.0019", mx.PAPER["rms_test"])],
+            [
+                ("paper: training RMS 0.0154", mx.PAPER["rms_train"]),
+                ("paper: testing RMS 0.0019", mx.PAPER["rms_test"]),
+            ],
         ),
         "Fig. 12 analogue: training and checking RMS per epoch (normalized units), both "
         "variants; the kept epoch (lowest checking RMS) dotted.",
@@ -1052,8 +1142,9 @@ def _testing_pairs(run_dir: Path, config: Config, manifest: Mapping[str, Any]) -
     start_cols, goal_cols = list(qn.start_names(machine)), list(qn.goal_names(machine))
     directory = run_dir / DATASET
     t = read_output_table(directory, manifest, TRAJECTORIES, GENERATE_CMD).to_pydict()
-    s = read_output_table(directory, manifest, SAMPLES, GENERATE_CMD, ["traj_id", "k", *task]
-                          ).to_pydict()
+    s = read_output_table(
+        directory, manifest, SAMPLES, GENERATE_CMD, ["traj_id", "k", *task]
+    ).to_pydict()
     test = [i for i, sp in enumerate(t["split"]) if sp == "test"]
     keep = [i for i in test if t["status"][i] == "converged"]
     sid = np.asarray(s["traj_id"])
@@ -1095,17 +1186,30 @@ def _closed_loop(
     summary: dict[str, ClosedLoopSummary] = {}
     plotted = []
     for name in VARIANTS:
-        ro = closed_loop_batch(_measured(variants[name].planner), pairs.starts, pairs.goals,
-                               config, inputs=name) if n else []
+        ro = (
+            closed_loop_batch(
+                _measured(variants[name].planner), pairs.starts, pairs.goals, config, inputs=name
+            )
+            if n
+            else []
+        )
         err = np.asarray([r.final_position_error for r in ro], dtype=float)
         ratio = np.asarray([r.cost / pairs.cost[i] for i, r in enumerate(ro)], dtype=float)
         for i, r in enumerate(ro):
             rollouts[i][name] = PairRollout(
-                diverged=r.diverged, final_position_error=r.final_position_error,
-                final_speed=r.final_speed, travel_time=r.travel_time, cost=r.cost,
-                cost_energy=r.cost_energy, cost_kinetic=r.cost_kinetic, cost_time=r.cost_time,
-                max_violation=r.max_violation, violations=dict(r.violations),
-                h_clipped=r.h_clipped, cost_ratio=float(ratio[i]))
+                diverged=r.diverged,
+                final_position_error=r.final_position_error,
+                final_speed=r.final_speed,
+                travel_time=r.travel_time,
+                cost=r.cost,
+                cost_energy=r.cost_energy,
+                cost_kinetic=r.cost_kinetic,
+                cost_time=r.cost_time,
+                max_violation=r.max_violation,
+                violations=dict(r.violations),
+                h_clipped=r.h_clipped,
+                cost_ratio=float(ratio[i]),
+            )
         summary[name] = ClosedLoopSummary(
             n_diverged=int(sum(r.diverged for r in ro)),
             n_within_tol_pass=int(np.sum(err <= config.limits.tol_pass)),
@@ -1121,8 +1225,7 @@ def _closed_loop(
         plotted.append((variants[name].label, [r.trajectory.X for r in ro], err.tolist()))
     if n:
         figures["fig14_closed_loop.png"] = (
-            plot_closed_loop(pairs.paths, plotted, config,
-                             labels=[str(i) for i in pairs.traj_id]),
+            plot_closed_loop(pairs.paths, plotted, config, labels=[str(i) for i in pairs.traj_id]),
             "Online planning in closed loop on the testing pairs: paths against the ALD optimum "
             "and the final position error, both variants.",
         )
@@ -1131,17 +1234,24 @@ def _closed_loop(
         n_excluded_not_converged=pairs.n_excluded,
         N=config.problem.N,
         rule="tau, h from the planner at the current state (+ goal); v = forward dynamics of "
-             "tau at that state, held over h (decoupling law, exact step); h clipped to "
-             "[h_min, h_max]; N periods; scored with the OCP's cost and constraints",
-        optima=OptimaSummary(Stats.of(pairs.cost), Stats.of(pairs.travel_time),
-                             Stats.of(pairs.max_violation)),
+        "tau at that state, held over h (decoupling law, exact step); h clipped to "
+        "[h_min, h_max]; N periods; scored with the OCP's cost and constraints",
+        optima=OptimaSummary(
+            Stats.of(pairs.cost), Stats.of(pairs.travel_time), Stats.of(pairs.max_violation)
+        ),
         variants=summary,
         pairs=tuple(
-            ClosedLoopPair(int(pairs.traj_id[i]), tuple(pairs.starts[i].tolist()),
-                           tuple(pairs.goals[i].tolist()),
-                           PairOptimum(float(pairs.cost[i]), float(pairs.travel_time[i]),
-                                       float(pairs.max_violation[i])), rollouts[i])
-            for i in range(n)),
+            ClosedLoopPair(
+                int(pairs.traj_id[i]),
+                tuple(pairs.starts[i].tolist()),
+                tuple(pairs.goals[i].tolist()),
+                PairOptimum(
+                    float(pairs.cost[i]), float(pairs.travel_time[i]), float(pairs.max_violation[i])
+                ),
+                rollouts[i],
+            )
+            for i in range(n)
+        ),
     )
 
 
@@ -1162,17 +1272,31 @@ def _online(
 
     model_dir = run_dir / MODEL
     if not (model_dir / PROPOSAL_DIR).is_dir():
-        return Skipped(read_manifest(model_dir).get("extra", {}).get("proposal", {}).get(
-            "skipped", f"{model_dir / PROPOSAL_DIR} is missing (run `{TRAIN_CMD} --force`)"))
+        return Skipped(
+            read_manifest(model_dir)
+            .get("extra", {})
+            .get("proposal", {})
+            .get("skipped", f"{model_dir / PROPOSAL_DIR} is missing (run `{TRAIN_CMD} --force`)")
+        )
     planner = MultiStagePlanner.load(model_dir, config)
     moves = load_moves(run_dir, config.machine)
     test = moves.subset("test")
     if test.n == 0:
         return Skipped("the testing split has no converged move")
-    stepwise = {f"NeFuMOP step-wise ({name})": (_measured(variants[name].planner), name)
-                for name in VARIANTS}
-    ev = evaluate_online(planner, test.starts, test.goals, "the data set's testing split",
-                         moves.subset("train"), stepwise, n_single=min(20, test.n), repeats=3)
+    stepwise = {
+        f"NeFuMOP step-wise ({name})": (_measured(variants[name].planner), name)
+        for name in VARIANTS
+    }
+    ev = evaluate_online(
+        planner,
+        test.starts,
+        test.goals,
+        "the data set's testing split",
+        moves.subset("train"),
+        stepwise,
+        n_single=min(20, test.n),
+        repeats=3,
+    )
     figures["fig15_online.png"] = (
         plot_online(ev, config),
         "Multi-stage online planner (SPEC §10) on the testing pairs: paths of the learned plans "
@@ -1201,21 +1325,31 @@ def _robustness(
 
     ev = config.evaluate
     if not (ev.robustness_m_ee or ev.robustness_friction):
-        return Skipped("no plant to sweep (evaluate.robustness_m_ee and "
-                       "evaluate.robustness_friction are empty)")
+        return Skipped(
+            "no plant to sweep (evaluate.robustness_m_ee and "
+            "evaluate.robustness_friction are empty)"
+        )
     test = load_moves(run_dir, config.machine).subset("test")
     if test.n == 0:
         return Skipped("no converged testing move")
     if (run_dir / MODEL / PROPOSAL_DIR).is_dir():
-        nominal = Nominal.of(MultiStagePlanner.load(run_dir / MODEL, config), test.starts,
-                             test.goals)
+        nominal = Nominal.of(
+            MultiStagePlanner.load(run_dir / MODEL, config), test.starts, test.goals
+        )
         source = "the online planner's plan (DIR/model/proposal; ALD where it fails)"
     else:
         nominal = Nominal(test.h, test.v, ("ald",) * test.n, ("converged",) * test.n, test.cost)
         source = "the data set's ALD optimum (no online planner in DIR/model)"
     cases = sweep_plants(config.machine, ev.robustness_m_ee, ev.robustness_friction)
-    result = robustness_sweep(test.starts, test.goals, config, cases, nominal, source,
-                              stepwise=variants[PAPER_VARIANT].planner)
+    result = robustness_sweep(
+        test.starts,
+        test.goals,
+        config,
+        cases,
+        nominal,
+        source,
+        stepwise=variants[PAPER_VARIANT].planner,
+    )
     figures["fig16_robustness.png"] = (
         plot_robustness(result),
         "Execution on perturbed plants (testing moves): final position error against the "
@@ -1245,6 +1379,7 @@ def _speed(
     for name in VARIANTS:
         p = variants[name].planner
         x = np.concatenate([start[0], rest] + ([goal[0]] if name == "state+goal" else []))
+
         def query(p: OnlinePlanner = p, x: np.ndarray = x) -> object:
             return p.predict(x, extrapolate="ignore")
 
@@ -1254,17 +1389,18 @@ def _speed(
         q = mx.time_call(query)
         traj = mx.time_call(online, min_seconds=0.2, repeats=3)
         trained = models[name].training_seconds
-        per[name] = QuerySpeed(q, traj, ald_wall / q, ald_wall / traj, trained,
-                               trained / mx.PAPER["training_seconds"])
-    return Speed(ald_wall, ald_cpu, dataset.solve_seconds_median, mx.PAPER["training_seconds"],
-                 per)
+        per[name] = QuerySpeed(
+            q, traj, ald_wall / q, ald_wall / traj, trained, trained / mx.PAPER["training_seconds"]
+        )
+    return Speed(ald_wall, ald_cpu, dataset.solve_seconds_median, mx.PAPER["training_seconds"], per)
 
 
 # --- anchors -------------------------------------------------------------------------------------
 
 
-def _anchors(config: Config, refs: ReferenceCases, ald: _AldSections,
-             learning: _Learning) -> tuple[Anchor, ...]:
+def _anchors(
+    config: Config, refs: ReferenceCases, ald: _AldSections, learning: _Learning
+) -> tuple[Anchor, ...]:
     """SPEC §8: each of the paper's figures beside ours (on another machine, its own cases)."""
     N = config.problem.N
     units = unit_text(config.machine.task_units)
@@ -1280,33 +1416,59 @@ def _anchors(config: Config, refs: ReferenceCases, ald: _AldSections,
         return nan if v is None else v
 
     return (
-        Anchor(f"ALD solve, {refs.name}, N = {N}: CPU s", "111–122 (N = 20)",
-               solved(pc, "cpu_seconds")),
-        Anchor("ALD iterations: outer; inner per outer", "7–10; 4–5",
-               [solved(pc, "n_outer"), solved(pc, "inner_per_outer")]),
-        Anchor("ALD precision: equalities; inequalities", "1e-3 … 1e-4",
-               [solved(pc, "eq_precision"), solved(pc, "ineq_precision")]),
-        Anchor(f"imposed passages: worst passage error ({units})", "7e-4",
-               found(ps.max_passage_error)),
-        Anchor("imposed passages: outer (dual); inner (primal) per outer", "9; 7",
-               [solved(ps.outcome, "n_outer"), solved(ps.outcome, "inner_per_outer")]),
-        Anchor("time-energy vs energy-only: % faster", "21 (independent IPOPT: 16.8)",
-               found(te.percent_faster)),
-        Anchor("NeFuMOP training: s; epochs; rows", "283; 40; 4000",
-               [model.training_seconds, model.n_epochs, model.training_rows]),
-        Anchor("RMS (normalized): training; testing", "0.0154; 0.0019",
-               [rms["train"].normalized["all"], rms["test"].normalized["all"]]),
-        Anchor("RMS, 5% perturbed inputs: testing; checking", "0.0024; 0.0026",
-               [rms["test_perturbed"].normalized["all"],
-                rms["check_perturbed"].normalized["all"]]),
+        Anchor(
+            f"ALD solve, {refs.name}, N = {N}: CPU s", "111–122 (N = 20)", solved(pc, "cpu_seconds")
+        ),
+        Anchor(
+            "ALD iterations: outer; inner per outer",
+            "7–10; 4–5",
+            [solved(pc, "n_outer"), solved(pc, "inner_per_outer")],
+        ),
+        Anchor(
+            "ALD precision: equalities; inequalities",
+            "1e-3 … 1e-4",
+            [solved(pc, "eq_precision"), solved(pc, "ineq_precision")],
+        ),
+        Anchor(
+            f"imposed passages: worst passage error ({units})", "7e-4", found(ps.max_passage_error)
+        ),
+        Anchor(
+            "imposed passages: outer (dual); inner (primal) per outer",
+            "9; 7",
+            [solved(ps.outcome, "n_outer"), solved(ps.outcome, "inner_per_outer")],
+        ),
+        Anchor(
+            "time-energy vs energy-only: % faster",
+            "21 (independent IPOPT: 16.8)",
+            found(te.percent_faster),
+        ),
+        Anchor(
+            "NeFuMOP training: s; epochs; rows",
+            "283; 40; 4000",
+            [model.training_seconds, model.n_epochs, model.training_rows],
+        ),
+        Anchor(
+            "RMS (normalized): training; testing",
+            "0.0154; 0.0019",
+            [rms["train"].normalized["all"], rms["test"].normalized["all"]],
+        ),
+        Anchor(
+            "RMS, 5% perturbed inputs: testing; checking",
+            "0.0024; 0.0026",
+            [rms["test_perturbed"].normalized["all"], rms["check_perturbed"].normalized["all"]],
+        ),
     )
 
 
 # --- writing -------------------------------------------------------------------------------------
 
 
-def _write(out: Path, metrics: Mapping[str, Any], report: EvaluationReport,
-           figures: Mapping[str, tuple[Any, str]]) -> list[str]:
+def _write(
+    out: Path,
+    metrics: Mapping[str, Any],
+    report: EvaluationReport,
+    figures: Mapping[str, tuple[Any, str]],
+) -> list[str]:
     """The figures, ``metrics.json`` (``metrics``) and ``report.md`` (rendered from
     ``report``, which is ``metrics`` read back); stale figures of an earlier build removed."""
     from pkmpipe.evaluation.figures import figure_png

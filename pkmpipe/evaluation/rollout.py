@@ -282,7 +282,9 @@ def _score(plan: OnlinePlan) -> list[Rollout]:
             torch.zeros((rows.size, 0, d), dtype=DTYPE),
         )
         with torch_single_thread(), torch.no_grad():
-            ev = evaluate(tr, torch.tensor(h[rows], dtype=DTYPE), torch.tensor(v[rows], dtype=DTYPE), data)
+            ev = evaluate(
+                tr, torch.tensor(h[rows], dtype=DTYPE), torch.tensor(v[rows], dtype=DTYPE), data
+            )
         g = ev.g.numpy()
         for j, r in enumerate(rows.tolist()):
             viol = {
@@ -305,21 +307,42 @@ def _score(plan: OnlinePlan) -> list[Rollout]:
         s = scored.get(int(r))
         if s is None:
             traj = Trajectory(
-                h=h[r].copy(), v=v[r].copy(), X=X[r].copy(), Xd=Xd[r].copy(),
-                tau_start=raw[r, :, :-1].copy(), tau_end=np.full((N, raw.shape[2] - 1), nan),
+                h=h[r].copy(),
+                v=v[r].copy(),
+                X=X[r].copy(),
+                Xd=Xd[r].copy(),
+                tau_start=raw[r, :, :-1].copy(),
+                tau_end=np.full((N, raw.shape[2] - 1), nan),
                 kappa=np.full(N + 1, nan),
             )
             out.append(
                 Rollout(
-                    tuple(float(c) for c in S[r]), tuple(float(c) for c in G[r]), inputs,
-                    traj, raw[r].copy(), int(clipped[r]), True, nan, nan, nan, nan, nan, nan,
-                    {kind: nan for kind in ROLLOUT_KINDS}, nan,
+                    tuple(float(c) for c in S[r]),
+                    tuple(float(c) for c in G[r]),
+                    inputs,
+                    traj,
+                    raw[r].copy(),
+                    int(clipped[r]),
+                    True,
+                    nan,
+                    nan,
+                    nan,
+                    nan,
+                    nan,
+                    nan,
+                    {kind: nan for kind in ROLLOUT_KINDS},
+                    nan,
                 )
             )
             continue
         traj = Trajectory(
-            h=h[r].copy(), v=v[r].copy(), X=s["X"], Xd=s["Xd"], tau_start=s["tau_start"],
-            tau_end=s["tau_end"], kappa=s["kappa"],
+            h=h[r].copy(),
+            v=v[r].copy(),
+            X=s["X"],
+            Xd=s["Xd"],
+            tau_start=s["tau_start"],
+            tau_end=s["tau_end"],
+            kappa=s["kappa"],
         )
         cost = s["cost_energy"] + s["cost_kinetic"] + s["cost_time"]
         out.append(

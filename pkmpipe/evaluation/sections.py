@@ -78,8 +78,9 @@ class Stats:
         a = a[np.isfinite(a)]
         if a.size == 0:
             return cls(0, math.nan, math.nan, math.nan, math.nan)
-        return cls(int(a.size), float(np.median(a)), float(np.mean(a)), float(np.min(a)),
-                   float(np.max(a)))
+        return cls(
+            int(a.size), float(np.median(a)), float(np.mean(a)), float(np.min(a)), float(np.max(a))
+        )
 
 
 # --- ALD solves --------------------------------------------------------------------------------
@@ -118,8 +119,9 @@ class Solve:
     history: tuple[OuterRecord, ...]
 
     @classmethod
-    def of(cls, result: PlanResult, wall_seconds: float = math.nan,
-           exact_passages: bool = False) -> Solve:
+    def of(
+        cls, result: PlanResult, wall_seconds: float = math.nan, exact_passages: bool = False
+    ) -> Solve:
         viol = result.violations
         eq_kinds = {"final_state", "passage"} if exact_passages else {"final_state"}
         return cls(
@@ -181,8 +183,9 @@ class PaperCase:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> PaperCase:
-        return cls(decode(tuple[float, ...], d["start"]), decode(tuple[float, ...], d["goal"]),
-                   _outcome(d))
+        return cls(
+            decode(tuple[float, ...], d["start"]), decode(tuple[float, ...], d["goal"]), _outcome(d)
+        )
 
 
 @dataclass(frozen=True)
@@ -267,8 +270,9 @@ class CirclePrediction:
         e_ald = electric_energy_left(tr.tau_start, tr.h, tau_max)
         e_nf = electric_energy_left(predicted[:, :-1], predicted[:, -1], tau_max)
         return cls(
-            rms_tau={a: float(np.sqrt(np.mean(err_tau[:, i] ** 2)))
-                     for i, a in enumerate(actuators)},
+            rms_tau={
+                a: float(np.sqrt(np.mean(err_tau[:, i] ** 2))) for i, a in enumerate(actuators)
+            },
             rms_h=float(np.sqrt(np.mean(err_h**2))),
             max_abs_tau=float(np.abs(err_tau).max()),
             max_abs_h=float(np.abs(err_h).max()),
@@ -290,8 +294,14 @@ class CirclePrediction:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> CirclePrediction:
         actuators = [k[4:] for k in d if k.startswith("rms_") and k != "rms_h"]
-        return from_dict(cls, {**d, "rms_tau": {a: d[f"rms_{a}"] for a in actuators},
-                               "tau": {a: d[a] for a in actuators}})
+        return from_dict(
+            cls,
+            {
+                **d,
+                "rms_tau": {a: d[f"rms_{a}"] for a in actuators},
+                "tau": {a: d[a] for a in actuators},
+            },
+        )
 
 
 @dataclass(frozen=True)
@@ -312,9 +322,11 @@ class CircleCase:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> CircleCase:
         ald = d["ald"]
-        return cls(_outcome(ald), decode(float | None, ald["max_passage_error"])
-                   if "max_passage_error" in ald else None,
-                   {k: CirclePrediction.from_dict(v) for k, v in d.items() if k != "ald"})
+        return cls(
+            _outcome(ald),
+            decode(float | None, ald["max_passage_error"]) if "max_passage_error" in ald else None,
+            {k: CirclePrediction.from_dict(v) for k, v in d.items() if k != "ald"},
+        )
 
 
 # --- the machine, the data set, conditioning -----------------------------------------------------
@@ -440,20 +452,31 @@ class RmsSplit:
     physical: dict[str, float]
 
     @classmethod
-    def of(cls, predict: Any, X: np.ndarray, Y: np.ndarray, output_bounds: np.ndarray,
-           output_names: Sequence[str]) -> RmsSplit:
+    def of(
+        cls,
+        predict: Any,
+        X: np.ndarray,
+        Y: np.ndarray,
+        output_bounds: np.ndarray,
+        output_names: Sequence[str],
+    ) -> RmsSplit:
         """``predict`` on ``X`` (n, d) against ``Y`` (n, m); ``output_bounds`` (2, m)."""
         n = int(np.shape(X)[0])
         if n == 0:
-            return cls(0, {o: math.nan for o in (*output_names, "all")},
-                       {o: math.nan for o in output_names})
+            return cls(
+                0,
+                {o: math.nan for o in (*output_names, "all")},
+                {o: math.nan for o in output_names},
+            )
         span = output_bounds[1] - output_bounds[0]
         err = predict(X) - Y
         per = np.sqrt(np.mean((err / span) ** 2, 0))
         return cls(
             n,
-            {**{o: float(v) for o, v in zip(output_names, per, strict=True)},
-             "all": float(np.sqrt(np.mean((err / span) ** 2)))},
+            {
+                **{o: float(v) for o, v in zip(output_names, per, strict=True)},
+                "all": float(np.sqrt(np.mean((err / span) ** 2))),
+            },
             {o: float(v) for o, v in zip(output_names, np.sqrt(np.mean(err**2, 0)), strict=True)},
         )
 
@@ -559,17 +582,24 @@ class ClosedLoop:
     pairs: tuple[ClosedLoopPair, ...]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"n_pairs": self.n_pairs, "n_excluded_not_converged": self.n_excluded_not_converged,
-                "N": self.N, "rule": self.rule,
-                "summary": {"ald": to_dict(self.optima),
-                            **{k: to_dict(v) for k, v in self.variants.items()}},
-                "pairs": [p.to_dict() for p in self.pairs]}
+        return {
+            "n_pairs": self.n_pairs,
+            "n_excluded_not_converged": self.n_excluded_not_converged,
+            "N": self.N,
+            "rule": self.rule,
+            "summary": {
+                "ald": to_dict(self.optima),
+                **{k: to_dict(v) for k, v in self.variants.items()},
+            },
+            "pairs": [p.to_dict() for p in self.pairs],
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ClosedLoop:
         s = d["summary"]
-        return from_dict(cls, {**d, "optima": s["ald"],
-                               "variants": {k: v for k, v in s.items() if k != "ald"}})
+        return from_dict(
+            cls, {**d, "optima": s["ald"], "variants": {k: v for k, v in s.items() if k != "ald"}}
+        )
 
 
 # --- speed, anchors ------------------------------------------------------------------------------

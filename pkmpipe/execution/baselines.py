@@ -137,6 +137,11 @@ def optimum_costs(
     (:func:`executed_cost`; NaN where ALD did not converge), and ALD's statuses."""
     opt = true_plant_optima(starts, goals, config, plant.machine)
     ok = np.asarray([r.success for r in opt])
-    cost = executed_cost(starts, np.stack([r.trajectory.h for r in opt]),
-                         np.stack([r.trajectory.v for r in opt]), config, plant)
+    cost = executed_cost(
+        starts,
+        np.stack([r.trajectory.h for r in opt]),
+        np.stack([r.trajectory.v for r in opt]),
+        config,
+        plant,
+    )
     return np.where(ok, cost, np.nan), tuple(r.status.value for r in opt)

@@ -48,9 +48,7 @@ from pkmpipe.online.repair import stretch_periods
 #: ``(b, M)`` (s) so that the exact rollout from ``(X0, Xd0)`` ``(b, n)`` (m, m/s) ends at
 #: ``goal`` ``(b, n)`` (m) at rest; the online planner's
 #: :func:`~pkmpipe.ocp.projection.project_to_goal` by default.
-Projector = Callable[
-    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray
-]
+Projector = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass
@@ -142,10 +140,18 @@ class ShrinkingHorizon:
             # only the moves over the reserve from here on
             rows, X, Xd, h, v, goals = rows[over], X[over], Xd[over], h[over], v[over], goals[over]
             Xs, Xds, both = Xs[over], Xds[over], both[over]
-            rest = period_end_forces(tr, Xs[:, :-1], Xds[:, :-1], Xs[:, 1:], Xds[:, 1:],
-                                     np.zeros_like(v))
-            h2 = stretch_periods(h, (both[:, :M], both[:, M:]), (rest[:, :M], rest[:, M:]),
-                                 tmin, tmax, self.reserve, lim.h_max)
+            rest = period_end_forces(
+                tr, Xs[:, :-1], Xds[:, :-1], Xs[:, 1:], Xds[:, 1:], np.zeros_like(v)
+            )
+            h2 = stretch_periods(
+                h,
+                (both[:, :M], both[:, M:]),
+                (rest[:, :M], rest[:, M:]),
+                tmin,
+                tmax,
+                self.reserve,
+                lim.h_max,
+            )
             self.h[rows, k:] = h2
             self.v[rows, k:] = np.asarray(self.project(h2, v * (h / h2)[..., None], X, Xd, goals))
 

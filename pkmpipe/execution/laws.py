@@ -54,9 +54,7 @@ class ComputedTorque(_Reference):
     kp: float = 0.0
     kd: float = 0.0
 
-    def forces(
-        self, Xr: np.ndarray, Xdr: np.ndarray, X: np.ndarray, Xd: np.ndarray
-    ) -> np.ndarray:
+    def forces(self, Xr: np.ndarray, Xdr: np.ndarray, X: np.ndarray, Xd: np.ndarray) -> np.ndarray:
         v = self.v
         if self.kp != 0.0 or self.kd != 0.0:
             v = v + self.kp * (Xr - X) + self.kd * (Xdr - Xd)
@@ -67,7 +65,5 @@ class ComputedTorque(_Reference):
 class Feedforward(_Reference):
     """The forces of ``model``'s decoupling law along the reference (no feedback)."""
 
-    def forces(
-        self, Xr: np.ndarray, Xdr: np.ndarray, X: np.ndarray, Xd: np.ndarray
-    ) -> np.ndarray:
+    def forces(self, Xr: np.ndarray, Xdr: np.ndarray, X: np.ndarray, Xd: np.ndarray) -> np.ndarray:
         return np.asarray(self.model.decoupling_force(Xr, Xdr, self.v))

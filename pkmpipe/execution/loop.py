@@ -140,8 +140,22 @@ def run_controller(
         effort[keep, k], speed2[keep, k] = out.effort[good], out.speed2[good]
         alive[rows[~good]] = False
     return Execution(
-        controller.name, starts, goals, h, v, X, Xd, Xm, Xdm, tau0, tau1, sat, effort, speed2,
-        ~alive, plan_seconds,
+        controller.name,
+        starts,
+        goals,
+        h,
+        v,
+        X,
+        Xd,
+        Xm,
+        Xdm,
+        tau0,
+        tau1,
+        sat,
+        effort,
+        speed2,
+        ~alive,
+        plan_seconds,
     )
 
 

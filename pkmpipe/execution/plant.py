@@ -51,9 +51,7 @@ class PeriodLaw(Protocol):
         """The reference's acceleration ``(B, n)`` (m/s²)."""
         ...
 
-    def forces(
-        self, Xr: np.ndarray, Xdr: np.ndarray, X: np.ndarray, Xd: np.ndarray
-    ) -> np.ndarray:
+    def forces(self, Xr: np.ndarray, Xdr: np.ndarray, X: np.ndarray, Xd: np.ndarray) -> np.ndarray:
         """Commanded actuator forces ``(B, n_act)`` (N) from the reference ``Xr, Xdr`` at a time
         into the period and the state measured then, ``X, Xd`` (each ``(B, n)``, m, m/s)."""
         ...
@@ -261,8 +259,9 @@ def advance(
     tmin, tmax = np.asarray(plant.tau_min), np.asarray(plant.tau_max)
     B, n = X.shape
     v = law.v
-    atol = np.concatenate([np.full(n, plant.tolerance),
-                           np.full(n + 2, plant.tolerance / TIME_SCALE)])
+    atol = np.concatenate(
+        [np.full(n, plant.tolerance), np.full(n + 2, plant.tolerance / TIME_SCALE)]
+    )
 
     def f(s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The augmented system's rate at ``s``, the applied forces and the saturation ratio."""
@@ -271,10 +270,15 @@ def advance(
         Xs, Xds = Xr + e, Xdr + ed
         cmd = law.forces(Xr, Xdr, Xs + noise.error_X, Xds + noise.error_Xd)
         tau = np.minimum(np.maximum(cmd, tmin), tmax) * noise.gain
-        rate = np.concatenate([
-            ed, plant.machine.forward_dynamics(Xs, Xds, tau) - v,
-            ((tau / tmax) ** 2).sum(-1, keepdims=True), (Xds * Xds).sum(-1, keepdims=True),
-        ], axis=1)
+        rate = np.concatenate(
+            [
+                ed,
+                plant.machine.forward_dynamics(Xs, Xds, tau) - v,
+                ((tau / tmax) ** 2).sum(-1, keepdims=True),
+                (Xds * Xds).sum(-1, keepdims=True),
+            ],
+            axis=1,
+        )
         return rate, tau, saturation_ratio(cmd, tmin, tmax)
 
     s = np.zeros(B)
@@ -311,5 +315,12 @@ def advance(
         y[live] = np.nan
     Xr, Xdr = law.reference(h)
     _, tau_end, _ = f(h, y)
-    return PeriodOutcome(Xr + y[:, :n], Xdr + y[:, n : 2 * n], tau_start, tau_end, worst,
-                         y[:, 2 * n], y[:, 2 * n + 1])
+    return PeriodOutcome(
+        Xr + y[:, :n],
+        Xdr + y[:, n : 2 * n],
+        tau_start,
+        tau_end,
+        worst,
+        y[:, 2 * n],
+        y[:, 2 * n + 1],
+    )

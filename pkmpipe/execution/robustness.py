@@ -52,8 +52,11 @@ class PlantCase:
 
     @property
     def label(self) -> str:
-        what = (f"{self.parameter} = {self.value:g} kg" if self.parameter != "friction"
-                else f"friction × {self.value:g}")
+        what = (
+            f"{self.parameter} = {self.value:g} kg"
+            if self.parameter != "friction"
+            else f"friction × {self.value:g}"
+        )
         return what + (f", {100 * self.force_noise:g}% force noise" if self.force_noise else "")
 
 
@@ -69,11 +72,20 @@ def sweep_plants(
     for noise in force_noise:
         key = model.payload_key
         m0 = float(getattr(model, key))
-        cases += [PlantCase(key, float(m), (float(m) - m0) / m0, noise,
-                            dataclasses.replace(model, **{key: float(m)}))  # type: ignore[type-var]
-                  for m in masses]
-        cases += [PlantCase("friction", float(f), float(f) - 1.0, noise,
-                            scaled_friction(model, float(f))) for f in friction]
+        cases += [
+            PlantCase(
+                key,
+                float(m),
+                (float(m) - m0) / m0,
+                noise,
+                dataclasses.replace(model, **{key: float(m)}),  # type: ignore[type-var]
+            )
+            for m in masses
+        ]
+        cases += [
+            PlantCase("friction", float(f), float(f) - 1.0, noise, scaled_friction(model, float(f)))
+            for f in friction
+        ]
     return cases
 
 
@@ -89,16 +101,25 @@ class RobustnessRow:
     summaries: dict[str, ControllerSummary]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"parameter": self.parameter, "value": self.value,
-                "relative_error": self.relative_error, "force_noise": self.force_noise,
-                "label": self.label,
-                "controllers": {k: s.to_dict() for k, s in self.summaries.items()}}
+        return {
+            "parameter": self.parameter,
+            "value": self.value,
+            "relative_error": self.relative_error,
+            "force_noise": self.force_noise,
+            "label": self.label,
+            "controllers": {k: s.to_dict() for k, s in self.summaries.items()},
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> RobustnessRow:
-        return cls(d["parameter"], float(d["value"]), float(d["relative_error"]),
-                   float(d["force_noise"]), d["label"],
-                   {k: ControllerSummary.from_dict(s) for k, s in d["controllers"].items()})
+        return cls(
+            d["parameter"],
+            float(d["value"]),
+            float(d["relative_error"]),
+            float(d["force_noise"]),
+            d["label"],
+            {k: ControllerSummary.from_dict(s) for k, s in d["controllers"].items()},
+        )
 
 
 @dataclass(frozen=True)
@@ -114,16 +135,27 @@ class RobustnessResult:
     plan_seconds: dict[str, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {"n_moves": self.n_moves, "kp": self.kp, "kd": self.kd,
-                "nominal_source": self.nominal_source, "stepwise_inputs": self.stepwise_inputs,
-                "plan_seconds": self.plan_seconds,
-                "rows": [r.to_dict() for r in self.rows]}
+        return {
+            "n_moves": self.n_moves,
+            "kp": self.kp,
+            "kd": self.kd,
+            "nominal_source": self.nominal_source,
+            "stepwise_inputs": self.stepwise_inputs,
+            "plan_seconds": self.plan_seconds,
+            "rows": [r.to_dict() for r in self.rows],
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> RobustnessResult:
-        return cls(tuple(RobustnessRow.from_dict(r) for r in d["rows"]), int(d["n_moves"]),
-                   float(d["kp"]), float(d["kd"]), d["nominal_source"], d.get("stepwise_inputs"),
-                   d.get("plan_seconds"))
+        return cls(
+            tuple(RobustnessRow.from_dict(r) for r in d["rows"]),
+            int(d["n_moves"]),
+            float(d["kp"]),
+            float(d["kd"]),
+            d["nominal_source"],
+            d.get("stepwise_inputs"),
+            d.get("plan_seconds"),
+        )
 
     @property
     def controllers(self) -> tuple[str, ...]:
@@ -141,24 +173,38 @@ class RobustnessResult:
 
         if quiet:
             share = min(r.summaries["replan"].share_within for r in quiet)
-            add("within 0.1 mm and 1 mm/s on 100% of moves, every plant",
-                f"worst plant: {100 * share:.1f}%", share == 1.0)
+            add(
+                "within 0.1 mm and 1 mm/s on 100% of moves, every plant",
+                f"worst plant: {100 * share:.1f}%",
+                share == 1.0,
+            )
             sat = max(r.summaries["replan"].saturated_share for r in quiet)
-            add(f"saturated periods <= {100 * TARGET_SATURATED_SHARE:g}%",
-                f"worst plant: {100 * sat:.2f}%", sat <= TARGET_SATURATED_SHARE)
+            add(
+                f"saturated periods <= {100 * TARGET_SATURATED_SHARE:g}%",
+                f"worst plant: {100 * sat:.2f}%",
+                sat <= TARGET_SATURATED_SHARE,
+            )
             ratio = max(r.summaries["replan"].cost_ratio["median"] for r in quiet)
-            add(f"cost within {100 * (TARGET_COST_RATIO - 1):g}% of the true-plant optimum "
-                "(median)", f"worst plant: {ratio:.4f}",
-                None if math.isnan(ratio) else ratio <= TARGET_COST_RATIO)
+            add(
+                f"cost within {100 * (TARGET_COST_RATIO - 1):g}% of the true-plant optimum "
+                "(median)",
+                f"worst plant: {ratio:.4f}",
+                None if math.isnan(ratio) else ratio <= TARGET_COST_RATIO,
+            )
         for r in noisy:
             s = r.summaries["replan"]
-            add(f"{r.label}: within 1 mm and 5 mm/s on >= {100 * TARGET_NOISY_SHARE:g}%",
-                f"{s.n_within}/{s.n_moves}", s.share_within >= TARGET_NOISY_SHARE)
+            add(
+                f"{r.label}: within 1 mm and 5 mm/s on >= {100 * TARGET_NOISY_SHARE:g}%",
+                f"{s.n_within}/{s.n_moves}",
+                s.share_within >= TARGET_NOISY_SHARE,
+            )
         if self.plan_seconds:
             med = self.plan_seconds["median"]
-            add(f"re-planning <= {TARGET_PLAN_SECONDS * 1e3:g} ms per sample (median, one move)",
+            add(
+                f"re-planning <= {TARGET_PLAN_SECONDS * 1e3:g} ms per sample (median, one move)",
                 f"median {med * 1e3:.3f} ms, max {self.plan_seconds['max'] * 1e3:.3f} ms",
-                med <= TARGET_PLAN_SECONDS)
+                med <= TARGET_PLAN_SECONDS,
+            )
         return out
 
     def markdown(self) -> list[str]:
@@ -175,31 +221,52 @@ class RobustnessResult:
             "sample, through the same law. Errors are of the true final state; sat. is the share "
             "of periods whose commanded force passed a limit; the cost ratio is to the ALD "
             "optimum computed with the plant's true parameters, both integrated along their "
-            "motion.", "",
+            "motion.",
+            "",
         ]
-        header = ["plant", "controller", "within", "final error med / max (m)",
-                  "final speed med / max (m/s)", "worst force / limit", "sat.",
-                  "cost ratio med / max"]
+        header = [
+            "plant",
+            "controller",
+            "within",
+            "final error med / max (m)",
+            "final speed med / max (m/s)",
+            "worst force / limit",
+            "sat.",
+            "cost ratio med / max",
+        ]
         lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
         for r in self.rows:
             for name, s in r.summaries.items():
                 fe, fs, cr = s.final_position_error, s.final_speed, s.cost_ratio
                 within = f"{s.n_within}/{s.n_moves}" + (
-                    f" ({s.n_diverged} diverged)" if s.n_diverged else "")
-                lines.append("| " + " | ".join([
-                    r.label, name, within, f"{_e(fe['median'])} / {_e(fe['max'])}",
-                    f"{_e(fs['median'])} / {_e(fs['max'])}",
-                    _f(s.worst_saturation["max"], ".3f"), f"{_f(100 * s.saturated_share, '.1f')}%",
-                    f"{_f(cr['median'], '.4f')} / {_f(cr['max'], '.4f')}",
-                ]) + " |")
+                    f" ({s.n_diverged} diverged)" if s.n_diverged else ""
+                )
+                lines.append(
+                    "| "
+                    + " | ".join(
+                        [
+                            r.label,
+                            name,
+                            within,
+                            f"{_e(fe['median'])} / {_e(fe['max'])}",
+                            f"{_e(fs['median'])} / {_e(fs['max'])}",
+                            _f(s.worst_saturation["max"], ".3f"),
+                            f"{_f(100 * s.saturated_share, '.1f')}%",
+                            f"{_f(cr['median'], '.4f')} / {_f(cr['max'], '.4f')}",
+                        ]
+                    )
+                    + " |"
+                )
         L += [*lines, ""]
         targets = self.targets()
         if targets:
             L += ["Targets of the re-planning controller:", ""]
             L += ["| target | measured | met |", "|---|---|---|"]
-            L += [f"| {t['target']} | {t['measured']} | "
-                  f"{'–' if t['met'] is None else ('yes' if t['met'] else '**no**')} |"
-                  for t in targets]
+            L += [
+                f"| {t['target']} | {t['measured']} | "
+                f"{'–' if t['met'] is None else ('yes' if t['met'] else '**no**')} |"
+                for t in targets
+            ]
             L.append("")
         return L
 
@@ -233,14 +300,37 @@ def robustness_sweep(
     for case in cases:
         if progress is not None:
             progress(case.label)
-        cfg = config.replace(execute=dataclasses.replace(config.execute,
-                                                         force_noise=case.force_noise))
+        cfg = config.replace(
+            execute=dataclasses.replace(config.execute, force_noise=case.force_noise)
+        )
         if case.machine not in optima:  # the optimum does not depend on the noise
             optima[case.machine] = optimum_costs(starts, goals, cfg, Plant.of(cfg, case.machine))
-        rep = execute_moves(starts, goals, cfg, case.machine, nominal=nominal, stepwise=stepwise,
-                            controllers=names, optimum=optima[case.machine])
+        rep = execute_moves(
+            starts,
+            goals,
+            cfg,
+            case.machine,
+            nominal=nominal,
+            stepwise=stepwise,
+            controllers=names,
+            optimum=optima[case.machine],
+        )
         inputs = rep.stepwise_inputs
-        rows.append(RobustnessRow(case.parameter, case.value, case.relative_error,
-                                  case.force_noise, case.label, dict(rep.summaries)))
-    return RobustnessResult(tuple(rows), int(starts.shape[0]), config.execute.kp,
-                            config.execute.kd, nominal_source, inputs)
+        rows.append(
+            RobustnessRow(
+                case.parameter,
+                case.value,
+                case.relative_error,
+                case.force_noise,
+                case.label,
+                dict(rep.summaries),
+            )
+        )
+    return RobustnessResult(
+        tuple(rows),
+        int(starts.shape[0]),
+        config.execute.kp,
+        config.execute.kd,
+        nominal_source,
+        inputs,
+    )

@@ -72,8 +72,11 @@ def _stats(a: np.ndarray) -> dict[str, float]:
     a = a[np.isfinite(a)]
     if a.size == 0:
         return {"median": math.nan, "p95": math.nan, "max": math.nan}
-    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
-            "max": float(a.max())}
+    return {
+        "median": float(np.median(a)),
+        "p95": float(np.percentile(a, 95)),
+        "max": float(a.max()),
+    }
 
 
 @dataclass(frozen=True)
@@ -108,13 +111,17 @@ class ControllerSummary:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "controller": self.controller, "n_moves": self.n_moves,
-            "n_diverged": self.n_diverged, "n_within": self.n_within,
-            "tol_position": self.tol_position, "tol_speed": self.tol_speed,
+            "controller": self.controller,
+            "n_moves": self.n_moves,
+            "n_diverged": self.n_diverged,
+            "n_within": self.n_within,
+            "tol_position": self.tol_position,
+            "tol_speed": self.tol_speed,
             "final_position_error": dict(self.final_position_error),
             "final_speed": dict(self.final_speed),
             "worst_saturation": dict(self.worst_saturation),
-            "saturated_share": self.saturated_share, "cost_ratio": dict(self.cost_ratio),
+            "saturated_share": self.saturated_share,
+            "cost_ratio": dict(self.cost_ratio),
             "travel_time": dict(self.travel_time),
             "plan_seconds_per_sample": dict(self.plan_seconds_per_sample),
         }
@@ -125,11 +132,18 @@ class ControllerSummary:
             return {k: math.nan if v is None else float(v) for k, v in x.items()}
 
         return cls(
-            d["controller"], int(d["n_moves"]), int(d["n_diverged"]), int(d["n_within"]),
-            float(d["tol_position"]), float(d["tol_speed"]), floats(d["final_position_error"]),
-            floats(d["final_speed"]), floats(d["worst_saturation"]),
+            d["controller"],
+            int(d["n_moves"]),
+            int(d["n_diverged"]),
+            int(d["n_within"]),
+            float(d["tol_position"]),
+            float(d["tol_speed"]),
+            floats(d["final_position_error"]),
+            floats(d["final_speed"]),
+            floats(d["worst_saturation"]),
             math.nan if d["saturated_share"] is None else float(d["saturated_share"]),
-            floats(d["cost_ratio"]), floats(d["travel_time"]),
+            floats(d["cost_ratio"]),
+            floats(d["travel_time"]),
             floats(d["plan_seconds_per_sample"]),
         )
 
@@ -173,11 +187,15 @@ class ExecutionReport:
         return {
             "plant_machine": {k: _plain(v) for k, v in vars(self.plant.machine).items()},
             "model_machine": {k: _plain(v) for k, v in vars(self.config.machine).items()},
-            "kp": ex.kp, "kd": ex.kd, "min_free": ex.min_free,
+            "kp": ex.kp,
+            "kd": ex.kd,
+            "min_free": ex.min_free,
             "force_noise": self.plant.force_noise,
             "sensor_noise_X": self.plant.sensor_noise_X,
             "sensor_noise_Xd": self.plant.sensor_noise_Xd,
-            "dt_max": self.plant.dt_max, "tolerance": self.plant.tolerance, "seed": self.seed,
+            "dt_max": self.plant.dt_max,
+            "tolerance": self.plant.tolerance,
+            "seed": self.seed,
             "stepwise_inputs": self.stepwise_inputs,
             "summary": {k: s.to_dict() for k, s in self.summaries.items()},
             "moves": self.move_rows(),
@@ -188,8 +206,11 @@ class ExecutionReport:
         rows = []
         for i in range(self.starts.shape[0]):
             row: dict[str, Any] = {
-                "traj_id": i, "start": self.starts[i].tolist(), "goal": self.goals[i].tolist(),
-                "nominal_stage": self.nominal.stage[i], "nominal_status": self.nominal.status[i],
+                "traj_id": i,
+                "start": self.starts[i].tolist(),
+                "goal": self.goals[i].tolist(),
+                "nominal_stage": self.nominal.stage[i],
+                "nominal_status": self.nominal.status[i],
                 "nominal_cost": float(self.nominal.cost[i]),
                 "optimum_cost": float(self.optimum_cost[i]),
                 "optimum_status": self.optimum_status[i],
@@ -201,7 +222,8 @@ class ExecutionReport:
                     "final_speed": float(sc.final_speed[i]),
                     "worst_saturation": float(sc.worst_saturation[i]),
                     "saturated_periods": int(sc.saturated_periods[i]),
-                    "cost": float(sc.cost[i]), "cost_ratio": float(self.cost_ratio(name)[i]),
+                    "cost": float(sc.cost[i]),
+                    "cost_ratio": float(self.cost_ratio(name)[i]),
                     "travel_time": float(sc.travel_time[i]),
                 }
             rows.append(row)
@@ -243,10 +265,12 @@ class ExecutionReport:
             for key, value in part.items():
                 cols.setdefault(key, []).append(value)
         types = {"controller": pa.string(), "traj_id": pa.int32(), "k": pa.int16()}
-        return pa.table({
-            key: pa.array(np.concatenate(parts), type=types.get(key, pa.float64()))
-            for key, parts in cols.items()
-        })
+        return pa.table(
+            {
+                key: pa.array(np.concatenate(parts), type=types.get(key, pa.float64()))
+                for key, parts in cols.items()
+            }
+        )
 
 
 def _plain(v: Any) -> Any:
@@ -259,8 +283,12 @@ def _names(
     """Column names of the task coordinates, their rates, the controls and the actuators."""
     n_act = next(iter(executions.values())).tau_start.shape[-1] if executions else n
     task = ["x", "y"] if n == 2 else [f"x{j + 1}" for j in range(n)]
-    return (task, [f"{t}d" for t in task], [f"a{t}" for t in task],
-            [f"tau{j + 1}" for j in range(n_act)])
+    return (
+        task,
+        [f"{t}d" for t in task],
+        [f"a{t}" for t in task],
+        [f"tau{j + 1}" for j in range(n_act)],
+    )
 
 
 def summarize(report: ExecutionReport, name: str) -> ControllerSummary:
@@ -272,15 +300,20 @@ def summarize(report: ExecutionReport, name: str) -> ControllerSummary:
     periods = np.isfinite(e.saturation)
     per_sample = e.plan_seconds / max(B, 1)
     return ControllerSummary(
-        controller=name, n_moves=B, n_diverged=int(sc.diverged.sum()),
-        n_within=int(within.sum()), tol_position=tol_p, tol_speed=tol_v,
+        controller=name,
+        n_moves=B,
+        n_diverged=int(sc.diverged.sum()),
+        n_within=int(within.sum()),
+        tol_position=tol_p,
+        tol_speed=tol_v,
         final_position_error=_stats(sc.final_position_error),
         final_speed=_stats(sc.final_speed),
         worst_saturation=_stats(sc.worst_saturation),
         saturated_share=float((e.saturation[periods] > 1.0).mean()) if periods.any() else math.nan,
         cost_ratio=_stats(report.cost_ratio(name)),
         travel_time=_stats(sc.travel_time),
-        plan_seconds_per_sample=_stats(per_sample[per_sample > 0]) if name != "open_loop"
+        plan_seconds_per_sample=_stats(per_sample[per_sample > 0])
+        if name != "open_loop"
         else _stats(np.zeros(0)),
     )
 
@@ -333,7 +366,9 @@ def execute_moves(
     seed = ex.seed if seed is None else int(seed)
     if nominal is None and any(c in ("replan", "open_loop") for c in controllers):
         if planner is None:
-            raise ConfigError("the replan and open_loop controllers need a planner or a nominal plan")
+            raise ConfigError(
+                "the replan and open_loop controllers need a planner or a nominal plan"
+            )
         nominal = Nominal.of(planner, S, G)
     if "stepwise" in controllers and stepwise is None:
         raise ConfigError("the stepwise controller needs the step-wise NeFuMOP (stepwise=...)")
@@ -348,8 +383,9 @@ def execute_moves(
             predict = functools.partial(stepwise.predict, extrapolate="ignore")
             built[name] = StepWise(config, predict, G, inputs, ex.kp, ex.kd)
         elif name == "replan" and nominal is not None:
-            built[name] = ShrinkingHorizon(config, nominal.h, nominal.v, G, ex.kp, ex.kd,
-                                           ex.min_free, ex.force_reserve)
+            built[name] = ShrinkingHorizon(
+                config, nominal.h, nominal.v, G, ex.kp, ex.kd, ex.min_free, ex.force_reserve
+            )
         elif name == "open_loop" and nominal is not None:
             built[name] = OpenLoop(config, nominal.h, nominal.v, S)
     executions = {name: run_controller(c, p, S, G, N, draws, n_act) for name, c in built.items()}
@@ -362,10 +398,12 @@ def execute_moves(
         opt_cost, opt_status = np.full(S.shape[0], np.nan), ("",) * S.shape[0]
     if nominal is None:
         B = S.shape[0]
-        nominal = Nominal(np.zeros((B, 0)), np.zeros((B, 0, n)), ("",) * B, ("",) * B,
-                          np.full(B, np.nan))
-    report = ExecutionReport(config, p, S, G, nominal, executions, scores, opt_cost, opt_status,
-                             seed, inputs)
+        nominal = Nominal(
+            np.zeros((B, 0)), np.zeros((B, 0, n)), ("",) * B, ("",) * B, np.full(B, np.nan)
+        )
+    report = ExecutionReport(
+        config, p, S, G, nominal, executions, scores, opt_cost, opt_status, seed, inputs
+    )
     report.summaries.update({name: summarize(report, name) for name in executions})
     return report
 

@@ -9,9 +9,7 @@ import numpy as np
 from pkmpipe.exceptions import DataError
 
 
-def as_matrix(
-    name: str, A: Any, ncols: int | None = None, nrows: int | None = None
-) -> np.ndarray:
+def as_matrix(name: str, A: Any, ncols: int | None = None, nrows: int | None = None) -> np.ndarray:
     """``A`` as a finite float64 array of shape ``(n, d)``, ``n >= 1`` (``d = ncols``,
     ``n = nrows`` where given: targets have one row per input row); else :class:`DataError`."""
     try:

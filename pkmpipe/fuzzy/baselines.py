@@ -115,10 +115,13 @@ class KNNRegressor(_Base):
         """The fitted state as plain arrays (see :meth:`from_state`)."""
         if not hasattr(self, "_tree"):
             raise NotFittedError("KNNRegressor is not fitted yet: call fit(X, Y) first")
-        return {"X": np.asarray(self._tree.data), "Y": self._Y,
-                "n_neighbors": np.asarray(int(self.n_neighbors)),
-                "distance_weights": np.asarray(self.weights == "distance"),
-                "ravel": np.asarray(self._ravel)}
+        return {
+            "X": np.asarray(self._tree.data),
+            "Y": self._Y,
+            "n_neighbors": np.asarray(int(self.n_neighbors)),
+            "distance_weights": np.asarray(self.weights == "distance"),
+            "ravel": np.asarray(self._ravel),
+        }
 
     @classmethod
     def from_state(cls, a: dict[str, np.ndarray]) -> KNNRegressor:
@@ -189,8 +192,11 @@ class MLPRegressor(_Base):
             raise ConfigError(
                 f"optimizer = {self.optimizer!r} is not allowed; allowed: adam, lbfgs"
             )
-        if (int(self.epochs) < 1 or int(self.check_every) < 1
-                or any(int(h) < 1 for h in self.hidden)):
+        if (
+            int(self.epochs) < 1
+            or int(self.check_every) < 1
+            or any(int(h) < 1 for h in self.hidden)
+        ):
             raise ConfigError(
                 f"epochs = {self.epochs}, check_every = {self.check_every} and hidden = "
                 f"{self.hidden} must be positive integers"
@@ -208,8 +214,10 @@ class MLPRegressor(_Base):
         Xt = torch.from_numpy((Xa - self._xm) / self._xs)
         Yt = torch.from_numpy((Ya - self._ym) / self._ys)
         if X_check is not None:
-            check = (torch.from_numpy((Xc - self._xm) / self._xs),
-                     torch.from_numpy((Yc - self._ym) / self._ys))
+            check = (
+                torch.from_numpy((Xc - self._xm) / self._xs),
+                torch.from_numpy((Yc - self._ym) / self._ys),
+            )
 
         gen = torch.Generator().manual_seed(int(self.seed))
         sizes = [Xa.shape[1], *map(int, self.hidden), Ya.shape[1]]
@@ -285,8 +293,9 @@ class MLPRegressor(_Base):
         if not hasattr(self, "_weights"):
             raise NotFittedError("MLPRegressor is not fitted yet: call fit(X, Y) first")
         out = {f"w{i}": w for i, w in enumerate(self._weights)}
-        out.update(xm=self._xm, xs=self._xs, ym=self._ym, ys=self._ys,
-                   ravel=np.asarray(self._ravel))
+        out.update(
+            xm=self._xm, xs=self._xs, ym=self._ym, ys=self._ys, ravel=np.asarray(self._ravel)
+        )
         return out
 
     @classmethod
@@ -395,10 +404,17 @@ class RBFRegressor(_Base):
         """The fitted state as plain arrays (see :meth:`from_state`)."""
         if not hasattr(self, "_coef"):
             raise NotFittedError("RBFRegressor is not fitted yet: call fit(X, Y) first")
-        return {"lo": self._lo, "span": self._span, "scales": self.scales_,
-                "centers": self._centers, "coef": self._coef, "poly": self._poly,
-                "smoothing": np.asarray(self.smoothing_), "loo_rms": np.asarray(self.loo_rms_),
-                "ravel": np.asarray(self._ravel)}
+        return {
+            "lo": self._lo,
+            "span": self._span,
+            "scales": self.scales_,
+            "centers": self._centers,
+            "coef": self._coef,
+            "poly": self._poly,
+            "smoothing": np.asarray(self.smoothing_),
+            "loo_rms": np.asarray(self.loo_rms_),
+            "ravel": np.asarray(self._ravel),
+        }
 
     @classmethod
     def from_state(cls, a: dict[str, np.ndarray]) -> RBFRegressor:
@@ -454,8 +470,13 @@ def _tps_loo(Z: np.ndarray, Y: np.ndarray, lam: float) -> float:
     return float(np.mean(e * e))
 
 
-def _tps_eval(Z: np.ndarray, centers: np.ndarray, coef: np.ndarray, poly: np.ndarray,
-              cc: np.ndarray | None = None) -> np.ndarray:
+def _tps_eval(
+    Z: np.ndarray,
+    centers: np.ndarray,
+    coef: np.ndarray,
+    poly: np.ndarray,
+    cc: np.ndarray | None = None,
+) -> np.ndarray:
     K = _tps(_sq_dist(Z, centers, cc))
     out = K @ coef
     out += Z @ poly[1:]

@@ -302,8 +302,9 @@ def varpro_jacobian(
     with torch_single_thread():
         core = _Core(X, kind, eps)
         ta, tb = _t(a), _t(b)
-        J, r = _projected_jacobian(core, Yt, ta, tb, core.solve(ta, tb, Yt, float(ridge)),
-                                   float(ridge))
+        J, r = _projected_jacobian(
+            core, Yt, ta, tb, core.solve(ta, tb, Yt, float(ridge)), float(ridge)
+        )
     return J.numpy(), r.numpy()
 
 
@@ -533,8 +534,9 @@ class NeFuMOP:
         out = np.empty((Xa.shape[0], self.n_outputs_))
         for start in range(0, Xa.shape[0], _CHUNK):
             sl = slice(start, start + _CHUNK)
-            out[sl] = _forward_np(Xa[sl], self.a_, self.b_, self.consequents_,
-                                  self.consequent, self.eps)
+            out[sl] = _forward_np(
+                Xa[sl], self.a_, self.b_, self.consequents_, self.consequent, self.eps
+            )
         return out
 
     def layers(self, X: np.ndarray) -> dict[str, np.ndarray]:
@@ -710,9 +712,7 @@ class _Core:
     ) -> torch.Tensor:
         return self.solve(a, b, Y, ridge).C
 
-    def solve(
-        self, a: torch.Tensor, b: torch.Tensor, Y: torch.Tensor, ridge: float
-    ) -> _Solved:
+    def solve(self, a: torch.Tensor, b: torch.Tensor, Y: torch.Tensor, ridge: float) -> _Solved:
         """Least-squares consequents for the premises ``a``, ``b``, and what VarPro needs."""
         terms = self.terms(a, b)
         _, wbar, g, _ = terms
@@ -1000,8 +1000,6 @@ def _logit_np(log_w: np.ndarray, eps: float) -> np.ndarray:
 
 def _t(A: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(A, dtype=np.float64))
-
-
 
 
 def _outputs(name: str, Y: Any, n: int, ncols: int | None = None) -> np.ndarray:

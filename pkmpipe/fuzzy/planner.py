@@ -108,8 +108,9 @@ def goal_frame_transform(
         raise DataError(
             f"goal_frame = {goal_frame!r} is not allowed; allowed: {', '.join(GOAL_FRAMES)}"
         )
-    goals = [(j, names.index(n[:-1])) for j, n in enumerate(names)
-             if n.endswith("T") and n[:-1] in names]
+    goals = [
+        (j, names.index(n[:-1])) for j, n in enumerate(names) if n.endswith("T") and n[:-1] in names
+    ]
     if goal_frame == "absolute" or not goals:
         return None, names
     T = np.eye(len(names))
@@ -214,12 +215,8 @@ class OnlinePlanner:
             raise DataError(f"eps = {eps} is not allowed: it must lie in (0, 0.5)")
         self.consequent = consequent
         self.eps = float(eps)
-        self.input_names = (
-            tuple(input_names) if input_names is not None else _default_inputs(d_in)
-        )
-        self.output_names = (
-            tuple(output_names) if output_names is not None else _default_outputs(m)
-        )
+        self.input_names = tuple(input_names) if input_names is not None else _default_inputs(d_in)
+        self.output_names = tuple(output_names) if output_names is not None else _default_outputs(m)
         if feature_names is not None:
             self.feature_names = tuple(feature_names)
         elif self.transform is None:
@@ -235,8 +232,10 @@ class OnlinePlanner:
             raise DataError(f"{len(self.feature_names)} feature names for {d} features")
         self.metadata = dict(metadata or {})
         known = qn.units(_PAPER) if units is None else dict(units)
-        self.units = {name: known.get(name, "") for name in
-                      dict.fromkeys((*self.input_names, *self.feature_names, *self.output_names))}
+        self.units = {
+            name: known.get(name, "")
+            for name in dict.fromkeys((*self.input_names, *self.feature_names, *self.output_names))
+        }
         self._source: Path | None = None  # the folder it was loaded from
         self._multi: Any = None  # its multi-stage planner, loaded on first use
         self._prepare()
@@ -343,8 +342,9 @@ class OnlinePlanner:
                 f"{', '.join(self.input_names)}); got {type(inputs).__name__}: {e}"
             ) from None
         if extrapolate not in EXTRAPOLATE:
-            raise DataError(f"extrapolate = {extrapolate!r} is not allowed; allowed: "
-                            f"{', '.join(EXTRAPOLATE)}")
+            raise DataError(
+                f"extrapolate = {extrapolate!r} is not allowed; allowed: {', '.join(EXTRAPOLATE)}"
+            )
         if x.shape == self._shape1:
             f = x if self._T is None else x @ self._T
             if not math.isfinite(f @ f):
@@ -375,7 +375,7 @@ class OnlinePlanner:
             return self._predict_block(x)
         out = np.empty((n, self.n_outputs))
         for start in range(0, n, _BLOCK):
-            out[start:start + _BLOCK] = self._predict_block(x[start:start + _BLOCK])
+            out[start : start + _BLOCK] = self._predict_block(x[start : start + _BLOCK])
         return out
 
     def _extrapolation(self, f: np.ndarray, policy: str) -> np.ndarray:
@@ -398,8 +398,11 @@ class OnlinePlanner:
         )
         if policy == "raise":
             raise DataError(f"{message}; pass extrapolate='warn' or 'clip' to predict anyway")
-        warnings.warn(f"{message} (extrapolate='raise' refuses, 'clip' clamps)",
-                      ExtrapolationWarning, stacklevel=3)
+        warnings.warn(
+            f"{message} (extrapolate='raise' refuses, 'clip' clamps)",
+            ExtrapolationWarning,
+            stacklevel=3,
+        )
         return f
 
     def _predict_block(self, x: np.ndarray) -> np.ndarray:
@@ -589,7 +592,10 @@ class OnlinePlanner:
     # --- whole moves (SPEC §10) ----------------------------------------------------------------
 
     def plan(
-        self, starts: Any, goals: Any, refine: bool | str = True,
+        self,
+        starts: Any,
+        goals: Any,
+        refine: bool | str = True,
         models: Sequence[str] | None = None,
     ) -> list[Any]:
         """Plan whole moves with the multi-stage planner saved beside this model by ``pkm train``

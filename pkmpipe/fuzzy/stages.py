@@ -184,7 +184,9 @@ def _staleness(
     return reasons or None
 
 
-def _upstream_hashes(manifest: Mapping[str, Any], stage: str, names: tuple[str, ...]) -> dict[str, str]:
+def _upstream_hashes(
+    manifest: Mapping[str, Any], stage: str, names: tuple[str, ...]
+) -> dict[str, str]:
     return {f"{stage}/{n}": str(manifest["outputs"][n]["sha256"]) for n in names}
 
 
@@ -365,9 +367,7 @@ def load_clusters(run_dir: Path | str, skipped: bool = True) -> ClusterResult:
         n_inputs = len(description.get("features", description["inputs"]))
         centers, sigmas, bounds = arrays["centers"], arrays["sigmas"], arrays["bounds"]
     except (OSError, ValueError, KeyError) as e:
-        raise ArtifactError(
-            f"{directory} cannot be read ({e}): run `{CLUSTER_CMD} --force`"
-        ) from e
+        raise ArtifactError(f"{directory} cannot be read ({e}): run `{CLUSTER_CMD} --force`") from e
     D = len(columns)
     if centers.ndim != 2 or centers.shape[1] != D or sigmas.shape != (D,) or bounds.shape != (2, D):
         raise ArtifactError(
@@ -512,16 +512,22 @@ def _train(
     seconds = time.perf_counter() - start
 
     planner = OnlinePlanner.from_estimator(
-        model, x_norm, y_norm, data.input_names, data.output_names,
+        model,
+        x_norm,
+        y_norm,
+        data.input_names,
+        data.output_names,
         metadata={"train": dataclasses.asdict(config.train), "seconds": round(seconds, 6)},
-        transform=T, feature_names=features, units=qn.units(config.machine),
+        transform=T,
+        feature_names=features,
+        units=qn.units(config.machine),
     )
     metrics = rms_table(planner, data)
     history = np.asarray(model.history_, dtype=np.float64)
     history_doc = {
         "columns": ["epoch", "train_rms", "check_rms", "damping"],
         "units": "normalized outputs (training split's bounds), RMS over "
-                 + ", ".join(data.output_names),
+        + ", ".join(data.output_names),
         "best_epoch": int(model.best_epoch_),
         "n_epochs": int(model.n_epochs_),
         "rows": [[i + 1, *json_ready(row.tolist())] for i, row in enumerate(history)],
@@ -535,9 +541,11 @@ def _train(
 
     if online is not None:
         proposal_files = save_planner(online, directory)
-        proposal = {"selected": online.metadata.get("selected"),
-                    "checking": online.metadata.get("checking"),
-                    "fit_seconds": online.metadata.get("fit_seconds")}
+        proposal = {
+            "selected": online.metadata.get("selected"),
+            "checking": online.metadata.get("checking"),
+            "fit_seconds": online.metadata.get("fit_seconds"),
+        }
     else:
         remove_planner(directory)
         proposal_files, proposal = [], {"skipped": skipped}

@@ -161,8 +161,7 @@ class SubtractiveClustering:
         X = _as_data(X)
         if X.shape[1] != self.centers_.shape[1]:
             raise DataError(
-                f"X has {X.shape[1]} columns; the clustering was fitted on "
-                f"{self.centers_.shape[1]}"
+                f"X has {X.shape[1]} columns; the clustering was fitted on {self.centers_.shape[1]}"
             )
         scale = 1.0 / (self._radii(X.shape[1]) * (self.bounds_[1] - self.bounds_[0]))
         Z, C = X * scale, self.centers_ * scale

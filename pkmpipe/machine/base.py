@@ -240,4 +240,3 @@ class Machine(abc.ABC):
         :func:`pkmpipe.ocp.period_derivatives.period_al_derivatives`), or ``None``: ALD then
         differentiates the block automatically (:mod:`pkmpipe.ocp.period_autodiff`), exactly."""
         return None
-

@@ -77,8 +77,10 @@ def _configuration_keys(
         value = lim.get(linear_key)
         if not isinstance(value, list | tuple):
             continue
-        groups = {linear_key: [v for v, a in zip(value, angular, strict=True) if not a],
-                  angular_key: [v for v, a in zip(value, angular, strict=True) if a]}
+        groups = {
+            linear_key: [v for v, a in zip(value, angular, strict=True) if not a],
+            angular_key: [v for v, a in zip(value, angular, strict=True) if a],
+        }
         del lim[linear_key]
         for key, values in groups.items():
             if values and any(v != values[0] for v in values):

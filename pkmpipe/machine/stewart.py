@@ -833,7 +833,9 @@ STEWART_DEFAULTS: dict[str, dict[str, object]] = {
     },
     "problem": {"N": 20},
     "train": {"inputs": "state+goal"},
-    "evaluate": {"robustness_m_ee": tuple(float(round(f * Stewart().m_p)) for f in _PAYLOAD_FACTORS)},
+    "evaluate": {
+        "robustness_m_ee": tuple(float(round(f * Stewart().m_p)) for f in _PAYLOAD_FACTORS)
+    },
 }
 
 

@@ -70,13 +70,18 @@ def inadmissible_reason(
         margin = float(np.asarray(machine.reach_margin(P))[0])
         if not margin > 0.0:
             why = reach_reason(machine, P[0])
-            return (f"is out of reach of machine.kind = {machine.kind} in its working mode "
-                    f"(reach margin {margin:.4g}{'; ' + why if why else ''})")
+            return (
+                f"is out of reach of machine.kind = {machine.kind} in its working mode "
+                f"(reach margin {margin:.4g}{'; ' + why if why else ''})"
+            )
         kappa = float(np.asarray(machine.condition_number(P))[0])
         signed = float(np.asarray(machine.inverse_condition_number(P))[0])
     if not signed >= 1.0 / kappa_max:
-        where = (f"kappa = {kappa:.4g} > limits.kappa_max = {kappa_max}" if signed > 0.0
-                 else "the other assembly mode, beyond the type-2 singularity")
+        where = (
+            f"kappa = {kappa:.4g} > limits.kappa_max = {kappa_max}"
+            if signed > 0.0
+            else "the other assembly mode, beyond the type-2 singularity"
+        )
         return f"lies in the singular zone: {where}"
     if kappa < kappa_min:
         return f"has kappa = {kappa:.4g}, below limits.kappa_min = {kappa_min}"

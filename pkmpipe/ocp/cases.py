@@ -90,8 +90,7 @@ class ReferenceCases:
             return (), ()
         (cx, cy, *rest), r = self.circle
         pts = tuple(
-            (cx + r * math.cos(2 * math.pi * k / N), cy + r * math.sin(2 * math.pi * k / N),
-             *rest)
+            (cx + r * math.cos(2 * math.pi * k / N), cy + r * math.sin(2 * math.pi * k / N), *rest)
             for k in range(1, N)
         )
         return pts, tuple(range(1, N))
@@ -100,9 +99,15 @@ class ReferenceCases:
 def reference_cases(config: Config) -> ReferenceCases:
     """The reference moves of ``config`` (see the module docstring)."""
     if isinstance(config.machine, Biglide):
-        return ReferenceCases(PAPER_START, PAPER_GOAL, PAPER_PASSAGES,
-                              (CIRCLE_CENTER, CIRCLE_RADIUS), "the paper's cases (SPEC §4)",
-                              "paper case", paper=True)
+        return ReferenceCases(
+            PAPER_START,
+            PAPER_GOAL,
+            PAPER_PASSAGES,
+            (CIRCLE_CENTER, CIRCLE_RADIUS),
+            "the paper's cases (SPEC §4)",
+            "paper case",
+            paper=True,
+        )
     return _derived(config)
 
 
@@ -159,7 +164,10 @@ def _derived(config: Config) -> ReferenceCases:
             peak = float(k.max())
             if not ends_ok or not np.isfinite(peak):
                 continue
-            if through and not CHORD_PEAK[0] * lim.kappa_max <= peak <= CHORD_PEAK[1] * lim.kappa_max:
+            if (
+                through
+                and not CHORD_PEAK[0] * lim.kappa_max <= peak <= CHORD_PEAK[1] * lim.kappa_max
+            ):
                 continue
             length = float(np.hypot.reduce((b - a)[:2]))
             if best is None or length > best[0]:
@@ -185,13 +193,19 @@ def _derived(config: Config) -> ReferenceCases:
     )
 
 
-def _chord(p: np.ndarray, u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[
-    np.ndarray, np.ndarray
-]:
+def _chord(
+    p: np.ndarray, u: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """The chord of the box ``[lo, hi]`` (first two coordinates) through ``p`` along ``±u``."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        t_hi = np.where(u[:2] > 0, (hi[:2] - p[:2]) / u[:2],
-                        np.where(u[:2] < 0, (lo[:2] - p[:2]) / u[:2], np.inf))
-        t_lo = np.where(u[:2] > 0, (lo[:2] - p[:2]) / u[:2],
-                        np.where(u[:2] < 0, (hi[:2] - p[:2]) / u[:2], -np.inf))
+        t_hi = np.where(
+            u[:2] > 0,
+            (hi[:2] - p[:2]) / u[:2],
+            np.where(u[:2] < 0, (lo[:2] - p[:2]) / u[:2], np.inf),
+        )
+        t_lo = np.where(
+            u[:2] > 0,
+            (lo[:2] - p[:2]) / u[:2],
+            np.where(u[:2] < 0, (hi[:2] - p[:2]) / u[:2], -np.inf),
+        )
     return p + float(t_lo.max()) * u, p + float(t_hi.min()) * u

@@ -188,8 +188,9 @@ def check_pose(config: Config, name: str, p: Sequence[float]) -> Point:
     if not all(math.isfinite(c) for c in X):
         raise ConfigError(f"{name} = {text} must be finite")
     if not ws.contains(X):
-        box = ", ".join(f"{t} in [{lo}, {hi}]" for t, lo, hi in zip(ws.names, ws.lower,
-                                                                    ws.upper, strict=True))
+        box = ", ".join(
+            f"{t} in [{lo}, {hi}]" for t, lo, hi in zip(ws.names, ws.lower, ws.upper, strict=True)
+        )
         raise ConfigError(f"{name} = {text} is outside the workspace {box} {units}")
     why = inadmissible_reason(machine, X, lim.kappa_min, lim.kappa_max)
     if why is not None:

@@ -64,9 +64,7 @@ def minimum_norm_correction(c: Any, A: Any, winv: Any = None, reg: float = 1e-15
     return -(_mT(xp, Aw) @ xp.linalg.solve(S, c[..., None]))[..., 0]
 
 
-def project_to_goal(
-    h: Any, v: Any, X0: Any, Xd0: Any, goal: Any, winv: Any = None
-) -> Any:
+def project_to_goal(h: Any, v: Any, X0: Any, Xd0: Any, goal: Any, winv: Any = None) -> Any:
     """``v`` ``(B, N, n)`` moved onto ``X_N = goal``, ``Ẋ_N = 0`` by the minimum-norm (with
     ``winv`` ``(B, N, n)``: weighted, ``1 / w``) correction; exact in one step, since the
     final state is affine in ``v`` for fixed ``h``.
@@ -87,7 +85,11 @@ def project_to_goal(
         cc, ch, hh = (c * c).sum(1)[:, None], (c * h).sum(1)[:, None], (h * h).sum(1)[:, None]
     else:
         cw, hw = c[..., None] * winv, h[..., None] * winv  # (b, N, n)
-        cc, ch, hh = (cw * c[..., None]).sum(1), (cw * h[..., None]).sum(1), (hw * h[..., None]).sum(1)
+        cc, ch, hh = (
+            (cw * c[..., None]).sum(1),
+            (cw * h[..., None]).sum(1),
+            (hw * h[..., None]).sum(1),
+        )
     det = cc * hh - ch * ch
     lam = (hh * rX - ch * rV) / det
     mu = (cc * rV - ch * rX) / det

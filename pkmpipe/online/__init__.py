@@ -12,8 +12,15 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-__all__ = ["LearnedBatch", "MovePlan", "MultiStagePlanner", "PlanStatus", "fit_planner",
-           "load_moves", "save_planner"]
+__all__ = [
+    "LearnedBatch",
+    "MovePlan",
+    "MultiStagePlanner",
+    "PlanStatus",
+    "fit_planner",
+    "load_moves",
+    "save_planner",
+]
 
 _WHERE = {
     "LearnedBatch": "planner",

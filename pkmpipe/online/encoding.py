@@ -73,7 +73,11 @@ def move_frame(starts: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def encode(
-    h: np.ndarray, v: np.ndarray, starts: np.ndarray, goals: np.ndarray, h_max: float,
+    h: np.ndarray,
+    v: np.ndarray,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    h_max: float,
     v_max: float,
 ) -> np.ndarray:
     """Features ``(B, n_features)`` of rest-to-rest moves with periods ``h`` ``(B, N)`` (s) and
@@ -86,8 +90,13 @@ def encode(
 
 
 def decode(
-    features: np.ndarray, starts: np.ndarray, goals: np.ndarray, N: int, h_max: float,
-    v_max: float, frame: np.ndarray | None = None,
+    features: np.ndarray,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    N: int,
+    h_max: float,
+    v_max: float,
+    frame: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Periods ``h`` ``(B, N)`` (s) and velocities ``Xd`` ``(B, N+1, n)`` (m/s, at rest at
     both ends) of encoded moves; the inverse of :func:`encode` (up to round-off). ``frame``:
@@ -149,8 +158,12 @@ class TrajectoryBasis:
         return np.asarray((np.asarray(coef) @ self.components) * self.scale + self.mean)
 
     def arrays(self) -> dict[str, Any]:
-        return {"mean": self.mean, "scale": self.scale, "components": self.components,
-                "explained": self.explained}
+        return {
+            "mean": self.mean,
+            "scale": self.scale,
+            "components": self.components,
+            "explained": self.explained,
+        }
 
     @classmethod
     def from_arrays(cls, a: dict[str, np.ndarray]) -> TrajectoryBasis:

@@ -52,8 +52,15 @@ from pkmpipe.online.proposal import (
 )
 from pkmpipe.result import PlanResult, Trajectory
 
-__all__ = ["PROPOSAL_DIR", "LearnedBatch", "MovePlan", "MultiStagePlanner",
-           "PlanStatus", "ald_move", "model_directory"]
+__all__ = [
+    "PROPOSAL_DIR",
+    "LearnedBatch",
+    "MovePlan",
+    "MultiStagePlanner",
+    "PlanStatus",
+    "ald_move",
+    "model_directory",
+]
 
 #: Folder of ``DIR/model`` that holds the proposal models.
 PROPOSAL_DIR = "proposal"
@@ -79,7 +86,7 @@ _MESSAGES = {
     PlanStatus.CONVERGED: "refined by ALD to its optimality and feasibility tolerances",
     PlanStatus.MAX_ITER: "refined by ALD, iteration limit reached before its tolerances",
     PlanStatus.INFEASIBLE: "no feasible plan: the learned plan fails verification and was not "
-                           "refined to feasibility",
+    "refined to feasibility",
 }
 
 
@@ -129,8 +136,12 @@ class LearnedBatch:
     def trajectory(self, i: int) -> Trajectory:
         ev = self.evaluation
         return Trajectory(
-            h=self.h[i].copy(), v=self.v[i].copy(), X=ev.X[i].copy(), Xd=ev.Xd[i].copy(),
-            tau_start=ev.tau_start[i].copy(), tau_end=ev.tau_end[i].copy(),
+            h=self.h[i].copy(),
+            v=self.v[i].copy(),
+            X=ev.X[i].copy(),
+            Xd=ev.Xd[i].copy(),
+            tau_start=ev.tau_start[i].copy(),
+            tau_end=ev.tau_end[i].copy(),
             kappa=ev.kappa[i].copy(),
         )
 
@@ -258,9 +269,13 @@ class MultiStagePlanner:
         The models that propose when a call does not say (default: all of ``proposals``).
     """
 
-    def __init__(self, config: Config, proposals: dict[str, Proposal],
-                 metadata: dict[str, Any] | None = None,
-                 default_models: Sequence[str] | None = None) -> None:
+    def __init__(
+        self,
+        config: Config,
+        proposals: dict[str, Proposal],
+        metadata: dict[str, Any] | None = None,
+        default_models: Sequence[str] | None = None,
+    ) -> None:
         if not proposals:
             raise ConfigError("a multi-stage planner needs at least one proposal model")
         self.default_models = tuple(default_models or proposals)
@@ -304,7 +319,9 @@ class MultiStagePlanner:
         try:
             trained = Config.from_dict(doc["config"])
         except (KeyError, ConfigError) as e:
-            raise DataError(f"{directory}: the configuration it records cannot be read ({e})") from e
+            raise DataError(
+                f"{directory}: the configuration it records cannot be read ({e})"
+            ) from e
         if config is not None:
             from pkmpipe.dataset.generate import PROBLEM_SECTIONS
 
@@ -321,8 +338,12 @@ class MultiStagePlanner:
             run_config = trained
         basis = load_basis(directory, doc)
         proposals = {
-            kind: load_proposal(kind, directory, basis,
-                                {**doc.get("models", {}).get(kind, {}), "files": doc.get("files")})
+            kind: load_proposal(
+                kind,
+                directory,
+                basis,
+                {**doc.get("models", {}).get(kind, {}), "files": doc.get("files")},
+            )
             for kind in doc.get("order", [])
         }
         default = list(proposals) if run_config.online.ensemble else doc.get("selected")
@@ -330,9 +351,7 @@ class MultiStagePlanner:
 
     # --- stages 1-3 -----------------------------------------------------------------------------
 
-    def learned(
-        self, starts: Any, goals: Any, models: Sequence[str] | None = None
-    ) -> LearnedBatch:
+    def learned(self, starts: Any, goals: Any, models: Sequence[str] | None = None) -> LearnedBatch:
         """Stages 1–3 for ``B`` moves: ``starts``, ``goals`` ``(B, n)`` or ``(n,)`` (m)."""
         t0 = time.perf_counter()
         S, G = self.check_moves(starts, goals)
@@ -351,13 +370,24 @@ class MultiStagePlanner:
             pick = np.zeros(B, dtype=int)
         else:
             worst = sc.worst_scaled_violation.reshape(K, B)
-            pick = np.where(feasible.any(axis=0),
-                            np.where(feasible, cost, np.inf).argmin(axis=0), worst.argmin(axis=0))
+            pick = np.where(
+                feasible.any(axis=0),
+                np.where(feasible, cost, np.inf).argmin(axis=0),
+                worst.argmin(axis=0),
+            )
             rows = pick * B + np.arange(B)
             h, v, ev, sc = h[rows], v[rows], _take(ev, rows), _take_scores(sc, rows)
         return LearnedBatch(
-            starts=S, goals=G, h=h, v=v, evaluation=ev, scores=sc, model=pick,
-            model_names=names, candidate_cost=cost, candidate_feasible=feasible,
+            starts=S,
+            goals=G,
+            h=h,
+            v=v,
+            evaluation=ev,
+            scores=sc,
+            model=pick,
+            model_names=names,
+            candidate_cost=cost,
+            candidate_feasible=feasible,
             seconds=time.perf_counter() - t0,
         )
 
@@ -384,10 +414,12 @@ class MultiStagePlanner:
             if bad.size == 0:
                 break
             X, Xdb = ev.X[bad], ev.Xd[bad]
-            rest = forces(self.tr, X[:, :-1], Xdb[:, :-1], X[:, 1:], Xdb[:, 1:],
-                          np.zeros_like(v[bad]))
-            hb = repair.stretch_periods(h[bad], (ev.tau_start[bad], ev.tau_end[bad]), rest,
-                                        tmin, tmax, on.force_margin, hhi)
+            rest = forces(
+                self.tr, X[:, :-1], Xdb[:, :-1], X[:, 1:], Xdb[:, 1:], np.zeros_like(v[bad])
+            )
+            hb = repair.stretch_periods(
+                h[bad], (ev.tau_start[bad], ev.tau_end[bad]), rest, tmin, tmax, on.force_margin, hhi
+            )
             hb = repair.fit_distance(hb, Xdb, L[bad], u[bad], hlo, hhi)
             vb = self._onto_goal(hb, repair.accelerations(hb, Xdb), starts[bad], goals[bad])
             db = BatchData.from_arrays(starts[bad], goals[bad])
@@ -397,8 +429,9 @@ class MultiStagePlanner:
             _put_scores(sc, bad, score(self.tr, hb, vb, db, evb))
         return h, v, ev, sc
 
-    def _onto_goal(self, h: np.ndarray, v: np.ndarray, starts: np.ndarray,
-                   goals: np.ndarray) -> np.ndarray:
+    def _onto_goal(
+        self, h: np.ndarray, v: np.ndarray, starts: np.ndarray, goals: np.ndarray
+    ) -> np.ndarray:
         return np.asarray(project_to_goal(h, v, starts, np.zeros_like(starts), goals))
 
     # --- all stages ------------------------------------------------------------------------------
@@ -442,8 +475,7 @@ class MultiStagePlanner:
             results = solve_batch(problems, warm_start=[(lb.h[i], lb.v[i]) for i in rows])
         return {int(i): r for i, r in zip(rows, results, strict=True)}
 
-    def _move(self, lb: LearnedBatch, i: int, per_move: float,
-              ald: PlanResult | None) -> MovePlan:
+    def _move(self, lb: LearnedBatch, i: int, per_move: float, ald: PlanResult | None) -> MovePlan:
         sc = lb.scores
         common: dict[str, Any] = {
             "start": tuple(float(x) for x in lb.starts[i]),
@@ -458,9 +490,12 @@ class MultiStagePlanner:
                 stage="learned",
                 status=PlanStatus.FEASIBLE if sc.feasible[i] else PlanStatus.INFEASIBLE,
                 trajectory=lb.trajectory(i),
-                cost=float(sc.cost[i]), cost_energy=float(sc.cost_energy[i]),
-                cost_kinetic=float(sc.cost_kinetic[i]), cost_time=float(sc.cost_time[i]),
-                violations=sc.violations_of(i), active=sc.active_of(i),
+                cost=float(sc.cost[i]),
+                cost_energy=float(sc.cost_energy[i]),
+                cost_kinetic=float(sc.cost_kinetic[i]),
+                cost_time=float(sc.cost_time[i]),
+                violations=sc.violations_of(i),
+                active=sc.active_of(i),
                 worst_violation=float(sc.worst_scaled_violation[i]),
                 final_position_error=float(sc.final_position_error[i]),
                 final_speed=float(sc.final_speed[i]),
@@ -490,8 +525,10 @@ class MultiStagePlanner:
             if not ((A >= lo) & (A <= hi)).all():
                 bad = ~((A >= lo) & (A <= hi)).all(axis=1)
                 i = int(np.flatnonzero(bad)[0])
-                box = ", ".join(f"{t} in [{l}, {u}]" for t, l, u in zip(ws.names, ws.lower,
-                                                                        ws.upper, strict=True))
+                box = ", ".join(
+                    f"{t} in [{l}, {u}]"
+                    for t, l, u in zip(ws.names, ws.lower, ws.upper, strict=True)
+                )
                 units = ", ".join(sorted(set(self.config.machine.task_units)))
                 raise ConfigError(
                     f"{name}[{i}] = {tuple(float(x) for x in A[i])} is outside the workspace "
@@ -529,14 +566,21 @@ def ald_move(result: PlanResult, goal: Any, stage: str = "ald", **fields: Any) -
         stage=stage,
         status=PlanStatus(result.status.value),
         trajectory=result.trajectory,
-        cost=result.cost, cost_energy=result.cost_energy, cost_kinetic=result.cost_kinetic,
-        cost_time=result.cost_time, violations=dict(result.violations),
+        cost=result.cost,
+        cost_energy=result.cost_energy,
+        cost_kinetic=result.cost_kinetic,
+        cost_time=result.cost_time,
+        violations=dict(result.violations),
         active=dict(result.active),
         worst_violation=max(v for k, v in result.violations.items() if k != "final_state"),
         final_position_error=float(np.sqrt(((X[-1] - np.asarray(goal)) ** 2).sum())),
         final_speed=float(np.sqrt((Xd[-1] ** 2).sum())),
-        refine_seconds=result.cpu_seconds, n_outer=result.n_outer, n_inner=result.n_inner,
-        ald=result, goal=tuple(float(x) for x in goal), **fields,
+        refine_seconds=result.cpu_seconds,
+        n_outer=result.n_outer,
+        n_inner=result.n_inner,
+        ald=result,
+        goal=tuple(float(x) for x in goal),
+        **fields,
     )
 
 
@@ -564,16 +608,26 @@ def _put(ev: Evaluation, rows: np.ndarray, new: Evaluation) -> None:
 
 def _take_scores(sc: Scores, rows: np.ndarray) -> Scores:
     return Scores(
-        sc.cost[rows], sc.cost_energy[rows], sc.cost_kinetic[rows], sc.cost_time[rows],
+        sc.cost[rows],
+        sc.cost_energy[rows],
+        sc.cost_kinetic[rows],
+        sc.cost_time[rows],
         {k: v[rows] for k, v in sc.violations.items()},
         {k: v[rows] for k, v in sc.active.items()},
-        sc.final_position_error[rows], sc.final_speed[rows],
+        sc.final_position_error[rows],
+        sc.final_speed[rows],
     )
 
 
 def _put_scores(sc: Scores, rows: np.ndarray, new: Scores) -> None:
-    for name in ("cost", "cost_energy", "cost_kinetic", "cost_time", "final_position_error",
-                 "final_speed"):
+    for name in (
+        "cost",
+        "cost_energy",
+        "cost_kinetic",
+        "cost_time",
+        "final_position_error",
+        "final_speed",
+    ):
         getattr(sc, name)[rows] = getattr(new, name)
     for k in sc.violations:
         sc.violations[k][rows] = new.violations[k]
@@ -581,5 +635,16 @@ def _put_scores(sc: Scores, rows: np.ndarray, new: Scores) -> None:
         sc.active[k][rows] = new.active[k]
 
 
-_EV_FIELDS = ("X", "Xd", "tau_start", "tau_end", "kappa", "cost_energy", "cost_kinetic",
-              "cost_time", "g", "s", "final")
+_EV_FIELDS = (
+    "X",
+    "Xd",
+    "tau_start",
+    "tau_end",
+    "kappa",
+    "cost_energy",
+    "cost_kinetic",
+    "cost_time",
+    "g",
+    "s",
+    "final",
+)

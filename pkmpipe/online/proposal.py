@@ -199,8 +199,9 @@ KINDS: dict[str, type[Proposal]] = {
 }
 
 
-def load_proposal(kind: str, directory: Path, basis: TrajectoryBasis,
-                  meta: Mapping[str, Any]) -> Proposal:
+def load_proposal(
+    kind: str, directory: Path, basis: TrajectoryBasis, meta: Mapping[str, Any]
+) -> Proposal:
     """The saved proposal model ``kind`` of ``directory``."""
     if kind not in KINDS:
         raise ArtifactError(

@@ -90,8 +90,9 @@ def stretch_periods(
         inertial = t - t0
         with np.errstate(divide="ignore", invalid="ignore"):
             room = np.where(inertial > 0, hi - t0, lo - t0)  # what the inertial part may use
-            s = np.where((t > hi) | (t < lo), inertial / np.where(room * inertial > 0, room,
-                                                                  np.nan), 1.0)
+            s = np.where(
+                (t > hi) | (t < lo), inertial / np.where(room * inertial > 0, room, np.nan), 1.0
+            )
         s = np.where(np.isfinite(s), s, 1.0)  # no room at all: stretching cannot help
         need = np.maximum(need, s.max(axis=-1))
     return np.minimum(h * need, np.maximum(h, h_hi))

@@ -41,8 +41,15 @@ from pkmpipe.online.proposal import (
 )
 from pkmpipe.run_layout import DATASET, GENERATE_CMD, SAMPLES, TRAJECTORIES
 
-__all__ = ["MIN_TRAINING_MOVES", "RELEVANCE", "MoveData", "fit_planner", "load_moves",
-           "remove_planner", "save_planner"]
+__all__ = [
+    "MIN_TRAINING_MOVES",
+    "RELEVANCE",
+    "MoveData",
+    "fit_planner",
+    "load_moves",
+    "remove_planner",
+    "save_planner",
+]
 
 #: Inputs whose learned RBF scale is below this fraction of the largest are left out of the
 #: MLP and NeFuMOP inputs (the data say they do not matter).
@@ -78,8 +85,16 @@ class MoveData:
 
     def subset(self, split: str) -> MoveData:
         m = self.split == split
-        return MoveData(self.traj_id[m], self.split[m], self.starts[m], self.goals[m],
-                        self.h[m], self.v[m], self.cost[m], 0)
+        return MoveData(
+            self.traj_id[m],
+            self.split[m],
+            self.starts[m],
+            self.goals[m],
+            self.h[m],
+            self.v[m],
+            self.cost[m],
+            0,
+        )
 
 
 def load_moves(run_dir: Path | str, machine: Machine) -> MoveData:
@@ -91,10 +106,14 @@ def load_moves(run_dir: Path | str, machine: Machine) -> MoveData:
     d = Path(run_dir) / DATASET
     start_cols, goal_cols = names.start_names(machine), names.goal_names(machine)
     accel = names.acceleration_names(machine)
-    t = read_output_table(d, manifest, TRAJECTORIES, GENERATE_CMD,
-                          ["traj_id", "split", "status", *start_cols, *goal_cols, "cost"])
-    s = read_output_table(d, manifest, SAMPLES, GENERATE_CMD,
-                          ["traj_id", "k", "h", *accel])
+    t = read_output_table(
+        d,
+        manifest,
+        TRAJECTORIES,
+        GENERATE_CMD,
+        ["traj_id", "split", "status", *start_cols, *goal_cols, "cost"],
+    )
+    s = read_output_table(d, manifest, SAMPLES, GENERATE_CMD, ["traj_id", "k", "h", *accel])
     tid = t.column("traj_id").to_numpy().astype(np.int64)
     status = np.asarray(t.column("status").to_pylist(), dtype=object)
     keep = status == "converged"
@@ -112,17 +131,24 @@ def load_moves(run_dir: Path | str, machine: Machine) -> MoveData:
     rows = pos[:, None] + np.arange(N)[None]
     h = h_all[rows]
     v = v_all[rows]
-    col = {c: t.column(c).to_numpy().astype(np.float64)[keep]
-           for c in (*start_cols, *goal_cols, "cost")}
+    col = {
+        c: t.column(c).to_numpy().astype(np.float64)[keep]
+        for c in (*start_cols, *goal_cols, "cost")
+    }
     out = MoveData(
         traj_id=ids,
         split=np.asarray(t.column("split").to_pylist(), dtype=object)[keep],
         starts=np.stack([col[c] for c in start_cols], -1),
         goals=np.stack([col[c] for c in goal_cols], -1),
-        h=h, v=v, cost=col["cost"], n_excluded=int((~keep).sum()),
+        h=h,
+        v=v,
+        cost=col["cost"],
+        n_excluded=int((~keep).sum()),
     )
     if not (np.isfinite(out.h).all() and np.isfinite(out.v).all()):
-        raise DataError(f"{d}: a converged trajectory holds NaN or infinite periods or accelerations")
+        raise DataError(
+            f"{d}: a converged trajectory holds NaN or infinite periods or accelerations"
+        )
     return out
 
 
@@ -151,8 +177,13 @@ def fit_planner(moves: MoveData, config: Config) -> MultiStagePlanner:
     columns = tuple(int(j) for j in np.flatnonzero(rbf.scales_ >= RELEVANCE * rbf.scales_.max()))
     input_names = move_input_names(config.machine.task_names)
     Xc = move_inputs(check.starts, check.goals) if check.n else None
-    Zc = (basis.coefficients(encode(check.h, check.v, check.starts, check.goals, lim.h_max,
-                                    lim.v_max)) if check.n else None)
+    Zc = (
+        basis.coefficients(
+            encode(check.h, check.v, check.starts, check.goals, lim.h_max, lim.v_max)
+        )
+        if check.n
+        else None
+    )
     Z = basis.coefficients(F)
     proposals: dict[str, Proposal] = {}
     seconds: dict[str, float] = {}
@@ -185,8 +216,9 @@ def fit_planner(moves: MoveData, config: Config) -> MultiStagePlanner:
         "basis_explained": float(basis.explained[-1]),
         "fit_seconds": {k: round(v, 6) for k, v in seconds.items()},
         "fit_seconds_total": round(time.perf_counter() - t0, 6),
-        "models": {k: ({"columns": list(columns)} if k in ("mlp", "nefumop") else {})
-                   for k in proposals},
+        "models": {
+            k: ({"columns": list(columns)} if k in ("mlp", "nefumop") else {}) for k in proposals
+        },
     }
     planner = MultiStagePlanner(config, proposals, meta)
     if check.n:
@@ -200,8 +232,11 @@ def fit_planner(moves: MoveData, config: Config) -> MultiStagePlanner:
 def select_model(checking: Mapping[str, Any], models: tuple[str, ...]) -> str:
     """The model that plans best on the checking split: highest share feasible, then lowest
     median cost ratio; the first of ``models`` without checking figures."""
-    scored = [(-checking[m]["feasible_share"], checking[m]["cost_ratio_median"] or np.inf, i, m)
-              for i, m in enumerate(models) if m in checking]
+    scored = [
+        (-checking[m]["feasible_share"], checking[m]["cost_ratio_median"] or np.inf, i, m)
+        for i, m in enumerate(models)
+        if m in checking
+    ]
     return min(scored)[3] if scored else models[0]
 
 
@@ -222,8 +257,14 @@ def checking_figures(planner: MultiStagePlanner, check: MoveData) -> dict[str, A
 
 
 def _fit_nefumop(
-    X: np.ndarray, Z: np.ndarray, Xc: np.ndarray | None, Zc: np.ndarray | None,
-    columns: tuple[int, ...], names: tuple[str, ...], config: Config, basis: TrajectoryBasis,
+    X: np.ndarray,
+    Z: np.ndarray,
+    Xc: np.ndarray | None,
+    Zc: np.ndarray | None,
+    columns: tuple[int, ...],
+    names: tuple[str, ...],
+    config: Config,
+    basis: TrajectoryBasis,
 ) -> NeFuMOPProposal:
     from pkmpipe.fuzzy.nefumop import Normalizer, fit_nefumop
     from pkmpipe.fuzzy.planner import OnlinePlanner
@@ -236,18 +277,28 @@ def _fit_nefumop(
     unit = np.stack([np.zeros(D), np.ones(D)])
     cl = config.cluster
     sc = SubtractiveClustering(
-        radius=config.online.nefumop_radius, squash_factor=cl.squash_factor,
-        accept_ratio=cl.accept_ratio, reject_ratio=cl.reject_ratio, block_size=cl.block_size,
+        radius=config.online.nefumop_radius,
+        squash_factor=cl.squash_factor,
+        accept_ratio=cl.accept_ratio,
+        reject_ratio=cl.reject_ratio,
+        block_size=cl.block_size,
         bounds=unit,
     ).fit(np.hstack([Xt, Zt]))
-    check = (None, None) if Xc is None or Zc is None else (
-        xn.transform(Xc[:, sel]), zn.transform(Zc))
+    check = (
+        (None, None) if Xc is None or Zc is None else (xn.transform(Xc[:, sel]), zn.transform(Zc))
+    )
     model = fit_nefumop(Xt, Zt, check[0], check[1], sc.centers_, sc.sigmas_, config.train)
     planner = OnlinePlanner.from_estimator(
-        model, xn, zn, input_names=[names[j] for j in sel],
+        model,
+        xn,
+        zn,
+        input_names=[names[j] for j in sel],
         output_names=[f"c{i}" for i in range(Z.shape[1])],
-        metadata={"role": "trajectory proposal: basis coefficients of (start, goal - start)",
-                  "n_rules": int(sc.n_clusters_), "radius": config.online.nefumop_radius},
+        metadata={
+            "role": "trajectory proposal: basis coefficients of (start, goal - start)",
+            "n_rules": int(sc.n_clusters_),
+            "radius": config.online.nefumop_radius,
+        },
     )
     return NeFuMOPProposal(planner, basis, columns)
 

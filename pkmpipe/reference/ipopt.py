@@ -421,8 +421,11 @@ class IpoptPlanner:
                     ) / vmax[0] ** 2
                 else:
                     kinetic += total(
-                        [(xd[i] ** 2 * hk + xd[i] * a[i] * hk**2 + a[i] ** 2 * hk**3 / 3)
-                         / vmax[i] ** 2 for i in range(d)]
+                        [
+                            (xd[i] ** 2 * hk + xd[i] * a[i] * hk**2 + a[i] ** 2 * hk**3 / 3)
+                            / vmax[i] ** 2
+                            for i in range(d)
+                        ]
                     )
         time_total = sum(h[1:], h[0])
         f = cost.w_e * energy + cost.w_v * kinetic + w_t * time_total
@@ -462,8 +465,9 @@ class IpoptPlanner:
             add(time_total / lim.T_max, -math.inf, 1.0)
         for l in range(P):
             sel = [par[sel0 + l * (N + 1) + k] for k in range(N + 1)]
-            Xl = [sum((sel[k] * X[k][i] for k in range(1, N + 1)), sel[0] * X[0][i])
-                  for i in range(d)]
+            Xl = [
+                sum((sel[k] * X[k][i] for k in range(1, N + 1)), sel[0] * X[0][i]) for i in range(d)
+            ]
             if lim.tol_pass > 0.0:
                 dist2 = total([(Xl[i] - pts[l][i]) ** 2 for i in range(d)])
                 add(dist2 / lim.tol_pass**2, -math.inf, 1.0)
@@ -525,9 +529,7 @@ class IpoptPlanner:
         N, P, d = self.N, self.n_passages, self.config.machine.n_dof
         pts = np.asarray(passages, dtype=float).reshape(-1, d)
         if len(pts) != P:
-            raise ConfigError(
-                f"{len(pts)} passages given to a planner built for n_passages = {P}"
-            )
+            raise ConfigError(f"{len(pts)} passages given to a planner built for n_passages = {P}")
         s = np.asarray(start, dtype=float).reshape(d)
         gl = np.asarray(goal, dtype=float).reshape(d)
         if len(passage_indices) == 0 and P > 0:
@@ -620,7 +622,12 @@ class IpoptPlanner:
         return self._evaluate(z, par, idx, pts, np.asarray(goal, dtype=float))
 
     def _evaluate(
-        self, z: np.ndarray, par: np.ndarray, idx: tuple[int, ...], pts: np.ndarray, goal: np.ndarray
+        self,
+        z: np.ndarray,
+        par: np.ndarray,
+        idx: tuple[int, ...],
+        pts: np.ndarray,
+        goal: np.ndarray,
     ) -> Evaluation:
         out = [np.asarray(o, dtype=float) for o in self._traj(z, par)]
         h, v, X, Xd, tm, tp, kappa, inverse, terms = out
@@ -688,7 +695,9 @@ class IpoptPlanner:
             iterations=int(stats.get("iter_count", -1)),
             seconds=seconds,
             cpu_seconds=cpu,
-            stats={k: stats[k] for k in ("return_status", "iter_count", "t_wall_total") if k in stats},
+            stats={
+                k: stats[k] for k in ("return_status", "iter_count", "t_wall_total") if k in stats
+            },
         )
 
     def solve_problem(
