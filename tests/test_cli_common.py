@@ -98,18 +98,30 @@ def test_a_run_dir_that_is_a_file_or_lies_under_one(tmp_path: Path) -> None:
 
 
 def _unprivileged() -> list[str] | None:
-    """A prefix that runs a command without root's override of permissions, or ``None``."""
+    """A prefix that runs a command without root's override of permissions, or ``None`` where
+    there is none, or where the unprivileged user cannot run this checkout's interpreter and
+    code (a checkout in a folder only root may enter)."""
     if os.geteuid() != 0:
         return []
     if shutil.which("setpriv") is None:
         return None
-    return ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"]
+    prefix = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"]
+    try:
+        probe = subprocess.run(
+            [*prefix, sys.executable, "-c", "import cli.main"],
+            capture_output=True,
+            timeout=120,
+            cwd=Path(__file__).parents[1],
+        )
+    except OSError:
+        return None
+    return prefix if probe.returncode == 0 else None
 
 
 def test_permission_denied_names_the_path(tmp_path: Path) -> None:
     prefix = _unprivileged()
     if prefix is None:
-        pytest.skip("root without setpriv: permissions cannot deny")
+        pytest.skip("no unprivileged user that can run this checkout: permissions cannot deny")
     tmp_path.chmod(0o755)
     ro = tmp_path / "ro"
     ro.mkdir(mode=0o555)
@@ -179,7 +191,7 @@ def test_an_unwritable_lock_names_the_run_directory(tmp_path: Path) -> None:
     not the stage's lock file inside it."""
     prefix = _unprivileged()
     if prefix is None:
-        pytest.skip("root without setpriv: permissions cannot deny")
+        pytest.skip("no unprivileged user that can run this checkout: permissions cannot deny")
     tmp_path.chmod(0o755)
     run = tmp_path / "run"
     (run / "dataset").mkdir(parents=True)
