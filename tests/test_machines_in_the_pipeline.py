@@ -26,7 +26,8 @@ from pkmpipe.ocp.cases import reference_cases
 from pkmpipe.ocp.detour import crossing, route
 from pkmpipe.ocp.initial import initial_guess
 from pkmpipe.ocp.problem import make_problem
-from pkmpipe.ocp.transcription import Transcription
+from pkmpipe.ocp.scoring import score
+from pkmpipe.ocp.transcription import BatchData, Transcription
 from pkmpipe.result import Status
 
 FIVE = kind_config("five_bar")
@@ -188,6 +189,18 @@ def test_recheck_agrees_with_the_solver_and_catches_violations():
         wobble = 0.6 * (-1.0) ** np.arange(p.N)[:, None] * np.ones((1, 2))
         bad = recheck(cfg, p.start, p.goal, r.trajectory.h, r.trajectory.v + wobble)
         assert bad.violations["force"] > 0.01
+        # periods stretched by 1.2: the path overshoots the goal and leaves the box;
+        # the re-check scales the box rows as the solver does
+        h, v = 1.2 * r.trajectory.h, r.trajectory.v
+        off = recheck(cfg, p.start, p.goal, h, v)
+        sc = score(
+            Transcription.of(p),
+            h[None],
+            v[None],
+            BatchData.from_arrays(np.asarray([p.start]), np.asarray([p.goal])),
+        )
+        assert off.violations["workspace"] > 0.01
+        assert off.violations["workspace"] == pytest.approx(sc.violations["workspace"][0], rel=1e-9)
 
 
 def test_samples_of_the_five_bar_carry_its_names(five_bar_reference):

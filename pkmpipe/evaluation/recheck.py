@@ -87,6 +87,7 @@ def recheck(
     vmax = np.asarray(lim.velocity_limits(machine))
     amax = np.asarray(lim.acceleration_limits(machine))
     lo, hi = np.asarray(ws.lower), np.asarray(ws.upper)
+    half = 0.5 * (hi - lo)  # the solver's scale of the box rows
     inner = slice(1, N)
 
     def worst(*scaled: np.ndarray) -> float:
@@ -98,7 +99,7 @@ def recheck(
         "force": worst((tau - tmax) / tmax, (tmin - tau) / -tmin),
         "velocity": worst((np.abs(Xd[inner]) - vmax) / vmax),
         "acceleration": worst((np.abs(v) - amax) / amax),
-        "workspace": worst((X[inner] - hi) / (hi - lo), (lo - X[inner]) / (hi - lo)),
+        "workspace": worst((X[inner] - hi) / half, (lo - X[inner]) / half),
         # kappa <= kappa_max in the chosen mode: 1/kappa >= 1/kappa_max
         "conditioning": worst(
             1.0 - lim.kappa_max * s, (lim.kappa_min - kappa) / max(lim.kappa_min, 1.0)
