@@ -19,6 +19,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from rich.console import Console
@@ -27,7 +28,9 @@ from rich.table import Table
 RESULTS = Path(__file__).parent / "results"
 
 
-def _run(n: int, jobs: int, run_dir: Path) -> dict[str, float]:
+def run_generate(n: int, jobs: int, run_dir: Path, extra: Sequence[str] = ()) -> dict[str, float]:
+    """One ``pkm generate`` of ``n`` random moves on ``jobs`` workers into ``run_dir`` (with
+    ``extra`` options, e.g. ``--config``), as a subprocess: wall and CPU seconds, peak memory."""
     cmd = [
         sys.executable,
         "-m",
@@ -40,6 +43,7 @@ def _run(n: int, jobs: int, run_dir: Path) -> dict[str, float]:
         "--run-dir",
         str(run_dir),
         "--force",
+        *extra,
     ]
     t0 = time.perf_counter()
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -67,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
         cases = [(200, 1, repeat), (200, 2, repeat)] + ([(large, 2, 1)] if large else [])
         for n, jobs, times in cases:
             console.print(f"generate n={n} jobs={jobs} ({times}×) …")
-            runs = [_run(n, jobs, Path(tmp) / f"run-{n}-{jobs}") for _ in range(times)]
+            runs = [run_generate(n, jobs, Path(tmp) / f"run-{n}-{jobs}") for _ in range(times)]
             walls = sorted(r["wall_s"] for r in runs)
             median = runs[[r["wall_s"] for r in runs].index(walls[len(walls) // 2])]
             rows.append(

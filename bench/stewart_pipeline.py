@@ -26,48 +26,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import resource
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
 from rich.console import Console
 from rich.table import Table
 
+from bench.generate import run_generate
+
 RESULTS = Path(__file__).parent / "results"
 STEWART_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "stewart.toml"
-
-
-def _generate(n: int, jobs: int, run_dir: Path, extra: list[str]) -> dict[str, float]:
-    cmd = [
-        sys.executable,
-        "-m",
-        "cli.main",
-        "generate",
-        "--n-trajectories",
-        str(n),
-        "--jobs",
-        str(jobs),
-        "--run-dir",
-        str(run_dir),
-        "--force",
-        *extra,
-    ]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "COLUMNS": "120"})
-    wall = time.perf_counter() - t0
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return {
-        "n": n,
-        "jobs": jobs,
-        "wall_s": wall,
-        "cpu_s": (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime),
-    }
 
 
 def _learn(run_dir: Path, overrides: list[str]) -> dict[str, Any]:
@@ -92,9 +62,9 @@ def run(n: int, jobs: int, overrides: list[str], keep: Path | None, learn: bool)
     from pkmpipe.evaluation.recheck import recheck_dataset
 
     with tempfile.TemporaryDirectory() as tmp:
-        base = _generate(n, jobs, Path(tmp) / "two_dof", sets)
+        base = run_generate(n, jobs, Path(tmp) / "two_dof", sets)
         target = keep if keep is not None else Path(tmp) / "stewart"
-        stewart = _generate(n, jobs, target, ["--config", str(STEWART_CONFIG), *sets])
+        stewart = run_generate(n, jobs, target, ["--config", str(STEWART_CONFIG), *sets])
         chk = recheck_dataset(target)
         print(
             f"generate: 2-DOF {base}, Stewart {stewart}; converged {chk.converged}/{chk.n}, "
