@@ -228,9 +228,17 @@ class SolverConfig:
     max_outer: int = 30
     max_inner: int = 200
     batch_size: int = 100  # trajectories solved together; larger batches amortize overhead
+    #: the cold start: ``equal`` periods (SPEC §5) or the time-optimal ``cruise`` trapezoid of a
+    #: straight move from rest (:func:`pkmpipe.ocp.initial.cruise_guess`)
+    initial: str = "equal"
+    #: the Newton model sees the inactive inequalities within this of their kink (scaled,
+    #: ``0``: none; :mod:`pkmpipe.ald.kinks`)
+    kink_band: float = 0.0
 
     def validate(self) -> None:
         _positive(self, "solver", ("omega_star", "eta_star", "mu0", "mu_max"))
+        _choice(self, "solver", "initial", ("equal", "cruise"))
+        _nonnegative(self, "solver", ("kink_band",))
         if not 1.2 <= self.mu_growth <= 10.0:
             raise ConfigError(
                 f"solver.mu_growth = {self.mu_growth} is not allowed: it must lie in [1.2, 10]"

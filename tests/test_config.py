@@ -240,6 +240,7 @@ BAD_OVERRIDES = [
     ("cost.w_t=-1", r"cost\.w_t = -1"),
     ("cluster.reject_ratio=1.5", r"cluster\.reject_ratio = 1\.5"),
     ("solver.mu_growth=20", r"solver\.mu_growth = 20(\.0)?"),
+    ("solver.initial=trapezoid", r"solver\.initial = 'trapezoid'.*equal, cruise"),
     ("evaluate.table2_N=[1, 20]", r"evaluate\.table2_N = \[1, 20\]"),
     ("evaluate.table2_N=[10.5]", r"evaluate\.table2_N\[0\] = 10\.5"),
 ]

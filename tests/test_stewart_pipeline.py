@@ -219,3 +219,58 @@ def test_the_report_draws_the_platform_its_leg_forces_and_periods():
     assert sum(ax.get_visible() for ax in forces.axes) == m.n_act  # one panel per leg
     # the 2-DOF report keeps its planar panels only
     assert _spatial_figures(SimpleNamespace(trajectory=traj), load_config(), "paper case") == {}
+
+
+def _stewart_moves(cfg, n):
+    from pkmpipe.dataset.pairs import admissible_ends, draw_pairs
+    from pkmpipe.ocp.problem import make_problem
+
+    ds = cfg.dataset
+    pairs = draw_pairs(n, ds.seed, cfg.workspace, ds.min_distance, admissible_ends(cfg))
+    return [make_problem(cfg)] + [make_problem(cfg, p[:6], p[6:]) for p in pairs]
+
+
+@pytest.mark.parametrize("N", [10, 20])
+def test_the_cruise_guess_is_feasible_reaches_the_goal_and_cruises_at_the_speed_limit(N):
+    # the kind's cold start: checked by the independent re-check (its own rollout and forces)
+    from pkmpipe.ocp.initial import SPEED_MARGIN, initial_guess
+
+    cfg = load_config(STEWART_TOML, [f"problem.N={N}"])
+    assert cfg.solver.initial == "cruise"
+    vmax = np.asarray(cfg.limits.velocity_limits(cfg.machine))
+    for p in _stewart_moves(cfg, 5):
+        h, v = initial_guess(p)
+        chk = recheck(cfg, p.start, p.goal, h, v)
+        assert chk.max_violation <= 1e-12, chk.violations  # final state at rest included
+        # unequal periods: short ramps, long cruise, and the cruise at the margin of the limit
+        assert h.max() > 3.0 * h.min()
+        from pkmpipe.evaluation.recheck import rollout as exact_rollout
+
+        _, Xd = exact_rollout(np.asarray(p.start), np.zeros(6), h, v)
+        cruise = np.abs(Xd[N // 2]) / vmax
+        np.testing.assert_allclose(cruise.max(), SPEED_MARGIN, rtol=1e-12)
+
+
+def test_the_equal_guess_is_kept_for_the_paper_machine_and_on_request():
+    from pkmpipe.ocp.initial import initial_guess
+    from pkmpipe.ocp.problem import make_problem
+
+    for cfg in (load_config(None), load_config(STEWART_TOML, ["solver.initial=equal"])):
+        h, _ = initial_guess(make_problem(cfg))
+        assert np.all(h == h[0])
+
+
+@pytest.mark.slow
+def test_the_stewart_reference_move_converges_from_the_cruise_guess():
+    # issue 13: from the equal periods this move took 266 inner iterations (N = 10); the bound
+    # leaves room for round-off-level differences of the path, not for the old behaviour
+    from pkmpipe.ald import solve
+    from pkmpipe.ocp.problem import make_problem
+
+    cfg = load_config(STEWART_TOML, ["problem.N=10"])
+    p = make_problem(cfg)
+    res = solve(p)
+    assert res.status.value == "converged"
+    assert res.n_inner <= 150
+    chk = recheck(cfg, p.start, p.goal, res.trajectory.h, res.trajectory.v)
+    assert chk.max_violation <= 1e-6

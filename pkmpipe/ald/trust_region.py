@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from pkmpipe.ald.kinks import KINK_ROUNDS, Kinks, near_kinks
 from pkmpipe.ald.lagrangian import LagrangianMixin
 from pkmpipe.ald.manifold import ManifoldMixin, free_gram
 from pkmpipe.ald.state import STEP_TOL, Duals
@@ -124,6 +125,36 @@ class ReducedModel:
         extra = torch.sqrt(torch.clamp(radius**2 - nrm**2, min=0.0))
         d = d + torch.where(short, extra, torch.zeros_like(extra))[:, None] * Q[:, :, 0]
         return (self.P @ d[..., None])[..., 0]
+
+
+def kink_step(
+    kinks: Kinks,
+    d: Tensor,
+    g: Tensor,
+    H: Tensor,
+    A: Tensor,
+    free: Tensor,
+    radius: Tensor,
+    D: Tensor | None,
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """The trust-region step ``(b, n)`` of the model with the penalties of the kinks the
+    step crosses (:mod:`pkmpipe.ald.kinks`), from the step ``d`` of the function's own
+    model ``(g, H)``; returns it with that model's gradient and Hessian, unscaled and scaled
+    (for the pinning rounds)."""
+    cross = torch.zeros_like(kinks.mask)
+    g2, H2 = g, H
+    gS, HS, AS = scaled_model(g, H, A, D)
+    for _ in range(KINK_ROUNDS):
+        new = kinks.crossing(d)
+        if bool((new == cross).all()):
+            break
+        cross = new
+        g2, H2 = kinks.model(g, H, cross)
+        gS, HS, AS = scaled_model(g2, H2, A, D)
+        d = ReducedModel.of(gS, HS, AS, free).step(radius)
+        if D is not None:
+            d = d / D
+    return d, g2, H2, gS, HS
 
 
 @dataclass
@@ -245,6 +276,12 @@ class NewtonMixin(LagrangianMixin, ManifoldMixin):
         d = model.step(Rs)
         if D is not None:
             d = d / D
+        g_base, H_base = gs, Hs  # the function's own model, for the prediction and the cache
+        kinks = None
+        if self.opts.kink_band > 0.0:
+            kinks = near_kinks(self, zs, pr.index(sel), self.opts.kink_band)
+        if kinks is not None:
+            d, gs, Hs, gS, HS = kink_step(kinks, d, g_base, H_base, As, fr, Rs, D)
         # variables the step pushes out of the box are pinned where it leaves the box (on the
         # bound) and the step re-solved on the others: a variable approaching its bound lands on
         # it, instead of being clamped there (which breaks the model) or creeping towards it
@@ -271,7 +308,9 @@ class NewtonMixin(LagrangianMixin, ManifoldMixin):
         step = zt - zs
         # model of the step on the manifold: the tangent step with the Lagrangian's Hessian
         dm = zc - zs
-        pred = (gs * dm).sum(-1) + 0.5 * (dm * (Hs @ dm[..., None])[..., 0]).sum(-1)
+        pred = (g_base * dm).sum(-1) + 0.5 * (dm * (H_base @ dm[..., None])[..., 0]).sum(-1)
+        if kinks is not None:
+            pred = pred + kinks.penalty(dm)
         actual = ft - fs
         ratio = torch.where(pred < 0, actual / pred, torch.zeros_like(pred))
         # below round-off the ratio is noise: take the model's word for a tiny step
@@ -286,7 +325,7 @@ class NewtonMixin(LagrangianMixin, ManifoldMixin):
         z[upd] = zt[ok]
         iters[rows[go]] += 1
         # a rejected step leaves the row where it was: keep what was computed there
-        cache.store(r_t[sel], ~ok, fs, gs, Hs, As, free[sel], chi_t[sel], model)
+        cache.store(r_t[sel], ~ok, fs, g_base, H_base, As, free[sel], chi_t[sel], model)
         tiny = (step.abs().amax(-1) <= STEP_TOL).numpy() & ok.numpy()
         stop[np.flatnonzero(go)[tiny]] = True
         return chi_r, stop

@@ -832,6 +832,9 @@ STEWART_DEFAULTS: dict[str, dict[str, object]] = {
         "T_max": 10.0,
     },
     "problem": {"N": 20},
+    # its optima cruise at the velocity limits with short ramps (start ALD there) and ride the
+    # kinks of the velocity constraints' penalties (model them)
+    "solver": {"initial": "cruise", "kink_band": 1e-2},
     "train": {"inputs": "state+goal"},
     "evaluate": {
         "robustness_m_ee": tuple(float(round(f * Stewart().m_p)) for f in _PAYLOAD_FACTORS)
