@@ -27,9 +27,11 @@ from cli.common import (
     user_errors,
 )
 from pkmpipe.formatting import number as _f
+from pkmpipe.formatting import unit_text
 
 if TYPE_CHECKING:
-    from pkmpipe.evaluation.sections import EvaluationReport, Outcome
+    from pkmpipe.evaluation.sections import EvaluationReport
+    from pkmpipe.evaluation.tables import TextTable
 
 
 @user_errors
@@ -95,104 +97,52 @@ def evaluate_command(
     console.print(f"report: {result.directory / REPORT_MD}")
 
 
-def _case_name(r: EvaluationReport) -> str:
-    return "paper case" if r.machine.is_paper else "reference move"
-
-
 def _task_units(r: EvaluationReport) -> str:
-    from pkmpipe.evaluation.markdown import unit_text
-
     return unit_text(r.machine.task_units)
 
 
-def anchors_table(r: EvaluationReport) -> Table:
-    table = Table(title="Paper anchors (SPEC §8) beside ours")
-    for col in ("what", "paper", "ours"):
-        table.add_column(col, justify="left" if col == "what" else "right")
-    for a in r.anchors:
-        table.add_row(escape(a.what), escape(a.paper), _f(a.ours))
+def _console(title: str, t: TextTable, left: tuple[str, ...] = ()) -> Table:
+    """A report section's table (:mod:`pkmpipe.evaluation.tables`) on the console: the columns
+    ``left`` left-aligned, the rest right-aligned; a status coloured, a case not run dimmed
+    (why it was not run follows the tables, :func:`skipped_cases`)."""
+    table = Table(title=title)
+    header = t.console_header
+    for col in header:
+        table.add_column(col, justify="left" if col in left else "right")
+    status = header.index("status") if "status" in header else None
+    for row in t.rows:
+        cells = [escape(c) for c in row]
+        if status is not None:
+            cells[status] = _status(row[status])
+        table.add_row(*cells)
     return table
+
+
+def anchors_table(r: EvaluationReport) -> Table:
+    from pkmpipe.evaluation import tables
+
+    return _console("Paper anchors (SPEC §8) beside ours", tables.anchors_table(r), ("what",))
 
 
 def table2(r: EvaluationReport) -> Table:
-    from pkmpipe.evaluation.sections import Solve
+    from pkmpipe.evaluation import tables
 
-    table = Table(title=f"Table II analogue: the {_case_name(r)} with N samples")
-    for col in (
-        "N",
-        "status",
-        "outer",
-        "inner",
-        "CPU s",
-        "travel time (s)",
-        "energy (s)",
-        "eq. precision",
-        "ineq. precision",
-    ):
-        table.add_column(col, justify="right")
-    for row in r.table2:
-        c = row.outcome
-        if not isinstance(c, Solve):
-            table.add_row(str(row.N), "[dim]not run[/]", *["–"] * 7)
-            continue
-        table.add_row(
-            str(row.N),
-            _status(c.status),
-            str(c.n_outer),
-            str(c.n_inner),
-            _f(c.cpu_seconds, ".3g"),
-            _f(c.travel_time),
-            _f(c.energy),
-            _f(c.eq_precision, ".1e"),
-            _f(c.ineq_precision, ".1e"),
-        )
-    return table
+    title = f"Table II analogue: the {tables.case_name(r)} with N samples"
+    return _console(title, tables.table2(r))
 
 
 def _status(s: str) -> str:
+    from pkmpipe.evaluation.tables import NOT_RUN
+
+    if s.startswith(NOT_RUN):
+        return f"[dim]{NOT_RUN}[/]"
     return f"[green]{s}[/]" if s == "converged" else f"[red]{s}[/]"
 
 
 def cases_table(r: EvaluationReport) -> Table:
-    from pkmpipe.evaluation.sections import Solve
+    from pkmpipe.evaluation import tables
 
-    table = Table(title="ALD cases (Figs. 6-10, 13)")
-    for col in ("case", "status", "travel time (s)", "cost", "energy (s)", "CPU s", "note"):
-        table.add_column(col, justify="left" if col in ("case", "note") else "right")
-    te, ps, ms = r.time_energy, r.passages, r.mass_sensitivity
-    rows: list[tuple[str, Outcome, str]] = [
-        (f"{_case_name(r)} (Fig. 6-7)", r.paper_case.outcome, ""),
-        (
-            "energy only (Fig. 8)",
-            te.energy_only,
-            f"time-energy {_f(te.percent_faster, '.1f')}% faster (paper 21%)",
-        ),
-        (
-            "passages (Fig. 9)",
-            ps.outcome,
-            f"worst passage error {_f(ps.max_passage_error, '.1e')} {_task_units(r)} (paper 7e-4)",
-        ),
-        (
-            f"m_ee = {_f(ms.m_ee[1])} kg (Fig. 10)",
-            ms.heavy,
-            f"travel time {_f(ms.travel_time_change_percent, '+.2f')}%",
-        ),
-        ("circle (Fig. 13)", r.circle.ald, ""),
-    ]
-    for name, c, note in rows:
-        if not isinstance(c, Solve):
-            table.add_row(name, "[dim]not run[/]", "–", "–", "–", "–", "see below")
-            continue
-        table.add_row(
-            name,
-            _status(c.status),
-            _f(c.travel_time),
-            _f(c.cost),
-            _f(c.energy),
-            _f(c.cpu_seconds, ".3g"),
-            note,
-        )
-    return table
+    return _console("ALD cases (Figs. 6-10, 13)", tables.cases_table(r), ("case", "note"))
 
 
 def skipped_cases(r: EvaluationReport) -> list[tuple[str, str]]:
@@ -209,29 +159,13 @@ def skipped_cases(r: EvaluationReport) -> list[tuple[str, str]]:
 
 
 def rms_table(r: EvaluationReport) -> Table:
-    from pkmpipe.evaluation.markdown import RMS_SPLITS
+    from pkmpipe.evaluation import tables
 
-    outputs, units = r.machine.outputs, r.machine.units
-    table = Table(title="Tables III-IV analogue: NeFuMOP RMS error per split")
-    for col in (
-        "variant",
-        "split",
-        "rows",
-        "all (norm.)",
-        *(f"{o} ({units.get(o, '')})" for o in outputs),
-    ):
-        table.add_column(col, justify="left" if col in ("variant", "split") else "right")
-    for variant, entry in r.rms.items():
-        for split in RMS_SPLITS:
-            e = entry[split]
-            table.add_row(
-                variant,
-                split,
-                str(e.n),
-                _f(e.normalized["all"]),
-                *(_f(e.physical[o]) for o in outputs),
-            )
-    return table
+    return _console(
+        "Tables III-IV analogue: NeFuMOP RMS error per split",
+        tables.rms_table(r, normalized_outputs=False),
+        ("variant", "split"),
+    )
 
 
 def closed_loop_table(r: EvaluationReport) -> Table:
@@ -292,30 +226,14 @@ def robustness_table(r: EvaluationReport) -> Table | None:
 
 
 def speed_table(r: EvaluationReport) -> Table:
+    from pkmpipe.evaluation import tables
+
     sp = r.speed
-    table = Table(
-        title=f"Speed: one ALD solve {_f(sp.ald_solve_wall_seconds, '.3g')} s wall "
+    title = (
+        f"Speed: one ALD solve {_f(sp.ald_solve_wall_seconds, '.3g')} s wall "
         f"({_f(sp.ald_solve_cpu_seconds, '.3g')} CPU s; paper 111-122)"
     )
-    for col in (
-        "variant",
-        "query (µs)",
-        "speedup",
-        "trajectory (ms)",
-        "speedup (trajectory)",
-        "training s (paper 283)",
-    ):
-        table.add_column(col, justify="left" if col == "variant" else "right")
-    for name, v in sp.variants.items():
-        table.add_row(
-            name,
-            _f(1e6 * v.query_seconds, ".3g"),
-            _f(v.speedup_query_vs_ald, ".3g"),
-            _f(1e3 * v.online_trajectory_seconds, ".3g"),
-            _f(v.speedup_trajectory_vs_ald, ".3g"),
-            _f(v.training_seconds, ".3g"),
-        )
-    return table
+    return _console(title, tables.speed_table(r), ("variant",))
 
 
 def online_tables(r: EvaluationReport) -> list[Table]:

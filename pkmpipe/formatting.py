@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 #: What stands for a missing value (``None``, NaN, infinity).
@@ -26,3 +27,8 @@ def number(v: Any, spec: str = ".4g") -> str:
 def sci(v: Any) -> str:
     """``v`` in scientific notation with two digits (``1.2e-05``), as :func:`number`."""
     return number(v, ".1e")
+
+
+def unit_text(units: Sequence[str]) -> str:
+    """The distinct ``units``, sorted, comma-separated (``m`` or ``m, rad``)."""
+    return ", ".join(sorted(set(units)))

@@ -7,15 +7,23 @@ import math
 from collections.abc import Sequence
 
 from pkmpipe.evaluation.online import OnlineEvaluation
-from pkmpipe.evaluation.sections import EvaluationReport, Outcome, Solve
+from pkmpipe.evaluation.sections import EvaluationReport, Outcome
+from pkmpipe.evaluation.tables import (
+    NOT_RUN,
+    TextTable,
+    anchors_table,
+    case_name,
+    history_table,
+    rms_table,
+    speed_table,
+    table2,
+)
 from pkmpipe.formatting import number as _f
 from pkmpipe.formatting import sci as _e
+from pkmpipe.formatting import unit_text
 from pkmpipe.records import Skipped
 
 __all__ = ["render_markdown", "render_online"]
-
-#: The splits of the RMS tables (Tables III–IV), in the order shown.
-RMS_SPLITS = ("train", "test", "check", "test_perturbed", "check_perturbed")
 
 
 def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
@@ -25,20 +33,20 @@ def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
     return [*lines, ""]
 
 
+def _markdown(t: TextTable) -> list[str]:
+    """The Markdown lines of a section's table (:mod:`pkmpipe.evaluation.tables`)."""
+    return table(t.header, t.rows)
+
+
 def pose(p: Sequence[float], spec: str = "g") -> str:
     """``(a, b, …)`` of the coordinates ``p``."""
     return "(" + ", ".join(format(float(c), spec) for c in p) + ")"
 
 
-def unit_text(units: Sequence[str]) -> str:
-    """The distinct ``units``, sorted, comma-separated (``m`` or ``m, rad``)."""
-    return ", ".join(sorted(set(units)))
-
-
 def case_line(c: Outcome) -> str:
     """One ALD solve in a sentence, or why the case was not run."""
     if isinstance(c, Skipped):
-        return f"not run: {c.skipped}"
+        return f"{NOT_RUN}: {c.skipped}"
     return (
         f"status **{c.status}**, travel time {_f(c.travel_time)} s, cost "
         f"{_f(c.cost)}, energy term {_f(c.energy)} s, {c.n_outer} outer / "
@@ -67,10 +75,6 @@ def _figure(r: EvaluationReport, name: str) -> list[str]:
     return [f"![{cap}]({name})", "", f"*{cap}*", ""] if cap else []
 
 
-def _case_name(r: EvaluationReport) -> str:
-    return "Paper case" if r.machine.is_paper else "Reference move"
-
-
 def _header(r: EvaluationReport) -> list[str]:
     mach, ds = r.machine, r.dataset
     L = [
@@ -87,94 +91,39 @@ def _header(r: EvaluationReport) -> list[str]:
         "## Paper anchors (SPEC §8) beside ours",
         "",
     ]
-    return L + table(["what", "paper", "ours"], [[a.what, a.paper, _f(a.ours)] for a in r.anchors])
+    return L + _markdown(anchors_table(r))
 
 
 def _ald_cases(r: EvaluationReport) -> list[str]:
     mach = r.machine
-    case_name = _case_name(r)
+    name = case_name(r)
     tu = unit_text(mach.task_units)
     cases = mach.cases
     L = [
-        f"## Table II analogue: the {case_name.lower()} with N samples",
+        f"## Table II analogue: the {name} with N samples",
         "",
-        f"{case_name}: start {pose(cases.start)} {tu}, goal {pose(cases.goal)} {tu}, "
+        f"{name.capitalize()}: start {pose(cases.start)} {tu}, goal {pose(cases.goal)} {tu}, "
         "at rest" + ("" if mach.is_paper else f" ({cases.source})") + ". Energy = the "
         "normalized electric energy term ∫ Σ (tau_i / tau_max,i)² dt (s). Precision: worst "
         "final-state residual (equalities) and worst scaled violation of the inequalities "
         "of the returned solution.",
         "",
     ]
-    rows = []
-    for row in r.table2:
-        c = row.outcome
-        if isinstance(c, Skipped):
-            rows.append([str(row.N), "not run: " + c.skipped] + ["–"] * 7)
-            continue
-        rows.append(
-            [
-                str(row.N),
-                c.status,
-                str(c.n_outer),
-                str(c.n_inner),
-                _f(c.cpu_seconds, ".3g"),
-                _f(c.travel_time),
-                _f(c.energy),
-                _e(c.eq_precision),
-                _e(c.ineq_precision),
-            ]
-        )
-    L += table(
-        [
-            "N",
-            "status",
-            "outer",
-            "inner",
-            "CPU s",
-            "travel time (s)",
-            "energy (s)",
-            "eq. precision",
-            "ineq. precision",
-        ],
-        rows,
-    )
+    L += _markdown(table2(r))
     pc = r.paper_case.outcome
-    if isinstance(pc, Solve):
+    history = history_table(pc)
+    if history is not None:
         L += [f"Convergence per outer iteration, N = {r.N} (the paper's Table II rows):", ""]
-        L += table(
-            [
-                "outer",
-                "inner",
-                "CPU s",
-                "travel time (s)",
-                "energy (s)",
-                "eq. precision",
-                "ineq. precision",
-                "mu",
-            ],
-            [
-                [
-                    str(h.outer),
-                    str(h.inner_iterations),
-                    _f(h.cpu_seconds, ".3g"),
-                    _f(h.travel_time),
-                    _f(h.energy),
-                    _e(h.eq_precision),
-                    _e(h.ineq_precision),
-                    _f(h.mu, ".0e"),
-                ]
-                for h in pc.history
-            ],
-        )
+        L += _markdown(history)
     L += [
-        f"## Fig. 6–7: the {case_name.lower()}",
+        f"## Fig. 6–7: the {name}",
         "",
-        f"{case_name} at N = " + str(r.N) + ": " + case_line(pc),
+        f"{name.capitalize()} at N = " + str(r.N) + ": " + case_line(pc),
         "",
     ]
     L += _figure(r, "fig06_07_paper_case.png") + _figure(r, "fig06_paths_table2.png")
-    for name in ("fig06_path_3d.png", "fig06_forces.png", "fig06_periods.png"):
-        L += _figure(r, name)
+    for fig in ("fig06_path_3d.png", "fig06_forces.png", "fig06_periods.png"):
+        L += _figure(r, fig)
 
     te = r.time_energy
     L += [
@@ -299,31 +248,7 @@ def _learning(r: EvaluationReport) -> list[str]:
         f"{r.perturbation.seed}.",
         "",
     ]
-    rows = []
-    for variant, entry in r.rms.items():
-        for split in RMS_SPLITS:
-            e = entry[split]
-            rows.append(
-                [
-                    variant,
-                    split,
-                    str(e.n),
-                    _f(e.normalized["all"]),
-                    *(_f(e.normalized[o]) for o in outputs),
-                    *(_f(e.physical[o]) for o in outputs),
-                ]
-            )
-    L += table(
-        [
-            "variant",
-            "split",
-            "rows",
-            "all (norm.)",
-            *(f"{o} (norm.)" for o in outputs),
-            *(f"{o} ({unit_of.get(o, '')})" for o in outputs),
-        ],
-        rows,
-    )
+    L += _markdown(rms_table(r))
     L += [
         "Paper: training 0.0154, testing 0.0019 (Table III); perturbed testing 0.0024, "
         "checking 0.0026 (Table IV).",
@@ -498,7 +423,7 @@ def _conditioning(r: EvaluationReport) -> list[str]:
     if ref is not None:
         L += [
             "",
-            f"{_case_name(r)}: its straight line peaks at kappa "
+            f"{case_name(r).capitalize()}: its straight line peaks at kappa "
             f"{_f(ref.straight_line_max_kappa)} (the initial guess's samples at "
             f"{_f(ref.initial_max_kappa)}); ALD's optimum ({ref.status}) stays at "
             f"kappa <= {_f(ref.optimum_max_kappa)}, worst scaled conditioning "
@@ -517,33 +442,13 @@ def _speed(r: EvaluationReport) -> list[str]:
     L = [
         "## Speed",
         "",
-        f"One ALD solve of the {_case_name(r).lower()}: "
+        f"One ALD solve of the {case_name(r)}: "
         f"{_f(sp.ald_solve_wall_seconds, '.3g')} s wall, "
         f"{_f(sp.ald_solve_cpu_seconds, '.3g')} CPU s (paper: 111–122 CPU s); data set "
         f"median {_f(sp.dataset_solve_seconds_median, '.3g')} s per trajectory (batched).",
         "",
     ]
-    L += table(
-        [
-            "variant",
-            "one query (µs)",
-            "speedup vs one ALD solve",
-            "online trajectory (ms)",
-            "speedup (trajectory)",
-            "training s (paper 283 s)",
-        ],
-        [
-            [
-                k,
-                _f(1e6 * v.query_seconds, ".3g"),
-                _f(v.speedup_query_vs_ald, ".3g"),
-                _f(1e3 * v.online_trajectory_seconds, ".3g"),
-                _f(v.speedup_trajectory_vs_ald, ".3g"),
-                _f(v.training_seconds, ".3g"),
-            ]
-            for k, v in sp.variants.items()
-        ],
-    )
+    L += _markdown(speed_table(r))
     return [
         *L,
         "An online trajectory is N queries plus N forward-dynamics steps (the closed "

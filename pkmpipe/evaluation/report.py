@@ -71,7 +71,7 @@ from pkmpipe.artifacts import (
 from pkmpipe.config import Config
 from pkmpipe.dataset.generate import check_same_problem
 from pkmpipe.evaluation import metrics as mx
-from pkmpipe.evaluation.markdown import render_markdown, unit_text
+from pkmpipe.evaluation.markdown import render_markdown
 from pkmpipe.evaluation.online import OnlineEvaluation
 from pkmpipe.evaluation.sections import (
     Anchor,
@@ -107,6 +107,7 @@ from pkmpipe.evaluation.sections import (
 )
 from pkmpipe.exceptions import ArtifactError, ConfigError, ConvergenceWarning
 from pkmpipe.execution.robustness import RobustnessResult
+from pkmpipe.formatting import unit_text
 from pkmpipe.fuzzy.planner import OnlinePlanner
 from pkmpipe.machine import names as qn
 from pkmpipe.ocp.cases import ReferenceCases, reference_cases
