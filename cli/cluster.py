@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Annotated
 
-import typer
 from rich.table import Table
 
 from cli.common import (
@@ -16,6 +15,8 @@ from cli.common import (
     WaitOption,
     config_from,
     console,
+    force_option,
+    print_outcome,
     user_errors,
 )
 from pkmpipe.fuzzy.stages import ClusterResult, run_cluster
@@ -27,19 +28,14 @@ def cluster_command(
     run_dir: RunDirOption = DEFAULT_RUN_DIR,
     config: ConfigOption = None,
     set_: SetOption = None,
-    force: Annotated[
-        bool, typer.Option("--force", help="Rebuild even if DIR/clusters is up to date.")
-    ] = False,
+    force: Annotated[bool, force_option("clusters")] = False,
     wait: WaitOption = False,
 ) -> None:
     """Cluster DIR/dataset (training split) into fuzzy rules; write DIR/clusters."""
     cfg = config_from(config, set_)
     with console.status("clustering…"):
         result = run_cluster(run_dir, cfg, force=force, wait=wait)
-    if result.skipped:
-        console.print(f"{result.directory}: up to date (use --force to rebuild)")
-    else:
-        console.print(f"{result.directory}: built ({'; '.join(result.reasons)})")
+    print_outcome(result)
     console.print(centers_table(result, units(cfg.machine)))
     console.print(
         f"{result.n_rules} rules from {result.n_rows} training rows "

@@ -7,11 +7,12 @@ import functools
 import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, Protocol, TypeVar
 
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import Progress, ProgressColumn
 
 from pkmpipe.config import MAX_SEED, Config, load_config
 from pkmpipe.exceptions import PkmpipeError, shown
@@ -50,6 +51,64 @@ WaitOption = Annotated[
 ]
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+
+def force_option(folder: str) -> Any:
+    """The ``--force`` option of the stage that writes ``DIR/folder``."""
+    return typer.Option("--force", help=f"Rebuild even if DIR/{folder} is up to date.")
+
+
+class StageResult(Protocol):
+    """What every stage's result tells the command line (``pkm cluster``, ``train``,
+    ``evaluate``)."""
+
+    @property
+    def directory(self) -> Path: ...
+    @property
+    def skipped(self) -> bool: ...
+    @property
+    def reasons(self) -> tuple[str, ...]: ...
+    @property
+    def seconds(self) -> float: ...
+
+
+def print_outcome(result: StageResult, timed: bool = False) -> None:
+    """``DIR/stage: up to date (use --force to rebuild)``, or ``built (why)``, with ``timed``
+    followed by the stage's seconds."""
+    if result.skipped:
+        console.print(f"{result.directory}: up to date (use --force to rebuild)")
+    else:
+        took = f" in {result.seconds:.1f} s" if timed else ""
+        console.print(f"{result.directory}: built ({'; '.join(result.reasons)}){took}")
+
+
+class StageProgress:
+    """A rich progress bar of one task that appears at its first :meth:`update` (a stage found
+    up to date shows none) and stops where the ``with`` block ends."""
+
+    def __init__(
+        self,
+        *columns: ProgressColumn | str,
+        transient: bool,
+        description: str,
+        total: float | None,
+        **fields: Any,
+    ) -> None:
+        self.progress = Progress(*columns, console=console, transient=transient)
+        self.task = self.progress.add_task(description, total=total, **fields)
+
+    def update(self, **fields: Any) -> None:
+        """Start the bar if need be and update its task (:meth:`rich.progress.Progress.update`)."""
+        if not self.progress.live.is_started:
+            self.progress.start()
+        self.progress.update(self.task, **fields)
+
+    def __enter__(self) -> StageProgress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.progress.live.is_started:
+            self.progress.stop()
 
 
 def seed_value(text: str) -> int:

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Annotated, Any
 
-import typer
 from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
-    Progress,
     SpinnerColumn,
     TextColumn,
     TimeElapsedColumn,
@@ -21,9 +19,12 @@ from cli.common import (
     ConfigOption,
     RunDirOption,
     SetOption,
+    StageProgress,
     WaitOption,
     config_from,
     console,
+    force_option,
+    print_outcome,
     user_errors,
 )
 from pkmpipe.formatting import number as _f
@@ -39,47 +40,35 @@ def evaluate_command(
     run_dir: RunDirOption = DEFAULT_RUN_DIR,
     config: ConfigOption = None,
     set_: SetOption = None,
-    force: Annotated[
-        bool, typer.Option("--force", help="Rebuild even if DIR/report is up to date.")
-    ] = False,
+    force: Annotated[bool, force_option("report")] = False,
     wait: WaitOption = False,
 ) -> None:
     """Evaluate ALD and NeFuMOP (paper Tables II-IV, Figs. 6-13, closed loop); write DIR/report."""
     from pkmpipe.evaluation.report import REPORT_MD, run_evaluate
 
     cfg = config_from(config, set_)
-    progress = Progress(
+    progress = StageProgress(
         SpinnerColumn(),
         TextColumn("evaluate"),
         BarColumn(),
         MofNCompleteColumn(),
         TextColumn("{task.description}"),
         TimeElapsedColumn(),
-        console=console,
         transient=True,
+        description="checking the upstream stages",
+        total=None,
     )
-    task = progress.add_task("checking the upstream stages", total=None)
 
     def on_step(description: str, done: int, total: int) -> None:
-        if not progress.live.is_started:
-            progress.start()
         fields: dict[str, Any] = {"completed": done, "total": total}
         if description:
             fields["description"] = description
-        progress.update(task, **fields)
+        progress.update(**fields)
 
-    try:
+    with progress:
         result = run_evaluate(run_dir, cfg, force=force, progress=on_step, wait=wait)
-    finally:
-        if progress.live.is_started:
-            progress.stop()
     r = result.report
-    if result.skipped:
-        console.print(f"{result.directory}: up to date (use --force to rebuild)")
-    else:
-        console.print(
-            f"{result.directory}: built ({'; '.join(result.reasons)}) in {result.seconds:.1f} s"
-        )
+    print_outcome(result, timed=True)
     for table in (
         anchors_table(r),
         table2(r),

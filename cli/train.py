@@ -5,8 +5,7 @@ from __future__ import annotations
 import math
 from typing import Annotated
 
-import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from cli.common import (
@@ -14,9 +13,12 @@ from cli.common import (
     ConfigOption,
     RunDirOption,
     SetOption,
+    StageProgress,
     WaitOption,
     config_from,
     console,
+    force_option,
+    print_outcome,
     user_errors,
 )
 from pkmpipe.formatting import number as _fmt
@@ -28,14 +30,12 @@ def train_command(
     run_dir: RunDirOption = DEFAULT_RUN_DIR,
     config: ConfigOption = None,
     set_: SetOption = None,
-    force: Annotated[
-        bool, typer.Option("--force", help="Rebuild even if DIR/model is up to date.")
-    ] = False,
+    force: Annotated[bool, force_option("model")] = False,
     wait: WaitOption = False,
 ) -> None:
     """Train NeFuMOP (hybrid LSE / Levenberg-Marquardt) on DIR/dataset; write DIR/model."""
     cfg = config_from(config, set_)
-    progress = Progress(
+    progress = StageProgress(
         TextColumn("epoch"),
         MofNCompleteColumn(),
         BarColumn(),
@@ -43,31 +43,25 @@ def train_command(
         TextColumn("check RMS {task.fields[check]}"),
         TextColumn("damping {task.fields[damping]}"),
         TimeElapsedColumn(),
-        console=console,
         transient=False,
+        description="train",
+        total=cfg.train.epochs,
+        train="–",
+        check="–",
+        damping="–",
     )
-    task = progress.add_task("train", total=cfg.train.epochs, train="–", check="–", damping="–")
 
     def on_epoch(epoch: int, train_rms: float, check_rms: float, damping: float) -> None:
-        if not progress.live.is_started:
-            progress.start()
         progress.update(
-            task,
             completed=epoch,
             train=f"{train_rms:.5f}",
             check="–" if math.isnan(check_rms) else f"{check_rms:.5f}",
             damping=f"{damping:.1e}",
         )
 
-    try:
+    with progress:
         result = run_train(run_dir, cfg, force=force, callback=on_epoch, wait=wait)
-    finally:
-        if progress.live.is_started:
-            progress.stop()
-    if result.skipped:
-        console.print(f"{result.directory}: up to date (use --force to rebuild)")
-    else:
-        console.print(f"{result.directory}: built ({'; '.join(result.reasons)})")
+    print_outcome(result)
     console.print(rms_table(result))
     p = result.planner
     kept = (
