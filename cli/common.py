@@ -271,6 +271,19 @@ def parse_pose(option: str, text: str, d: int) -> tuple[float, ...]:
     return values
 
 
+def pose_option(help: str) -> Any:
+    """A pose option (``--start``, ``--goal``, ``--passage``): text that :func:`parse_pose`
+    reads, shown as ``X Y`` in the help."""
+    return typer.Option(help=help, metavar="X Y", show_default=False)
+
+
+def print_written(*paths: Path | None) -> None:
+    """``wrote PATH`` for each file an option asked for (``None``: not asked)."""
+    for path in paths:
+        if path is not None:
+            console.print(f"wrote {path}")
+
+
 class PoseCommand(typer.core.TyperCommand):
     """A command whose pose options (:data:`POSE_OPTIONS`) take the machine's task coordinates,
     written as separate numbers (``--start 0 0 2 0 0 0.1``) or one token (:func:`join_poses`)."""

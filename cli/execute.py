@@ -19,6 +19,8 @@ from cli.common import (
     model_folder,
     output_file,
     parse_pose,
+    pose_option,
+    print_written,
     seed_value,
     user_errors,
     user_moves,
@@ -51,20 +53,10 @@ def execute_command(
         ),
     ] = None,
     start: Annotated[
-        str | None,
-        typer.Option(
-            help="Start X Y (the machine's task coordinates), at rest (one move).",
-            metavar="X Y",
-            show_default=False,
-        ),
+        str | None, pose_option("Start X Y (the machine's task coordinates), at rest (one move).")
     ] = None,
     goal: Annotated[
-        str | None,
-        typer.Option(
-            help="Goal X Y (the task coordinates), at rest (one move).",
-            metavar="X Y",
-            show_default=False,
-        ),
+        str | None, pose_option("Goal X Y (the task coordinates), at rest (one move).")
     ] = None,
     plant_set: Annotated[
         list[str] | None,
@@ -174,8 +166,7 @@ def execute_command(
     for name in report.executions:
         console.print(move_table(report, name))
     console.print(summary_table(report))
-    if out is not None:
-        console.print(f"wrote {out}")
+    print_written(out)
 
 
 def trained_config(model: Path) -> Config | None:

@@ -20,6 +20,8 @@ from cli.common import (
     model_folder,
     output_file,
     parse_pose,
+    pose_option,
+    print_written,
     user_errors,
     user_moves,
 )
@@ -37,28 +39,20 @@ Point = tuple[float, ...]
 def plan_command(
     start: Annotated[
         str | None,
-        typer.Option(
-            help="Start X Y (the machine's task coordinates, e.g. m; six numbers "
+        pose_option(
+            "Start X Y (the machine's task coordinates, e.g. m; six numbers "
             "x y z phi theta psi on the Stewart platform), at rest; default: the "
-            "reference move (the paper case on the paper's machine).",
-            metavar="X Y",
-            show_default=False,
+            "reference move (the paper case on the paper's machine)."
         ),
     ] = None,
     goal: Annotated[
         str | None,
-        typer.Option(
-            help="Goal X Y (the task coordinates), at rest; default: the reference move.",
-            metavar="X Y",
-            show_default=False,
-        ),
+        pose_option("Goal X Y (the task coordinates), at rest; default: the reference move."),
     ] = None,
     passage: Annotated[
         list[str] | None,
-        typer.Option(
-            help='Imposed passage X Y (the task coordinates), repeatable, in order (also "X Y").',
-            metavar="X Y",
-            show_default=False,
+        pose_option(
+            'Imposed passage X Y (the task coordinates), repeatable, in order (also "X Y").'
         ),
     ] = None,
     energy_only: Annotated[
@@ -164,9 +158,7 @@ def plan_command(
     else:
         console.print(history_table(result))
         console.print(summary_table(result))
-        for path in (out, plot):
-            if path is not None:
-                console.print(f"wrote {path}")
+        print_written(out, plot)
     if result.status is not Status.CONVERGED:
         bad = [k for k, v in result.violations.items() if v > 1e-6]
         what = f"; violated: {', '.join(bad)}" if bad else ""
@@ -222,9 +214,7 @@ def _plan_moves(
         typer.echo(json.dumps(doc, indent=2))
     else:
         console.print(move_table(plans[0]) if len(plans) == 1 else moves_table(plans))
-        for path in (out, plot):
-            if path is not None:
-                console.print(f"wrote {path}")
+        print_written(out, plot)
     bad = [i for i, p in enumerate(plans) if not p.success]
     if bad:
         p = plans[bad[0]]
