@@ -196,6 +196,93 @@ def nothing_written(d: Path, outcome: Outcome) -> Outcome:
     return outcome
 
 
+#: The header of a pairs file of a planar machine.
+PAIRS_HEADER = "x0,y0,xT,yT\n"
+
+
+def with_model(
+    command: str,
+    model: Callable[[], Path],
+    *args: str,
+    pairs: str | None = None,
+    tail: tuple[str, ...] = (),
+) -> Callable[[Path], Outcome]:
+    """The run of ``pkm COMMAND --model MODEL [--pairs FILE] ARGS TAIL --out FILE``: the pairs
+    file written first (from ``pairs``), ``model()`` called then; a refused run must have
+    written nothing."""
+
+    def run(d: Path) -> Outcome:
+        extra = []
+        if pairs is not None:
+            (d / "p.csv").write_text(pairs)
+            extra = ["--pairs", str(d / "p.csv")]
+        out = d / "out"
+        r = pkm(
+            command, "--model", str(model()), *extra, *args, *tail, "--out", str(out / "x.parquet")
+        )
+        return nothing_written(out, r) if r.code else r
+
+    return run
+
+
+def move_cases(
+    name: str, kind: str, planner: Callable[..., Callable[[Path], Outcome]]
+) -> list[Case]:
+    """The bad moves a command that takes them refuses (``pkm plan --model``, ``pkm
+    execute``): ``planner(*args, pairs=TEXT)`` is the run of the command ``name`` with them."""
+    rows = PAIRS_HEADER
+    return [
+        Case(
+            f"{name} --start outside",
+            kind,
+            planner("--start", "0.9", "-1.0", "--goal", "0", "-1.2"),
+            ("start = (0.9, -1.0)", "outside the workspace"),
+        ),
+        Case(
+            f"{name} --goal nan",
+            kind,
+            planner("--start", "0", "-1.0", "--goal", "nan", "-1.2"),
+            ("goal = (nan, -1.2)", "finite"),
+        ),
+        Case(
+            f"{name} --start == --goal",
+            kind,
+            planner("--start", "0", "-1.0", "--goal", "0", "-1.0"),
+            ("start", "goal", "coincide"),
+        ),
+        Case(
+            f"{name} --pairs duplicate rows",
+            kind,
+            planner(pairs=rows + "0,-1,0.3,-1.5\n0.1,-1,0.5,-1.2\n0,-1,0.3,-1.5\n"),
+            ("rows 1 and 3", "same move"),
+        ),
+        Case(
+            f"{name} --pairs start == goal",
+            kind,
+            planner(pairs=rows + "0,-1,0.3,-1.5\n0,-1,0,-1\n"),
+            ("row 2", "coincide"),
+        ),
+        Case(
+            f"{name} --pairs non-numeric",
+            kind,
+            planner(pairs=rows + "0,-1,x,-1.5\n"),
+            ("row 1, column xT", "not a number"),
+        ),
+        Case(
+            f"{name} --pairs outside",
+            kind,
+            planner(pairs=rows + "0,-1,0.3,-7\n"),
+            ("row 1, column yT", "outside"),
+        ),
+        Case(
+            f"{name} --pairs missing column",
+            kind,
+            planner(pairs="x0,y0,xT\n0,-1,0.3\n"),
+            ("missing column(s) yT",),
+        ),
+    ]
+
+
 # --- cases ---------------------------------------------------------------------------------------
 
 
@@ -992,24 +1079,7 @@ def online_cases(p: Probe) -> list[Case]:
     def plan_model(
         *args: str, edit: Callable[[Path], None] | None = None, pairs: str | None = None
     ) -> Callable[[Path], Outcome]:
-        def run(d: Path) -> Outcome:
-            extra = []
-            if pairs is not None:
-                (d / "p.csv").write_text(pairs)
-                extra = ["--pairs", str(d / "p.csv")]
-            out = d / "out"
-            r = pkm(
-                "plan",
-                "--model",
-                str(model_of(edit)),
-                *extra,
-                *args,
-                "--out",
-                str(out / "x.parquet"),
-            )
-            return nothing_written(out, r) if r.code else r
-
-        return run
+        return with_model("plan", lambda: model_of(edit), *args, pairs=pairs)
 
     def tamper_npz(model: Path) -> None:
         path = model / "proposal" / "mlp.npz"
@@ -1081,7 +1151,7 @@ def online_cases(p: Probe) -> list[Case]:
             r.problem = f"wrote {sorted(q.name for q in d.iterdir())}"
         return r
 
-    rows = "x0,y0,xT,yT\n"
+    rows = PAIRS_HEADER
     return [
         Case(
             "plan --model: missing directory",
@@ -1138,54 +1208,7 @@ def online_cases(p: Probe) -> list[Case]:
             plan_model(*FIVE_BAR),
             ("trained for another", "machine.kind: biglide -> five_bar"),
         ),
-        Case(
-            "plan --model --start outside",
-            "online",
-            plan_model("--start", "0.9", "-1.0", "--goal", "0", "-1.2"),
-            ("start = (0.9, -1.0)", "outside the workspace"),
-        ),
-        Case(
-            "plan --model --goal nan",
-            "online",
-            plan_model("--start", "0", "-1.0", "--goal", "nan", "-1.2"),
-            ("goal = (nan, -1.2)", "finite"),
-        ),
-        Case(
-            "plan --model --start == --goal",
-            "online",
-            plan_model("--start", "0", "-1.0", "--goal", "0", "-1.0"),
-            ("start", "goal", "coincide"),
-        ),
-        Case(
-            "plan --model --pairs duplicate rows",
-            "online",
-            plan_model(pairs=rows + "0,-1,0.3,-1.5\n0.1,-1,0.5,-1.2\n0,-1,0.3,-1.5\n"),
-            ("rows 1 and 3", "same move"),
-        ),
-        Case(
-            "plan --model --pairs start == goal",
-            "online",
-            plan_model(pairs=rows + "0,-1,0.3,-1.5\n0,-1,0,-1\n"),
-            ("row 2", "coincide"),
-        ),
-        Case(
-            "plan --model --pairs non-numeric",
-            "online",
-            plan_model(pairs=rows + "0,-1,x,-1.5\n"),
-            ("row 1, column xT", "not a number"),
-        ),
-        Case(
-            "plan --model --pairs outside",
-            "online",
-            plan_model(pairs=rows + "0,-1,0.3,-7\n"),
-            ("row 1, column yT", "outside"),
-        ),
-        Case(
-            "plan --model --pairs missing column",
-            "online",
-            plan_model(pairs="x0,y0,xT\n0,-1,0.3\n"),
-            ("missing column(s) yT",),
-        ),
+        *move_cases("plan --model", "online", plan_model),
         Case(
             "plan --model --pairs --start together",
             "online",
@@ -1238,26 +1261,10 @@ def execute_cases(p: Probe) -> list[Case]:
     def execute(
         *args: str, model: Path | None = None, pairs: str | None = None, small: bool = True
     ) -> Callable[[Path], Outcome]:
-        def run(d: Path) -> Outcome:
-            extra = []
-            if pairs is not None:
-                (d / "p.csv").write_text(pairs)
-                extra = ["--pairs", str(d / "p.csv")]
-            out = d / "out"
-            r = pkm(
-                "execute",
-                "--model",
-                str(model or p.base / "model"),
-                *extra,
-                *args,
-                *(SMALL if small else []),
-                "--no-optimum",
-                "--out",
-                str(out / "x.parquet"),
-            )
-            return nothing_written(out, r) if r.code else r
-
-        return run
+        tail = (*(SMALL if small else []), "--no-optimum")
+        return with_model(
+            "execute", lambda: model or p.base / "model", *args, pairs=pairs, tail=tail
+        )
 
     def tampered(d: Path) -> Outcome:
         run = p.copy_base()
@@ -1277,75 +1284,31 @@ def execute_cases(p: Probe) -> list[Case]:
         """Without --config/--set, the model's own configuration (as `pkm plan --model`)."""
         return execute(*one, "--controller", "replan", small=False)(d)
 
-    rows = "x0,y0,xT,yT\n"
+    options = [  # one bad option each: OPTION VALUE, what the message names besides OPTION
+        ("--plant-set", "machine.foo=1", ("machine.foo", "unknown key", "allowed")),
+        ("--plant-set", "machine.m_ee=-1", ("machine.m_ee", "-1", "> 0")),
+        ("--plant-set", "machine.m_ee=inf", ("machine.m_ee", "inf", "finite")),
+        ("--plant-set", "machine.m_ee=1e400", ("machine.m_ee", "finite")),
+        ("--plant-set", "problem.N=5", ("problem", "only machine.*")),
+        ("--plant-set", "machine.kind=five_bar", ("machine.kind", "biglide")),
+        ("--plant-set", "machine.m_ee", ("machine.m_ee", "expected section.key=value")),
+        ("--plant-set", "machine.L=0.3", ("machine.L", "reach")),
+        ("--noise", "0.7", ("0.7", "[0, 0.5]")),
+        ("--noise", "-0.1", ("-0.1", "[0, 0.5]")),
+        ("--noise", "inf", ("inf", "finite")),
+        ("--seed", "-3", ("-3",)),
+    ]
+    rows = PAIRS_HEADER
     return [
-        Case(
-            "execute --plant-set machine.foo=1",
-            "execute",
-            execute(*one, "--plant-set", "machine.foo=1"),
-            ("--plant-set", "machine.foo", "unknown key", "allowed"),
+        *(
+            Case(
+                f"execute {option} {value}",
+                "execute",
+                execute(*one, option, value),
+                (option, *expect),
+            )
+            for option, value, expect in options
         ),
-        Case(
-            "execute --plant-set machine.m_ee=-1",
-            "execute",
-            execute(*one, "--plant-set", "machine.m_ee=-1"),
-            ("--plant-set", "machine.m_ee", "-1", "> 0"),
-        ),
-        Case(
-            "execute --plant-set machine.m_ee=inf",
-            "execute",
-            execute(*one, "--plant-set", "machine.m_ee=inf"),
-            ("--plant-set", "machine.m_ee", "inf", "finite"),
-        ),
-        Case(
-            "execute --plant-set machine.m_ee=1e400",
-            "execute",
-            execute(*one, "--plant-set", "machine.m_ee=1e400"),
-            ("--plant-set", "machine.m_ee", "finite"),
-        ),
-        Case(
-            "execute --plant-set problem.N=5",
-            "execute",
-            execute(*one, "--plant-set", "problem.N=5"),
-            ("--plant-set", "problem", "only machine.*"),
-        ),
-        Case(
-            "execute --plant-set machine.kind=five_bar",
-            "execute",
-            execute(*one, "--plant-set", "machine.kind=five_bar"),
-            ("--plant-set", "machine.kind", "biglide"),
-        ),
-        Case(
-            "execute --plant-set machine.m_ee (no value)",
-            "execute",
-            execute(*one, "--plant-set", "machine.m_ee"),
-            ("--plant-set", "machine.m_ee", "expected section.key=value"),
-        ),
-        Case(
-            "execute --plant-set machine.L=0.3",
-            "execute",
-            execute(*one, "--plant-set", "machine.L=0.3"),
-            ("--plant-set", "machine.L", "reach"),
-        ),
-        Case(
-            "execute --noise 0.7",
-            "execute",
-            execute(*one, "--noise", "0.7"),
-            ("--noise", "0.7", "[0, 0.5]"),
-        ),
-        Case(
-            "execute --noise -0.1",
-            "execute",
-            execute(*one, "--noise", "-0.1"),
-            ("--noise", "-0.1", "[0, 0.5]"),
-        ),
-        Case(
-            "execute --noise inf",
-            "execute",
-            execute(*one, "--noise", "inf"),
-            ("--noise", "inf", "finite"),
-        ),
-        Case("execute --seed -3", "execute", execute(*one, "--seed", "-3"), ("--seed", "-3")),
         Case(
             "execute --seed 5000 digits",
             "execute",
@@ -1390,36 +1353,7 @@ def execute_cases(p: Probe) -> list[Case]:
         Case(
             "execute --start without --goal", "execute", execute("--start", "0", "-1"), ("--goal",)
         ),
-        Case(
-            "execute --start outside",
-            "execute",
-            execute("--start", "0.9", "-1", "--goal", "0.3", "-1.5"),
-            ("start = (0.9, -1.0)", "outside the workspace"),
-        ),
-        Case(
-            "execute --start == --goal",
-            "execute",
-            execute("--start", "0", "-1", "--goal", "0", "-1"),
-            ("start", "goal", "coincide"),
-        ),
-        Case(
-            "execute --pairs start == goal",
-            "execute",
-            execute(pairs=rows + "0,-1,0,-1\n"),
-            ("row 1", "coincide"),
-        ),
-        Case(
-            "execute --pairs duplicate rows",
-            "execute",
-            execute(pairs=rows + "0,-1,0.3,-1.5\n0,-1,0.3,-1.5\n"),
-            ("rows 1 and 2", "same move"),
-        ),
-        Case(
-            "execute --pairs non-numeric",
-            "execute",
-            execute(pairs=rows + "0,-1,a,-1.5\n"),
-            ("row 1, column xT", "not a number"),
-        ),
+        *move_cases("execute", "execute", execute),
         Case(
             "execute --controller foo",
             "execute",
