@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from cli_checks import one_line_error
 from typer.testing import CliRunner
 
 from cli.common import os_error_message, output_file
@@ -33,17 +34,6 @@ FAST = [
     "--set",
     "dataset.n_trajectories=4",
 ]
-
-
-def one_line_error(result: object, *fragments: str) -> str:
-    assert result.exit_code == 1, result.output  # type: ignore[attr-defined]
-    assert isinstance(result.exception, SystemExit), result.exception  # type: ignore[attr-defined]
-    err = result.stderr  # type: ignore[attr-defined]
-    assert err.startswith("error: "), err
-    assert err.count("\n") == 1, err
-    for fragment in fragments:
-        assert fragment in err, (fragment, err)
-    return err
 
 
 @pytest.mark.parametrize(

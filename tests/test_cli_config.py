@@ -5,6 +5,7 @@ from __future__ import annotations
 import tomllib
 
 import pytest
+from cli_checks import one_line_error
 from typer.testing import CliRunner
 
 from cli.main import app
@@ -14,18 +15,6 @@ from pkmpipe.config import Config
 @pytest.fixture
 def runner() -> CliRunner:
     return CliRunner()
-
-
-def _assert_one_line_error(result, *fragments: str) -> None:
-    assert result.exit_code == 1, result.output
-    assert result.stdout == ""
-    err = result.stderr
-    assert "Traceback" not in err
-    assert err.endswith("\n")
-    assert err.count("\n") == 1, err
-    assert err.startswith("error: ")
-    for fragment in fragments:
-        assert fragment in err, (fragment, err)
 
 
 def test_config_prints_default_toml(runner):
@@ -116,17 +105,17 @@ def test_config_output_feeds_back_as_config_file(runner, tmp_path):
 )
 def test_bad_set_is_a_one_line_error(runner, item, fragments):
     result = runner.invoke(app, ["config", "--set", item])
-    _assert_one_line_error(result, *fragments)
+    one_line_error(result, *fragments)
 
 
 def test_bad_config_file_is_a_one_line_error(runner, tmp_path):
     missing = tmp_path / "missing.toml"
-    _assert_one_line_error(
+    one_line_error(
         runner.invoke(app, ["config", "--config", str(missing)]), "missing.toml", "cannot read"
     )
     bad = tmp_path / "bad.toml"
     bad.write_text("[machine\n")
-    _assert_one_line_error(
+    one_line_error(
         runner.invoke(app, ["config", "--config", str(bad)]), "bad.toml", "not valid TOML"
     )
 

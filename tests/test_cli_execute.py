@@ -14,6 +14,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from cli_checks import one_line_error
 from typer.testing import CliRunner
 
 from cli.main import app
@@ -51,16 +52,6 @@ def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def invoke(*args: str):
     return CliRunner().invoke(app, ["execute", *args, *SET])
-
-
-def one_line_error(result, *fragments: str) -> None:
-    assert result.exit_code == 1, (result.exit_code, result.output)
-    err = result.stderr
-    assert "Traceback" not in err
-    assert err.startswith("error: "), err
-    assert err.count("\n") == 1, err
-    for fragment in fragments:
-        assert fragment in err, (fragment, err)
 
 
 def test_one_move_on_a_heavier_plant(model: Path, tmp_path: Path) -> None:

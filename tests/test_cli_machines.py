@@ -8,6 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from cli_checks import one_line_error
 from typer.testing import CliRunner
 
 from cli.main import app
@@ -16,17 +17,6 @@ from pkmpipe.config import Config
 
 FIVE_BAR = ["--config", str(Path(__file__).resolve().parents[1] / "configs" / "five_bar.toml")]
 STEWART = ["--set", "machine.kind=stewart"]
-
-
-def one_line_error(result, *fragments: str) -> str:
-    assert result.exit_code == 1, (result.exit_code, result.output)
-    err = result.stderr
-    assert "Traceback" not in err
-    assert err.startswith("error: "), err
-    assert err.count("\n") == 1, err
-    for fragment in fragments:
-        assert fragment in err, (fragment, err)
-    return err
 
 
 @pytest.mark.parametrize(

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from cli_checks import one_line_error
 from typer.testing import CliRunner
 
 from cli.main import app
@@ -32,18 +33,6 @@ def paper_run(runner, tmp_path_factory):
     out, png = d / "x.parquet", d / "x.png"
     result = runner.invoke(app, ["plan", "--json", "--out", str(out), "--plot", str(png)])
     return result, out, png
-
-
-def _assert_one_line_error(result, *fragments: str) -> None:
-    assert result.exit_code == 1, (result.exit_code, result.output)
-    assert result.stdout == ""
-    err = result.stderr
-    assert "Traceback" not in err
-    assert err.startswith("error: "), err
-    assert err.endswith("\n"), err
-    assert err.count("\n") == 1, err
-    for fragment in fragments:
-        assert fragment in err, (fragment, err)
 
 
 # --- the paper case --------------------------------------------------------------------------
@@ -146,12 +135,12 @@ def test_plan_rich_output_on_a_short_move(runner):
     ],
 )
 def test_plan_bad_input_is_a_one_line_error(runner, args, fragments):
-    _assert_one_line_error(runner.invoke(app, ["plan", *args]), *fragments)
+    one_line_error(runner.invoke(app, ["plan", *args]), *fragments)
 
 
 def test_plan_missing_config_file(runner, tmp_path):
     missing = tmp_path / "missing.toml"
-    _assert_one_line_error(
+    one_line_error(
         runner.invoke(app, ["plan", "--config", str(missing)]),
         f"--config {missing}",
         "cannot read",
@@ -161,9 +150,7 @@ def test_plan_missing_config_file(runner, tmp_path):
 def test_plan_bad_config_file(runner, tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[limits]\nv_max = -0.2\n")
-    _assert_one_line_error(
-        runner.invoke(app, ["plan", "--config", str(bad)]), "limits.v_max = -0.2", "> 0"
-    )
+    one_line_error(runner.invoke(app, ["plan", "--config", str(bad)]), "limits.v_max = -0.2", "> 0")
 
 
 # --- an infeasible plan --------------------------------------------------------------------
@@ -291,7 +278,7 @@ def test_plan_pairs_without_a_model_uses_ald(runner, tmp_path):
 )
 def test_plan_with_a_model_bad_input_is_a_one_line_error(runner, online_model_dir, args, fragments):
     res = runner.invoke(app, ["plan", "--model", str(online_model_dir), *args])
-    _assert_one_line_error(res, *fragments)
+    one_line_error(res, *fragments)
 
 
 def test_plan_with_a_model_of_another_machine_names_the_kind_only(runner, online_model_dir):
@@ -299,7 +286,7 @@ def test_plan_with_a_model_of_another_machine_names_the_kind_only(runner, online
     res = runner.invoke(
         app, ["plan", "--model", str(online_model_dir), "--set", "machine.kind=stewart"]
     )
-    _assert_one_line_error(res, "machine.kind: biglide -> stewart")
+    one_line_error(res, "machine.kind: biglide -> stewart")
     assert len(res.stderr) < 300, res.stderr
 
 
@@ -320,9 +307,7 @@ def test_plan_refuses_an_edited_proposal_description(runner, online_model_dir, t
     path.write_text(json.dumps(doc))
     out = tmp_path / "out"
     res = runner.invoke(app, ["plan", "--model", str(model), "--out", str(out / "x.parquet")])
-    _assert_one_line_error(
-        res, "proposal.json does not match its own content hash", "pkm train --force"
-    )
+    one_line_error(res, "proposal.json does not match its own content hash", "pkm train --force")
     assert not out.exists()
 
 
@@ -347,17 +332,17 @@ def test_plan_refuses_an_old_description_its_stage_manifest_disowns(
     manifest["outputs"]["proposal/proposal.json"]["sha256"] = "0" * 64
     (model / "manifest.json").write_text(json.dumps(manifest))
     res = runner.invoke(app, ["plan", "--model", str(model)])
-    _assert_one_line_error(res, "proposal.json does not match the SHA-256", "manifest.json")
+    one_line_error(res, "proposal.json does not match the SHA-256", "manifest.json")
 
 
 def test_plan_model_folder_is_checked_first(runner, tmp_path):
-    _assert_one_line_error(
+    one_line_error(
         runner.invoke(app, ["plan", "--model", str(tmp_path / "nope")]),
         "--model",
         "nope: no such directory",
     )
     (tmp_path / "f").write_text("x")
-    _assert_one_line_error(
+    one_line_error(
         runner.invoke(app, ["plan", "--model", str(tmp_path / "f")]), "--model", "f: is a file"
     )
 
@@ -369,14 +354,14 @@ def test_plan_model_pairs_rows_are_checked_before_planning(runner, online_model_
     pairs = tmp_path / "p.csv"
     pairs.write_text("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0,-1,0,-1\n")
     args = ["plan", "--model", str(online_model_dir), "--out", str(out / "x.parquet")]
-    _assert_one_line_error(
+    one_line_error(
         runner.invoke(app, [*args, "--pairs", str(pairs)]), "row 2: start and goal coincide (0, -1)"
     )
     pairs.write_text("x0,y0,xT,yT\n0,-1,0.3,-1.5\n0,-1,0.3,-1.5\n")
-    _assert_one_line_error(
+    one_line_error(
         runner.invoke(app, [*args, "--pairs", str(pairs)]), "rows 1 and 2 are the same move"
     )
-    _assert_one_line_error(
+    one_line_error(
         runner.invoke(app, [*args, "--pairs", str(pairs), "--start", "0", "-1"]),
         "--pairs",
         "--start",
@@ -388,21 +373,19 @@ def test_plan_model_pairs_rows_are_checked_before_planning(runner, online_model_
 def test_plan_bad_pairs_file_and_model_folder(runner, online_model_dir, tmp_path):
     bad = tmp_path / "bad.csv"
     bad.write_text("x0,y0,xT\n0,-1,0.2\n")
-    _assert_one_line_error(
+    one_line_error(
         runner.invoke(app, ["plan", "--model", str(online_model_dir), "--pairs", str(bad)]),
         "missing column(s) yT",
     )
     worse = tmp_path / "worse.csv"
     worse.write_text("x0,y0,xT,yT\n0,-1,0.2,abc\n")
-    _assert_one_line_error(
+    one_line_error(
         runner.invoke(app, ["plan", "--model", str(online_model_dir), "--pairs", str(worse)]),
         "row 1, column yT",
         "'abc' is not a number",
     )
-    _assert_one_line_error(
-        runner.invoke(app, ["plan", "--model", str(tmp_path)]), "no proposal models"
-    )
-    _assert_one_line_error(runner.invoke(app, ["plan", "--no-refine"]), "need --model")
+    one_line_error(runner.invoke(app, ["plan", "--model", str(tmp_path)]), "no proposal models")
+    one_line_error(runner.invoke(app, ["plan", "--no-refine"]), "need --model")
 
 
 # --- --passage X Y (SPEC §9) and the output files ----------------------------------------------
@@ -465,13 +448,13 @@ def test_output_extensions_are_checked_before_planning(
 
     monkeypatch.setattr(pkmpipe.ald, "solve", never)
     monkeypatch.chdir(tmp_path)
-    _assert_one_line_error(runner.invoke(app, ["plan", *args]), *fragments)
+    one_line_error(runner.invoke(app, ["plan", *args]), *fragments)
     assert list(tmp_path.iterdir()) == []
 
 
 def test_output_that_is_a_directory_is_refused(runner, tmp_path):
     (tmp_path / "x.parquet").mkdir()
-    _assert_one_line_error(
+    one_line_error(
         runner.invoke(app, ["plan", "--out", str(tmp_path / "x.parquet")]),
         "is a directory; give a file name",
     )

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from cli_checks import one_line_error
 from typer.testing import CliRunner
 
 from cli.common import join_poses
@@ -24,16 +25,6 @@ STEWART_TOML = str(ROOT / "configs" / "stewart.toml")
 @pytest.fixture(scope="module")
 def runner() -> CliRunner:
     return CliRunner()
-
-
-def _one_line_error(result, *fragments: str) -> None:
-    assert result.exit_code == 1, (result.exit_code, result.output)
-    err = result.stderr
-    assert "Traceback" not in err
-    assert err.startswith("error: "), err
-    assert err.count("\n") == 1, err
-    for fragment in fragments:
-        assert fragment in err, (fragment, err)
 
 
 def test_the_config_file_brings_the_kind_defaults_and_the_learning_inputs():
@@ -104,7 +95,7 @@ def test_join_poses_reads_six_numbers_and_leaves_the_rest():
     ],
 )
 def test_bad_stewart_input_is_a_one_line_error_naming_the_field(runner, args, fragments):
-    _one_line_error(runner.invoke(app, ["plan", "--config", STEWART_TOML, *args]), *fragments)
+    one_line_error(runner.invoke(app, ["plan", "--config", STEWART_TOML, *args]), *fragments)
 
 
 def test_execute_reads_poses_of_the_machines_dimension(runner, tmp_path):
