@@ -26,6 +26,24 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
 
 
+@pytest.fixture(scope="session")
+def short_pairs() -> np.ndarray:
+    """8 short moves (m), ``(8, 4)``: x0, y0, xT, yT; the split (seed 2024) puts 6 in train, 1
+    in test, 1 in check. The data set of the small pipelines (``pkm execute``, ``evaluate``)."""
+    return np.array(
+        [
+            [-0.5, -1.5, -0.1, -1.3],
+            [0.2, -1.0, 0.5, -1.3],
+            [-0.3, -0.9, 0.0, -1.2],
+            [0.4, -1.6, 0.1, -1.3],
+            [-0.6, -1.2, -0.3, -1.5],
+            [0.0, -1.5, 0.3, -1.1],
+            [0.5, -0.9, 0.2, -0.8],
+            [-0.2, -1.4, 0.2, -1.6],
+        ]
+    )
+
+
 # --- the online planner (SPEC §10): a small data set of whole moves, shared ------------------
 
 

@@ -1,8 +1,8 @@
 """``pkm execute``: moves executed on a plant from a trained model, the Parquet it writes, bad
 input as one-line errors naming the field.
 
-One module-scoped model: 8 short moves of N = 10 planned by ALD, clustered and trained (3
-epochs), and the online planner fitted on them (``DIR/model/proposal``).
+One module-scoped model: 8 short moves (``short_pairs``) of N = 10 planned by ALD, clustered and
+trained (3 epochs), and the online planner fitted on them (``DIR/model/proposal``).
 """
 
 from __future__ import annotations
@@ -21,29 +21,19 @@ from cli.main import app
 from pkmpipe.config import Config
 
 SET = ["--set", "problem.N=10", "--set", "dataset.n_trajectories=8", "--set", "train.epochs=3"]
-PAIRS = np.array(
-    [
-        [-0.5, -1.5, -0.1, -1.3],
-        [0.2, -1.0, 0.5, -1.3],
-        [-0.3, -0.9, 0.0, -1.2],
-        [0.4, -1.6, 0.1, -1.3],
-        [-0.6, -1.2, -0.3, -1.5],
-        [0.0, -1.5, 0.3, -1.1],
-        [0.5, -0.9, 0.2, -0.8],
-        [-0.2, -1.4, 0.2, -1.6],
-    ]
-)
+#: The move most tests execute (m): from (-0.4, -1.4) to (0, -1.2).
+ONE_MOVE = ("--start", "-0.4", "-1.4", "--goal", "0.0", "-1.2")
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def model(tmp_path_factory: pytest.TempPathFactory, short_pairs: np.ndarray) -> Path:
     from pkmpipe.dataset.generate import generate_dataset
     from pkmpipe.fuzzy.stages import run_cluster, run_train
     from pkmpipe.online.training import fit_planner, load_moves, save_planner
 
     run_dir = tmp_path_factory.mktemp("execute")
     cfg = Config().with_overrides([SET[i + 1] for i in range(0, len(SET), 2)])
-    generate_dataset(cfg, run_dir, jobs=1, pairs=PAIRS)
+    generate_dataset(cfg, run_dir, jobs=1, pairs=short_pairs)
     run_cluster(run_dir, cfg)
     run_train(run_dir, cfg)
     save_planner(fit_planner(load_moves(run_dir, cfg.machine), cfg), run_dir / "model")
@@ -59,12 +49,7 @@ def test_one_move_on_a_heavier_plant(model: Path, tmp_path: Path) -> None:
     result = invoke(
         "--model",
         str(model),
-        "--start",
-        "-0.4",
-        "-1.4",
-        "--goal",
-        "0.0",
-        "-1.2",
+        *ONE_MOVE,
         "--plant-set",
         "machine.m_ee=250",
         "--noise",
@@ -146,12 +131,7 @@ def test_bad_input_is_one_line_naming_the_field(
     result = invoke(
         "--model",
         str(model),
-        "--start",
-        "-0.4",
-        "-1.4",
-        "--goal",
-        "0.0",
-        "-1.2",
+        *ONE_MOVE,
         "--out",
         str(out / "x.parquet"),
         *args,
@@ -187,12 +167,7 @@ def test_model_folder_is_checked_and_a_run_directory_is_read(model: Path, tmp_pa
     result = invoke(
         "--model",
         str(model.parent),
-        "--start",
-        "-0.4",
-        "-1.4",
-        "--goal",
-        "0.0",
-        "-1.2",
+        *ONE_MOVE,
         "--controller",
         "stepwise",
         "--controller",
@@ -212,12 +187,7 @@ def test_without_config_the_model_settings_are_used(model: Path) -> None:
             "execute",
             "--model",
             str(model),
-            "--start",
-            "-0.4",
-            "-1.4",
-            "--goal",
-            "0.0",
-            "-1.2",
+            *ONE_MOVE,
             "--controller",
             "replan",
             "--no-optimum",

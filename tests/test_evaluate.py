@@ -46,19 +46,6 @@ EVALUATE_SET = [
     "evaluate.robustness_friction=[2]",
 ]
 
-#: Short moves (m): x0, y0, xT, yT; the split (seed 2024) puts 6 in train, 1 in test, 1 in check.
-PAIRS = np.array(
-    [
-        [-0.5, -1.5, -0.1, -1.3],
-        [0.2, -1.0, 0.5, -1.3],
-        [-0.3, -0.9, 0.0, -1.2],
-        [0.4, -1.6, 0.1, -1.3],
-        [-0.6, -1.2, -0.3, -1.5],
-        [0.0, -1.5, 0.3, -1.1],
-        [0.5, -0.9, 0.2, -0.8],
-        [-0.2, -1.4, 0.2, -1.6],
-    ]
-)
 
 FIGURES = (
     "fig06_07_paper_case.png",
@@ -78,13 +65,15 @@ FIGURES = (
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Config, EvaluateResult]:
+def run(
+    tmp_path_factory: pytest.TempPathFactory, short_pairs: np.ndarray
+) -> tuple[Path, Config, EvaluateResult]:
     from pkmpipe.dataset.generate import generate_dataset
     from pkmpipe.fuzzy.stages import run_cluster, run_train
 
     run_dir = tmp_path_factory.mktemp("pipeline")
     cfg = Config().with_overrides(PIPELINE_SET)
-    generate_dataset(cfg, run_dir, jobs=1, pairs=PAIRS)
+    generate_dataset(cfg, run_dir, jobs=1, pairs=short_pairs)
     run_cluster(run_dir, cfg)
     run_train(run_dir, cfg)
     ev = Config().with_overrides(EVALUATE_SET)
