@@ -219,3 +219,22 @@ def test_the_report_draws_the_platform_its_leg_forces_and_periods():
     assert sum(ax.get_visible() for ax in forces.axes) == m.n_act  # one panel per leg
     # the 2-DOF report keeps its planar panels only
     assert _spatial_figures(SimpleNamespace(trajectory=traj), load_config(), "paper case") == {}
+
+
+def test_the_reference_move_turns_the_platform_within_its_limits():
+    """The default move changes the orientation on every angle (issue 13: paper-like case),
+    both ends inside the box, below the tilt limit, reachable and well conditioned."""
+    from pkmpipe.ocp.cases import CHORD_END_KAPPA, reference_cases
+
+    cfg = load_config(STEWART_TOML)
+    ref = reference_cases(cfg)
+    a, b = np.array(ref.start), np.array(ref.goal)
+    assert np.all(np.abs(b[3:] - a[3:]) > 0.05)  # rad: a real turn on phi, theta and psi
+    assert np.linalg.norm(b[:2] - a[:2]) > 0.3  # m: and a real move
+    ends = np.stack([a, b])
+    line = a + np.linspace(0.0, 1.0, 50)[:, None] * (b - a)
+    assert cfg.workspace.contains(a) and cfg.workspace.contains(b)
+    assert np.all(cfg.machine.tilt(line) < cfg.machine.tilt_max)
+    assert np.all(np.asarray(cfg.machine.reach_margin(line)) > 0.0)
+    kappa = np.asarray(cfg.machine.condition_number(ends))
+    assert np.all(kappa <= CHORD_END_KAPPA * cfg.limits.kappa_max)

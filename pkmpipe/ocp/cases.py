@@ -10,13 +10,16 @@ reference move is the longest straight chord of the box (inset by
 (``kappa <= CHORD_END_KAPPA * kappa_max``) and whose straight line peaks at
 ``CHORD_PEAK * kappa_max`` without leaving the assembly mode: where ``kappa_max`` cuts into the
 box the straight line is infeasible and ALD has to route around; a circle about the box centre
-where the whole circle is well conditioned; no passage case.
+where the whole circle is well conditioned; no passage case. A machine with angular task
+coordinates (the Stewart platform) turns along its reference move, like the paper's spatial
+moves: each angle goes from the inset box's lower face to its upper one.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,6 +49,9 @@ GRID = 81
 #: ``kappa_max``): infeasible, yet clear of the singularity (below the detour threshold of
 #: :mod:`pkmpipe.ocp.detour`), so that ALD itself routes it around the high-``kappa`` zone.
 CHORD_PEAK = (1.5, 3.5)
+#: Derived cases with angular coordinates: times the reference move's change of orientation
+#: (the inset box's full angular range) may be halved to keep its line reachable.
+TURN_HALVINGS = 3
 
 
 @dataclass(frozen=True)
@@ -177,6 +183,7 @@ def _derived(config: Config) -> ReferenceCases:
         a[2:], b[2:] = centre[2:], centre[2:]
     else:
         _, a, b = best
+    a, b = _turn(a, b, ilo, ihi, machine.angular_axes, kappa_of, lim.kappa_max)
     radius = 0.2 * float(min(width[:2]))
     th = np.linspace(0.0, 2.0 * math.pi, 73)
     ring_pts = np.tile(centre, (th.size, 1))
@@ -191,6 +198,36 @@ def _derived(config: Config) -> ReferenceCases:
         circle,
         "derived from the workspace box and kappa (pkmpipe.ocp.cases)",
     )
+
+
+def _turn(
+    a: np.ndarray,
+    b: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    angular: tuple[bool, ...],
+    kappa_of: Callable[[np.ndarray], np.ndarray],
+    kappa_max: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The chord ``a → b`` with a change of orientation: every angular coordinate from the
+    (inset) box's lower face at ``a`` to its upper face at ``b``, the change halved (at most
+    :data:`TURN_HALVINGS` times) until the whole straight line is reachable and its ends are
+    well conditioned (``kappa <= CHORD_END_KAPPA kappa_max``); unchanged without angular
+    coordinates."""
+    ang = np.asarray(angular, dtype=bool)
+    if not ang.any():
+        return a, b
+    t = np.linspace(0.0, 1.0, 96)[:, None]
+    mid = 0.5 * (lo + hi)
+    for i in range(TURN_HALVINGS + 1):
+        scale = 0.5**i
+        ta, tb = a.copy(), b.copy()
+        ta[ang] = mid[ang] + scale * (lo[ang] - mid[ang])
+        tb[ang] = mid[ang] + scale * (hi[ang] - mid[ang])
+        k = kappa_of(ta + t * (tb - ta))
+        if np.all(np.isfinite(k)) and max(k[0], k[-1]) <= CHORD_END_KAPPA * kappa_max:
+            return ta, tb
+    return a, b
 
 
 def _chord(
