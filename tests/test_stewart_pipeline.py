@@ -224,7 +224,8 @@ def test_the_reference_move_turns_the_platform_within_its_limits():
     assert np.linalg.norm(b[:2] - a[:2]) > 0.3  # m: and a real move
     ends = np.stack([a, b])
     line = a + np.linspace(0.0, 1.0, 50)[:, None] * (b - a)
-    assert cfg.workspace.contains(a) and cfg.workspace.contains(b)
+    assert cfg.workspace.contains(a)
+    assert cfg.workspace.contains(b)
     assert np.all(cfg.machine.tilt(line) < cfg.machine.tilt_max)
     assert np.all(np.asarray(cfg.machine.reach_margin(line)) > 0.0)
     kappa = np.asarray(cfg.machine.condition_number(ends))
