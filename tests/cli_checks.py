@@ -6,11 +6,12 @@ from __future__ import annotations
 from click.testing import Result
 
 
-def one_line_error(result: Result, *fragments: str) -> str:
-    """Check that a ``CliRunner`` call was refused as bad user input: exit code 1 by a
+def one_line_error(result: Result, *fragments: str, code: int = 1) -> str:
+    """Check that a ``CliRunner`` call was refused as bad user input: exit code ``code`` (1;
+    click's 2 for a malformed command line) by a
     ``SystemExit`` (no traceback), nothing on stdout, and on stderr one line that starts with
     ``error: `` and holds every fragment. Returns that line."""
-    assert result.exit_code == 1, (result.exit_code, result.output)
+    assert result.exit_code == code, (result.exit_code, result.output)
     assert isinstance(result.exception, SystemExit), result.exception
     assert result.stdout == "", result.stdout
     err = result.stderr

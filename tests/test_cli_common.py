@@ -222,3 +222,26 @@ def test_a_seed_is_refused_at_parsing_with_the_allowed_range(
     assert text in " ".join(line.strip(" │") for line in res.stderr.splitlines()), res.stderr
     assert len(res.stderr) < 1000  # not the 5000 digits echoed back
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "fragments"),
+    [
+        (["plan", "--bogus"], ("pkm plan", "No such option: --bogus", "pkm plan --help")),
+        (["generate", "--n-trajectories", "x"], ("pkm generate", "'--n-trajectories'")),
+        (["plan", "--start"], ("'--start' requires an argument",)),
+        (["bogus"], ("No such command 'bogus'",)),
+    ],
+)
+def test_a_malformed_command_line_is_one_line_naming_the_option(
+    args: list[str], fragments: tuple[str, ...]
+) -> None:
+    """click's own usage errors (unknown option, wrong type, missing value, unknown command)
+    are one `error:` line like every other user error, with click's exit code 2."""
+    one_line_error(runner.invoke(app, args), *fragments, code=2)
+
+
+def test_help_still_exits_zero() -> None:
+    res = runner.invoke(app, ["plan", "--help"])
+    assert res.exit_code == 0, res.output
+    assert "Usage: pkm plan" in res.stdout
