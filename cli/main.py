@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from typing import Any
 
 import typer
@@ -27,9 +28,21 @@ class _Commands(typer.core.TyperGroup):
     plan: No such option: --bogus (see pkm plan --help)``, with click's exit code 2."""
 
     def main(
-        self, args: Any = None, prog_name: Any = None, standalone_mode: bool = True, **extra: Any
+        self,
+        args: Sequence[str] | None = None,
+        prog_name: str | None = None,
+        complete_var: str | None = None,
+        standalone_mode: bool = True,
+        windows_expand_args: bool = True,
+        **extra: Any,
     ) -> Any:
-        kw: dict[str, Any] = {"args": args, "prog_name": prog_name, **extra}
+        kw: dict[str, Any] = {
+            "args": args,
+            "prog_name": prog_name,
+            "complete_var": complete_var,
+            "windows_expand_args": windows_expand_args,
+            **extra,
+        }
         if not standalone_mode:
             return super().main(standalone_mode=False, **kw)
         try:
