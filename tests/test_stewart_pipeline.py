@@ -271,17 +271,17 @@ def test_the_equal_guess_is_kept_for_the_paper_machine_and_on_request():
         assert np.all(h == h[0])
 
 
-@pytest.mark.slow
-def test_the_stewart_reference_move_converges_from_the_cruise_guess():
-    # issue 13: from the equal periods this move took 266 inner iterations (N = 10); the bound
-    # leaves room for round-off-level differences of the path, not for the old behaviour
-    from pkmpipe.ald import solve
-    from pkmpipe.ocp.problem import make_problem
+def test_the_stewart_moves_converge_in_few_newton_iterations():
+    # issue 13, N = 10: from the equal periods and the smooth Newton model the reference move
+    # took 87 inner iterations and the third random move of the data set's seed stopped at
+    # max_outer after 4700; the bound leaves room for other paths, not for the old behaviour
+    from pkmpipe.ald import solve_batch
 
     cfg = load_config(STEWART_TOML, ["problem.N=10"])
-    p = make_problem(cfg)
-    res = solve(p)
-    assert res.status.value == "converged"
-    assert res.n_inner <= 150
-    chk = recheck(cfg, p.start, p.goal, res.trajectory.h, res.trajectory.v)
-    assert chk.max_violation <= 1e-6
+    moves = _stewart_moves(cfg, 3)
+    problems = [moves[0], moves[3]]
+    for p, res in zip(problems, solve_batch(problems), strict=True):
+        assert res.status.value == "converged"
+        assert res.n_inner <= 120
+        chk = recheck(cfg, p.start, p.goal, res.trajectory.h, res.trajectory.v)
+        assert chk.max_violation <= 1e-6

@@ -15,6 +15,8 @@ periods: short ramps at the acceleration limit and long periods cruising at the 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from pkmpipe.ocp.detour import route
@@ -76,15 +78,19 @@ def path_limits(problem: PlanningProblem, pts: np.ndarray, dirs: np.ndarray) -> 
 #: its forces, gravity and velocity terms included, are within the limits.
 CRUISE_ROUNDS = 8
 CRUISE_BACKOFF = 0.8
+#: The cruise guess's cruise periods are the fewest at most this fraction of ``h_max`` each:
+#: the platform's optima spend their periods on the ramps (where the forces change) and cover
+#: the cruise with a few long ones.
+CRUISE_FILL = 0.8
 
 
 def cruise_guess(
     problem: PlanningProblem, pts: np.ndarray, v_path: float, a_path: float
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """The time-optimal trapezoid from rest to rest along the segment ``pts`` ``(2, n)`` at
-    speed ``v_path`` and acceleration ``a_path``: ``r = max(1, N // 5)`` ramp periods at each
-    end (fewer where a ramp period would fall below ``h_min``), the others cruising at
-    ``v_path``; constant acceleration per period, so the exact integrator reaches the goal at
+    speed ``v_path`` and acceleration ``a_path``: the fewest cruise periods at ``v_path`` of at
+    most ``CRUISE_FILL h_max`` each, the others split between the two ramps (fewer ramp periods
+    where one would fall below ``h_min``); constant acceleration per period, so the exact integrator reaches the goal at
     rest. Where its forces at the ends of the periods (the machine's inverse dynamics, gravity
     included) break the limits the acceleration is lowered (:data:`CRUISE_ROUNDS`). ``None``
     where it does not fit (no cruise: a short move; a cruise period above ``h_max``; a travel
@@ -122,7 +128,7 @@ def _trapezoid(
     t_cruise = D / v_path - t_ramp
     if t_cruise <= 0.0 or 2.0 * t_ramp + t_cruise > lim.T_max:
         return None
-    r = max(1, N // 5)
+    r = max(1, (N - math.ceil(t_cruise / (CRUISE_FILL * lim.h_max))) // 2)
     while r > 1 and t_ramp / r < lim.h_min:
         r -= 1
     n_cruise = N - 2 * r
