@@ -751,6 +751,16 @@ class Stewart(Machine):
         tau = xp.linalg.solve(J.mT, F[..., None])[..., 0]
         return tau + self.joint_friction(_matvec(J, Xd))
 
+    def period_derivatives(self) -> Any:
+        """ALD's closed-form per-period AL derivatives
+        (:func:`pkmpipe.ocp.stewart_derivatives.period_al_derivatives_stewart`), or ``None`` with
+        a task contact force (not covered there: ALD then differentiates automatically)."""
+        if self.has_contact:
+            return None
+        from pkmpipe.ocp.stewart_derivatives import period_al_derivatives_stewart
+
+        return period_al_derivatives_stewart
+
     def static_forces(self, X: Any) -> Any:
         """Leg forces (N) holding the platform at rest at ``X``, shape ``(..., 6)``."""
         return self.inverse_dynamics(X, 0.0 * X, 0.0 * X)
