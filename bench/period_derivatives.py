@@ -95,9 +95,11 @@ def _table(results: dict[str, Any]) -> Table:
     )
     t.add_column("per-period derivatives")
     t.add_column("per trajectory (ms)", justify="right")
-    t.add_column("ratio", justify="right")
+    t.add_column("ratio to the biglide's closed form", justify="right")
+    t.add_column("speed-up over the machine's autodiff", justify="right")
     for name, sec in per.items():
-        t.add_row(name, f"{1e3 * sec:.3f}", f"{sec / base:.1f}")
+        auto = per[name.split(",")[0] + ", automatic differentiation"]
+        t.add_row(name, f"{1e3 * sec:.3f}", f"{sec / base:.1f}", f"{auto / sec:.1f}×")
     return t
 
 

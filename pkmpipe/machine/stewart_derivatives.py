@@ -26,6 +26,7 @@ states), so every operation runs on contiguous blocks.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
@@ -81,15 +82,6 @@ def _mm(A: Tensor, B: Tensor) -> Tensor:
     return out
 
 
-def _apply(M: Tensor, p: Tensor) -> Tensor:
-    """``M p_j`` for point-level ``M`` ``(3, 3, P)`` and constant points ``p`` ``(3, L)``:
-    ``(3, L, P)``."""
-    out = M[:, 0, None] * p[0][None, :, None]
-    for k in (1, 2):
-        out.addcmul_(M[:, k, None], p[k][None, :, None])
-    return out
-
-
 def _mtv(A: Tensor, v: Tensor) -> Tensor:
     """``Aᵀ v`` of ``(3, J, ...)`` blocks and ``(3, ...)`` vectors: ``(J, ...)``."""
     out = A[0] * v[0][None]
@@ -98,13 +90,18 @@ def _mtv(A: Tensor, v: Tensor) -> Tensor:
     return out
 
 
+def _stack_apply(Ms: Tensor, p: Tensor) -> Tensor:
+    """``M_k p_j`` for stacked point-level ``Ms`` ``(K, 3, 3, P)`` and points ``p`` ``(3, L)``:
+    ``(K, 3, L, P)``."""
+    out = Ms[:, :, 0, None] * p[0][None, None, :, None]
+    for k in (1, 2):
+        out.addcmul_(Ms[:, :, k, None], p[k][None, None, :, None])
+    return out
+
+
 def _moment(g: Tensor, p: Tensor) -> Tensor:
     """``Σ_j g_j p_jᵀ`` ``(3, 3, P)`` of per-point vectors ``g`` ``(3, L, P)``."""
     return _mtm(g.transpose(0, 1), p.T[..., None])
-
-
-def _inner(C: Tensor, M: Tensor) -> Tensor:
-    return (C * M).sum((0, 1))
 
 
 def _bmm_tn(A: Tensor, B: Tensor) -> Tensor:
@@ -121,10 +118,35 @@ _GENERATORS = (
 )
 
 
+def _bmm3(A: Tensor, B: Tensor) -> Tensor:
+    """``A_k B_k`` of stacked ``(K, 3, 3, ...)`` blocks."""
+    out = A[:, :, 0, None] * B[:, 0][:, None]
+    for k in (1, 2):
+        out.addcmul_(A[:, :, k, None], B[:, k][:, None])
+    return out
+
+
+#: Derivative multi-indices ``(a, b, c)`` (orders in phi, theta, psi) up to fourth order.
+_ORDERS = [(a, b, c) for a in range(5) for b in range(5) for c in range(5) if a + b + c <= 4]
+_SLOT = {o: i for i, o in enumerate(_ORDERS)}
+_ZY = sorted({(c, b) for _, b, c in _ORDERS})
+
+
+def _slots(order: int) -> Tensor:
+    """Index ``(3,) * order`` into :data:`_ORDERS` of ``∂_{j1} … ∂_{j_order} R``."""
+    grid = np.zeros((3,) * order, dtype=np.int64)
+    for idx in np.ndindex(*grid.shape):
+        grid[idx] = _SLOT[tuple(idx.count(k) for k in range(3))]
+    return torch.as_tensor(grid)
+
+
+_SLOTS = [_slots(k) for k in range(5)]
+
+
 class _RotationDerivatives:
-    """``∂^k R / ∂eta_j …`` of ``R = Rz(psi) Ry(theta) Rx(phi)``, ``eta = (phi, theta, psi)``, as
-    ``(3, 3, P)`` blocks keyed by the sorted index tuple (memoized): each factor's ``k``-th
-    derivative is ``G^k`` times the factor, ``G`` its generator."""
+    """All derivatives ``∂^k R / ∂eta_j …`` (``k <= 4``) of ``R = Rz(psi) Ry(theta) Rx(phi)``,
+    ``eta = (phi, theta, psi)``, stacked ``(35, 3, 3, P)`` in :data:`_ORDERS`: each factor's
+    ``k``-th derivative is its generator's ``k``-th power times the factor."""
 
     def __init__(self, eta: Tensor) -> None:
         c, s = torch.cos(eta), torch.sin(eta)  # (3, P)
@@ -134,37 +156,23 @@ class _RotationDerivatives:
             ((c[1], z, s[1]), (z, o, z), (-s[1], z, c[1])),
             ((c[2], -s[2], z), (s[2], c[2], z), (z, z, o)),
         ]
-        self._axis = []
+        axis = []
         for k in range(3):
             F = torch.stack([torch.stack(list(row)) for row in f[k]])
             G = torch.tensor(_GENERATORS[k], dtype=eta.dtype)[..., None]
             powers = [F]
             for _ in range(4):
                 powers.append(_mm(G, powers[-1]))
-            self._axis.append(powers)
-        self._memo: dict[tuple[int, ...], Tensor] = {}
+            axis.append(torch.stack(powers))  # (5, 3, 3, P)
+        zy = _bmm3(axis[2][[c for c, _ in _ZY]], axis[1][[b for _, b in _ZY]])
+        pair = {cb: i for i, cb in enumerate(_ZY)}
+        self.all = _bmm3(
+            zy[[pair[(c, b)] for _, b, c in _ORDERS]], axis[0][[a for a, _, _ in _ORDERS]]
+        )
 
-    def __call__(self, *idx: int) -> Tensor:
-        key = tuple(sorted(idx))
-        out = self._memo.get(key)
-        if out is None:
-            cnt = [key.count(k) for k in range(3)]
-            Rz, Ry, Rx = (self._axis[k][cnt[k]] for k in (2, 1, 0))
-            out = _mm(_mm(Rz, Ry), Rx)
-            self._memo[key] = out
-        return out
-
-    def along(self, w: Tensor, *idx: int) -> Tensor:
-        """``Σ_l w_l ∂_l ∂_idx R`` for a point-level ``w`` ``(3, P)``."""
-        return sum(w[l] * self(*idx, l) for l in range(3))  # type: ignore[return-value]
-
-    def along2(self, w: Tensor, *idx: int) -> Tensor:
-        """``Σ_lm w_l w_m ∂_l ∂_m ∂_idx R``."""
-        out = 0.0 * self(*idx)
-        for l in range(3):
-            for m in range(l, 3):
-                out = out + (w[l] * w[m] * (1.0 if l == m else 2.0)) * self(*idx, l, m)
-        return out
+    def full(self, order: int) -> Tensor:
+        """``∂_{j1} … ∂_{j_order} R`` as ``(3,) * order + (3, 3, P)``."""
+        return self.all[_SLOTS[order]]
 
 
 # --- the bodies as points -----------------------------------------------------------------------
@@ -193,20 +201,24 @@ class _Points:
         self, D: _RotationDerivatives, kin: dict[str, Any], p: Tensor, x: Tensor, base: Tensor
     ) -> None:
         self.p = p
-        self.r = _apply(D(), p)
+        Ms = torch.cat(
+            [D.all[:1], kin["D1"], kin["Vm"], kin["Ym"], kin["Rd"][None], kin["Rdd"][None]]
+        )
+        out = _stack_apply(Ms, p)  # (12, 3, L, P)
+        self.r = out[0]
         self.u = x[:, None] + self.r - base[:, :, None]
-        self.U = torch.stack([_apply(D(j), p) for j in range(3)], 1)
-        self.V = torch.stack([_apply(kin["Vm"][j], p) for j in range(3)], 1)
-        self.Y = torch.stack([_apply(kin["Ym"][j], p) for j in range(3)], 1)
-        self.ud = kin["xd"][:, None] + _apply(kin["Rd"], p)
-        self.ua = kin["ax"][:, None] + _apply(kin["Rdd"], p)
+        self.U = out[1:4].transpose(0, 1)  # (3, 3, L, P): column j the derivative in eta_j
+        self.V = out[4:7].transpose(0, 1)
+        self.Y = out[7:10].transpose(0, 1)
+        self.ud = kin["xd"][:, None] + out[10]
+        self.ua = kin["ax"][:, None] + out[11]
 
-    def virtual(self, lam: Tensor, Lm: list[Tensor]) -> None:
+    def virtual(self, lam: Tensor, Lm: Tensor) -> None:
         """``δu = lambda_x + U lambda_eta`` and ``L = ∂δu/∂eta`` for the adjoint ``lambda``."""
         self.du = (
             lam[0:3, None] + self.U[:, 0] * lam[3] + self.U[:, 1] * lam[4] + self.U[:, 2] * lam[5]
         )
-        self.L = torch.stack([_apply(Lm[j], self.p) for j in range(3)], 1)
+        self.L = _stack_apply(Lm, self.p).transpose(0, 1)
 
     def W(self) -> dict[tuple[int, int], Tensor | None]:
         """``∂w/∂z'`` in 3×3 blocks (``None``: the identity)."""
@@ -227,16 +239,22 @@ class _Points:
 
 
 def _kinematics(D: _RotationDerivatives, Xd: Tensor, A: Tensor) -> dict[str, Any]:
-    """Point-level matrices: ``Ṙ``, ``R̈`` and the columns ``V_j = Σ_l etȧ_l ∂_jl R``,
+    """Point-level matrices ``(3, 3, P)`` and their stacks ``(3, 3, 3, P)`` (derivative index
+    first): ``∂_j R``, ``Ṙ``, ``R̈``, ``V_j = Σ_l etȧ_l ∂_jl R`` and
     ``Y_j = Σ_l a_l ∂_jl R + Σ_lm etȧ_l etȧ_m ∂_jlm R``."""
     ed, ae = Xd[3:6], A[3:6]
+    D1, D2, D3 = D.full(1), D.full(2), D.full(3)
+    e1 = ed[:, None, None]
+    ee = (ed[:, None] * ed[None])[:, :, None, None]
     return {
         "xd": Xd[0:3],
         "ax": A[0:3],
-        "Rd": D.along(ed),
-        "Rdd": D.along(ae) + D.along2(ed),
-        "Vm": [D.along(ed, j) for j in range(3)],
-        "Ym": [D.along(ae, j) + D.along2(ed, j) for j in range(3)],
+        "D1": D1,
+        "D2": D2,
+        "Rd": (D1 * e1).sum(0),
+        "Rdd": (D1 * ae[:, None, None]).sum(0) + (D2 * ee).sum((0, 1)),
+        "Vm": (D2 * e1[None]).sum(1),
+        "Ym": (D2 * ae[None, :, None, None]).sum(1) + (D3 * ee[None]).sum((1, 2)),
     }
 
 
@@ -327,14 +345,24 @@ def _leg_scalar(
     for name, coef in [("l", dl), *first.items()]:
         for blk, vec in grads[name].items():
             G[blk] = coef * vec if blk not in G else G[blk] + coef * vec
+    # second derivatives psi of the outer scalar in the atoms: Σ_ab psi_ab ∇a ∇bᵀ = Σ_a ∇a v_aᵀ
+    # with v_a = Σ_b psi_ab ∇b (the nnᵀ part of ∇²l joins psi_ll)
+    psi: dict[str, list[tuple[str, Tensor]]] = {name: [] for name in grads}
+    psi["l"].append(("l", dll - dl / l))
+    psi["d"].append(("d", 2.0 * k4.d0 * b))
+    for na, nb, coef in [("l", name, cf) for name, cf in cross_l.items()] + second:
+        psi[na].append((nb, coef))
+        psi[nb].append((na, coef))
     H: _Hess = {}
-    # second derivatives of the outer scalar
-    _sym(H, dll - dl / l, grads["l"], grads["l"])
-    for name, coef in cross_l.items():
-        _sym(H, coef, grads["l"], grads[name])
-    for na, nb, coef in second:
-        _sym(H, coef, grads[na], grads[nb])
-    _sym(H, 2.0 * k4.d0 * b, grads["d"], grads["d"])
+    for na, terms in psi.items():
+        v: _Grad = {}
+        for nb, coef in terms:
+            for blk, vec in grads[nb].items():
+                v[blk] = coef * vec if blk not in v else v[blk].addcmul_(coef, vec)
+        for k1, va in grads[na].items():
+            for k2, vb in v.items():
+                if k1 <= k2:
+                    _add(H, k1, k2, _outer(va, vb))
     # the atoms' own Hessians: ∇²l = (1 - n nᵀ)/l (its n nᵀ part is above), the dot products'
     for (k1, k2), diag in (
         ((WU, WU), dl / l),
@@ -347,17 +375,6 @@ def _leg_scalar(
     ):
         H[(k1, k2)].diagonal(0, 0, 1).add_(diag[..., None])
     return G, H
-
-
-def _sym(H: _Hess, coef: Tensor, ga: _Grad, gb: _Grad) -> None:
-    """``H += coef (∇a ∇bᵀ + ∇b ∇aᵀ) / (1 + [a is b])``: the Hessian term of a second derivative
-    ``coef`` of the outer scalar in atoms ``a``, ``b``, by upper blocks."""
-    scale = 0.5 if ga is gb else 1.0
-    for x, y in ((ga, gb), (gb, ga)):
-        for k, vx in x.items():
-            for m, vy in y.items():
-                if k <= m:
-                    _add(H, k, m, (scale * coef) * _outer(vx, vy))
 
 
 def _kappas(m: Stewart, L: Any, mu: Tensor, nu: Tensor) -> list[Any]:
@@ -495,7 +512,7 @@ def inverse_dynamics_derivatives(
     lam = _mtm(Ji.transpose(0, 1), c[:, None])[:, 0]  # J^{-1} c
     nu = c * f1
     # the virtual power's Hessian in z' = (z, lambda)
-    Lm = [D.along(lam[3:6], j) for j in range(3)]
+    Lm = (kin["D2"] * lam[None, 3:6, None, None]).sum(1)
     legs.virtual(lam, Lm)
     plat.virtual(lam, Lm)
     G1, H1 = _leg_scalar(m, legs, gvec, mu, nu)
@@ -504,7 +521,7 @@ def inverse_dynamics_derivatives(
     B = _chain(H1, legs.W(), targets)
     for key, blk in _chain(H2, plat.W(), targets).items():
         B[key] = blk if key not in B else B[key] + blk
-    _second_order(B, D, kin, Xd, A, lam, legs, plat, G1, G2)
+    _second_order(B, D, Xd, A, lam, legs, plat, G1, G2)
     P = X.shape[1]
     Lzz = X.new_zeros(18, 18, P)
     for (i, j), blk in B.items():
@@ -538,7 +555,6 @@ def inverse_dynamics_derivatives(
 def _second_order(
     B: dict[tuple[int, int], Tensor],
     D: _RotationDerivatives,
-    kin: dict[str, Tensor],
     Xd: Tensor,
     A: Tensor,
     lam: Tensor,
@@ -548,30 +564,31 @@ def _second_order(
     G2: _Grad,
 ) -> None:
     """Add ``Σ_points g_w · ∇²_{z'} w``: the curvature of ``u = x + R p - b``,
-    ``u̇ = ẋ + Ṙ p``, ``ü = a_x + R̈ p``, ``δu = lambda_x + (Σ lambda_eta,j ∂_j R) p``."""
-    C = {}
+    ``u̇ = ẋ + Ṙ p``, ``ü = a_x + R̈ p``, ``δu = lambda_x + (Σ lambda_eta,j ∂_j R) p``, through
+    ``<C_w, ∂^k R>`` with the moments ``C_w = Σ_points g_w pᵀ``."""
+    C = []
     for blk in (WU, WV, WA, WD):
         parts = [_moment(G[blk], pts.p) for G, pts in ((G1, legs), (G2, plat)) if blk in G]
-        C[blk] = sum(parts[1:], parts[0])
+        C.append(sum(parts[1:], parts[0]))
+    Cs = torch.stack(C)  # (4, 3, 3, P)
+    inner = Cs[:, None, 0, 0] * D.all[None, :, 0, 0]  # (4, 35, P): <C_w, ∂^k R>
+    for m, n in itertools.product(range(3), range(3)):
+        if m or n:
+            inner.addcmul_(Cs[:, None, m, n], D.all[None, :, m, n])
+    I2, I3, I4 = (inner[:, _SLOTS[k]] for k in (2, 3, 4))
     ed, ae, le = Xd[3:6], A[3:6], lam[3:6]
-    for j in range(3):
-        for k in range(3):
-            D2 = D(j, k)
-            D3v = D.along(ed, j, k)
-            ee = _inner(C[WU], D2) + _inner(C[WV], D3v)
-            ee = ee + _inner(C[WA], D.along(ae, j, k) + D.along2(ed, j, k))
-            ee = ee + _inner(C[WD], D.along(le, j, k))
-            _add_entry(B, ZE, ZE, j, k, ee)
-            _add_entry(B, ZE, ZED, j, k, _inner(C[WV], D2) + 2.0 * _inner(C[WA], D3v))
-            _add_entry(B, ZE, ZAE, j, k, _inner(C[WA], D2))
-            _add_entry(B, ZED, ZED, j, k, 2.0 * _inner(C[WA], D2))
-            _add_entry(B, ZLE, ZE, j, k, _inner(C[WD], D2))
 
+    def along(T: Tensor, w: Tensor) -> Tensor:  # contract the last derivative index
+        return (T * w).sum(-2)
 
-def _add_entry(
-    B: dict[tuple[int, int], Tensor], c1: int, c2: int, j: int, k: int, v: Tensor
-) -> None:
-    """``B[c1, c2][j, k] += v`` for the full (not symmetrized) block ``(c1, c2)``."""
-    if (c1, c2) not in B:
-        B[(c1, c2)] = v.new_zeros(3, 3, *v.shape)
-    B[(c1, c2)][j, k] = B[(c1, c2)][j, k] + v
+    ed3 = along(I3[WA], ed)
+    ee = I2[WU] + along(I3[WV], ed) + along(I3[WA], ae) + along(along(I4[WA], ed), ed)
+    ee = ee + along(I3[WD], le)
+    for key, v in (
+        ((ZE, ZE), ee),
+        ((ZE, ZED), I2[WV] + 2.0 * ed3),
+        ((ZE, ZAE), I2[WA]),
+        ((ZED, ZED), 2.0 * I2[WA]),
+        ((ZLE, ZE), I2[WD]),
+    ):
+        B[key] = v if key not in B else B[key] + v
