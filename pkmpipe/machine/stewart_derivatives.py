@@ -141,6 +141,13 @@ def _slots(order: int) -> Tensor:
 
 
 _SLOTS = [_slots(k) for k in range(5)]
+#: Gathers of the products ``(Rz^(c) Ry^(b)) Rx^(a)`` over :data:`_ORDERS`.
+_GATHER = [
+    torch.tensor([c for c, _ in _ZY]),
+    torch.tensor([b for _, b in _ZY]),
+    torch.tensor([_ZY.index((c, b)) for _, b, c in _ORDERS]),
+    torch.tensor([a for a, _, _ in _ORDERS]),
+]
 
 
 class _RotationDerivatives:
@@ -164,11 +171,8 @@ class _RotationDerivatives:
             for _ in range(4):
                 powers.append(_mm(G, powers[-1]))
             axis.append(torch.stack(powers))  # (5, 3, 3, P)
-        zy = _bmm3(axis[2][[c for c, _ in _ZY]], axis[1][[b for _, b in _ZY]])
-        pair = {cb: i for i, cb in enumerate(_ZY)}
-        self.all = _bmm3(
-            zy[[pair[(c, b)] for _, b, c in _ORDERS]], axis[0][[a for a, _, _ in _ORDERS]]
-        )
+        zy = _bmm3(axis[2][_GATHER[0]], axis[1][_GATHER[1]])
+        self.all = _bmm3(zy[_GATHER[2]], axis[0][_GATHER[3]])
 
     def full(self, order: int) -> Tensor:
         """``∂_{j1} … ∂_{j_order} R`` as ``(3,) * order + (3, 3, P)``."""

@@ -24,7 +24,7 @@ import torch
 
 from pkmpipe.machine.base import Machine
 from pkmpipe.machine.stewart import Stewart
-from pkmpipe.machine.stewart_derivatives import _bmm_tn, inverse_dynamics_derivatives
+from pkmpipe.machine.stewart_derivatives import _bmm_tn, _mtm, inverse_dynamics_derivatives
 from pkmpipe.ocp.augmented_lagrangian import period_weights
 from pkmpipe.ocp.period_derivatives import _active
 from pkmpipe.ocp.transcription import DTYPE, BatchData, Transcription
@@ -120,17 +120,17 @@ def _forces(
         parts["beta"] = mu_ * (w_f[0] * a_up / tm**2 + w_f[1] * a_lo / tn**2) + 2.0 * h * ce
         parts["gamma"] = 2.0 * ceT
         parts["dh"] = (ceT * T).sum((0, 1))
-        return (wt_up / tm + wt_lo / tn + 2.0 * h * ceT).reshape(D, -1)
+        parts["alpha"] = wt_up / tm + wt_lo / tn + 2.0 * h * ceT
+        return parts["alpha"].reshape(D, -1)
 
     Xe, Xde, ve = (torch.stack([a, a1], 1).reshape(D, -1) for a, a1 in ((X, X1), (Xd, Xd1), (v, v)))
     machine = tr.machine
     assert isinstance(machine, Stewart)
     r = inverse_dynamics_derivatives(machine, Xe, Xde, ve, outer)
-    alpha = outer(r.tau).reshape(D, 2, b, N)
-    beta, gamma = parts["beta"], parts["gamma"]
+    alpha, beta, gamma = parts["alpha"], parts["beta"], parts["gamma"]
     T = r.T.reshape(D, 18, 2, b, N)
-    Gz = (alpha[:, None] * T).sum(0)  # (18, E, b, N)
-    Kz = (gamma[:, None] * T).sum(0)
+    Gz = _mtm(alpha[:, None], T)[0]  # (18, E, b, N)
+    Kz = _mtm(gamma[:, None], T)[0]
     bT = (beta[:, None] * T).reshape(D, 18, -1)
     Hz = (r.H + _bmm_tn(bT, r.T)).reshape(18, 18, 2, b, N)
     G[IH] += parts["dh"]
