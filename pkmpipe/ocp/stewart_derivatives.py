@@ -61,6 +61,22 @@ def period_al_derivatives_stewart(
     if tr.signed_conditioning:
         raise NotImplementedError("the signed conditioning row is not covered")
     w = period_weights(tr, weights)
+    with torch.no_grad():
+        return _derivatives(tr, Xk, Xdk, vk, hk, data, rho, sigma, mu, w)
+
+
+def _derivatives(
+    tr: Transcription,
+    Xk: Tensor,
+    Xdk: Tensor,
+    vk: Tensor,
+    hk: Tensor,
+    data: BatchData,
+    rho: Tensor,
+    sigma: Tensor,
+    mu: Tensor,
+    w: Tensor,
+) -> tuple[Tensor, Tensor, Tensor]:
     b, N = hk.shape
     G = hk.new_zeros(M, b, N)
     H = hk.new_zeros(M, M, b, N)
