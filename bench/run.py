@@ -15,6 +15,7 @@ BENCHMARKS = (
     "bench.generate",
     "bench.fuzzy",
     "bench.stewart",
+    "bench.period_derivatives",
     "bench.online",
     "bench.execute",
     "bench.planner:stewart",

@@ -237,6 +237,8 @@ class Machine(abc.ABC):
     def period_derivatives(self) -> Any:
         """The machine's closed-form value, gradient and Hessian of ALD's per-period
         augmented-Lagrangian block (the signature of
-        :func:`pkmpipe.ocp.period_derivatives.period_al_derivatives`), or ``None``: ALD then
+        :func:`pkmpipe.ocp.period_derivatives.period_al_derivatives`, the biglide's;
+        :func:`pkmpipe.ocp.stewart_derivatives.period_al_derivatives_stewart`, the Stewart
+        platform's), or ``None``: ALD then
         differentiates the block automatically (:mod:`pkmpipe.ocp.period_autodiff`), exactly."""
         return None
