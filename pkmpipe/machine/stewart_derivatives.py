@@ -128,7 +128,7 @@ def _bmm3(A: Tensor, B: Tensor) -> Tensor:
 
 #: Derivative multi-indices ``(a, b, c)`` (orders in phi, theta, psi) up to fourth order.
 _ORDERS = [(a, b, c) for a in range(5) for b in range(5) for c in range(5) if a + b + c <= 4]
-_SLOT = {o: i for i, o in enumerate(_ORDERS)}
+_SLOT: dict[tuple[int, ...], int] = {o: i for i, o in enumerate(_ORDERS)}
 _ZY = sorted({(c, b) for _, b, c in _ORDERS})
 
 
