@@ -104,11 +104,6 @@ def _moment(g: Tensor, p: Tensor) -> Tensor:
     return _mtm(g.transpose(0, 1), p.T[..., None])
 
 
-def _bmm_tn(A: Tensor, B: Tensor) -> Tensor:
-    """``Σ_k A[k, i, p] B[k, j, p]`` ``(i, j, P)``."""
-    return _mtm(A, B)
-
-
 # --- the rotation and its derivatives -----------------------------------------------------------
 
 _GENERATORS = (
@@ -283,13 +278,15 @@ def _leg_scalar(
     m: Stewart, legs: _Points, gvec: Tensor, mu: Tensor, nu: Tensor
 ) -> tuple[_Grad, _Hess]:
     """Gradient and Hessian in ``w = (u, u̇, ü, δu)`` of every leg's
-    ``δu·f(u, u̇, ü) - mu n·δu + nu n·u̇`` (``f`` its Lagrangian force on the platform joint)."""
+    ``δu·f(u, u̇, ü) - mu n·δu + nu n·u̇`` (``f`` its Lagrangian force on the platform joint):
+    ``Σ_t kappa_t(l) monomial_t`` in the atoms ``l = |u|``, ``a = u·ü``, ``b = u·δu``,
+    ``c = ü·δu``, ``d = u·u̇``, ``e = u̇·δu``, ``q = |u̇|²``, ``gu = g·u``, ``gd = g·δu``."""
     from pkmpipe.ocp.period_derivatives import _Jet
 
     u, ud, ua, du = legs.u, legs.ud, legs.ua, legs.du
     l = torch.sqrt(_dot(u, u))
     n = u / l
-    atoms = {
+    at = {
         "a": _dot(u, ua),
         "b": _dot(u, du),
         "c": _dot(ua, du),
@@ -299,41 +296,12 @@ def _leg_scalar(
         "gu": _dot(gvec, u),
         "gd": _dot(gvec, du),
     }
-    a, b, c, d, e, q, gu, gd = atoms.values()
     k = _kappas(m, _Jet(l, torch.ones_like(l), torch.zeros_like(l)), mu, nu)
-    k1, k2, k3, k4, k5, k6, k7, k8, k9 = k
-    d2 = d * d
-    # the scalar is Σ_t kappa_t(l) monomial_t(a, …, gd)
-    mono = [c, a * b, d * e, d2 * b, q * b, gd, gu * b, b, d]
+    b, d = at["b"], at["d"]
+    mono = [at["c"], at["a"] * b, d * at["e"], d * d * b, at["q"] * b, at["gd"], at["gu"] * b, b, d]
     dl = sum(kt.d1 * mt for kt, mt in zip(k, mono, strict=True))
     dll = sum(kt.d2 * mt for kt, mt in zip(k, mono, strict=True))
-    first = {
-        "a": k2.d0 * b,
-        "b": k2.d0 * a + k5.d0 * q + k4.d0 * d2 + k7.d0 * gu + k8.d0,
-        "c": k1.d0,
-        "d": k3.d0 * e + 2.0 * k4.d0 * d * b + k9.d0,
-        "e": k3.d0 * d,
-        "q": k5.d0 * b,
-        "gu": k7.d0 * b,
-        "gd": k6.d0,
-    }
-    cross_l = {
-        "a": k2.d1 * b,
-        "b": k2.d1 * a + k5.d1 * q + k4.d1 * d2 + k7.d1 * gu + k8.d1,
-        "c": k1.d1,
-        "d": k3.d1 * e + 2.0 * k4.d1 * d * b + k9.d1,
-        "e": k3.d1 * d,
-        "q": k5.d1 * b,
-        "gu": k7.d1 * b,
-        "gd": k6.d1,
-    }
-    second = [
-        ("a", "b", k2.d0),
-        ("b", "q", k5.d0),
-        ("b", "d", 2.0 * k4.d0 * d),
-        ("d", "e", k3.d0),
-        ("b", "gu", k7.d0),
-    ]
+    first = _partials([kt.d0 for kt in k], at)
     grads: dict[str, _Grad] = {
         "l": {WU: n},
         "a": {WU: ua, WA: u},
@@ -349,14 +317,50 @@ def _leg_scalar(
     for name, coef in [("l", dl), *first.items()]:
         for blk, vec in grads[name].items():
             G[blk] = coef * vec if blk not in G else G[blk] + coef * vec
-    # second derivatives psi of the outer scalar in the atoms: Σ_ab psi_ab ∇a ∇bᵀ = Σ_a ∇a v_aᵀ
-    # with v_a = Σ_b psi_ab ∇b (the nnᵀ part of ∇²l joins psi_ll)
+    # second derivatives in the atoms (the n nᵀ part of ∇²l = (1 - n nᵀ)/l joins psi_ll)
+    k2, k3, k4, k5, k7 = (k[i].d0 for i in (1, 2, 3, 4, 6))
+    pairs = [("l", "l", dll - dl / l), ("d", "d", 2.0 * k4 * b)]
+    pairs += [("l", name, cf) for name, cf in _partials([kt.d1 for kt in k], at).items()]
+    pairs += [("a", "b", k2), ("b", "q", k5), ("b", "d", 2.0 * k4 * d), ("d", "e", k3)]
+    pairs += [("b", "gu", k7)]
+    H = _atom_hessian(grads, pairs)
+    # the atoms' own Hessians: ∇²l's (1 - n nᵀ)/l part, the dot products' identities
+    for (w1, w2), diag in (
+        ((WU, WU), dl / l),
+        ((WU, WA), first["a"]),
+        ((WU, WD), first["b"]),
+        ((WA, WD), first["c"]),
+        ((WU, WV), first["d"]),
+        ((WV, WD), first["e"]),
+        ((WV, WV), 2.0 * first["q"]),
+    ):
+        H[(w1, w2)].diagonal(0, 0, 1).add_(diag[..., None])
+    return G, H
+
+
+def _partials(k: list[Tensor], at: dict[str, Tensor]) -> dict[str, Tensor]:
+    """``∂/∂atom`` of ``Σ_t k_t monomial_t`` (``k`` the coefficients or their ``l``-derivatives)."""
+    a, b, d, e, q, gu = at["a"], at["b"], at["d"], at["e"], at["q"], at["gu"]
+    return {
+        "a": k[1] * b,
+        "b": k[1] * a + k[4] * q + k[3] * d * d + k[6] * gu + k[7],
+        "c": k[0],
+        "d": k[2] * e + 2.0 * k[3] * d * b + k[8],
+        "e": k[2] * d,
+        "q": k[4] * b,
+        "gu": k[6] * b,
+        "gd": k[5],
+    }
+
+
+def _atom_hessian(grads: dict[str, _Grad], pairs: list[tuple[str, str, Tensor]]) -> _Hess:
+    """``Σ_ab psi_ab ∇a ∇bᵀ`` by upper blocks, as ``Σ_a ∇a v_aᵀ`` with ``v_a = Σ_b psi_ab ∇b``;
+    ``pairs`` lists each unordered pair once with its ``psi_ab``."""
     psi: dict[str, list[tuple[str, Tensor]]] = {name: [] for name in grads}
-    psi["l"].append(("l", dll - dl / l))
-    psi["d"].append(("d", 2.0 * k4.d0 * b))
-    for na, nb, coef in [("l", name, cf) for name, cf in cross_l.items()] + second:
+    for na, nb, coef in pairs:
         psi[na].append((nb, coef))
-        psi[nb].append((na, coef))
+        if nb != na:
+            psi[nb].append((na, coef))
     H: _Hess = {}
     for na, terms in psi.items():
         v: _Grad = {}
@@ -367,18 +371,7 @@ def _leg_scalar(
             for k2, vb in v.items():
                 if k1 <= k2:
                     _add(H, k1, k2, _outer(va, vb))
-    # the atoms' own Hessians: ∇²l = (1 - n nᵀ)/l (its n nᵀ part is above), the dot products'
-    for (k1, k2), diag in (
-        ((WU, WU), dl / l),
-        ((WU, WA), first["a"]),
-        ((WU, WD), first["b"]),
-        ((WA, WD), first["c"]),
-        ((WU, WV), first["d"]),
-        ((WV, WD), first["e"]),
-        ((WV, WV), 2.0 * first["q"]),
-    ):
-        H[(k1, k2)].diagonal(0, 0, 1).add_(diag[..., None])
-    return G, H
+    return H
 
 
 def _kappas(m: Stewart, L: Any, mu: Tensor, nu: Tensor) -> list[Any]:
@@ -449,11 +442,6 @@ def _chain(
     return out
 
 
-def _merge(a: _Grad, b: _Grad) -> None:
-    for k, v in b.items():
-        a[k] = v if k not in a else a[k] + v
-
-
 _ZZ = [(i, j) for i in range(6) for j in range(i, 6)]
 _LZ = [(i, j) for i in (ZLX, ZLE) for j in range(6)]
 
@@ -490,32 +478,68 @@ def inverse_dynamics_derivatives(
     legs = _Points(D, kin, torch.as_tensor(m.platform_points.T, dtype=dt), X[0:3], base)
     rho = torch.as_tensor(rho_np, dtype=dt)
     plat = _Points(D, kin, rho, X[0:3], torch.zeros_like(rho))
-    u, ud, ua, U = legs.u, legs.ud, legs.ua, legs.U
-    # values: the legs' forces on the platform joints, the task force, J, mu and lambda
-    from pkmpipe.ocp.period_derivatives import _Jet
-
+    u, ud, U = legs.u, legs.ud, legs.U
     l = torch.sqrt(_dot(u, u))
     n = u / l
-    k = _kappas(m, _Jet(l, 0.0 * l, 0.0 * l), 0.0 * l, 0.0 * l)
-    a_, d_, q_, gu_ = _dot(u, ua), _dot(u, ud), _dot(ud, ud), _dot(gvec, u)
-    radial = k[1].d0 * a_ + k[4].d0 * q_ + k[3].d0 * d_ * d_ + k[6].d0 * gu_
-    f = radial * u + k[0].d0 * ua + (k[2].d0 * d_) * ud + k[5].d0 * gvec
-    fp = mass * (plat.ua - gvec)
-    F = torch.cat(
-        [
-            f.sum(1) + fp.sum(1),
-            _mtv(U, f).sum(1) + _mtv(plat.U, fp).sum(1),
-        ]
-    )
     J = torch.cat([n, _mtv(U, n)]).transpose(0, 1)  # (legs, 6, P)
     Ji = torch.linalg.inv(J.permute(2, 0, 1)).permute(1, 2, 0)  # (6, legs, P)
-    mu = _mtm(Ji, F[:, None])[:, 0]  # J^{-T} F
+    mu = _mtm(Ji, _task_force(m, legs, plat, mass, gvec)[:, None])[:, 0]  # J^{-T} F
     ld = _dot(n, ud)
     f0, f1, f2 = _friction(m, ld)
     c = weights(mu + f0)
     lam = _mtm(Ji.transpose(0, 1), c[:, None])[:, 0]  # J^{-1} c
-    nu = c * f1
-    # the virtual power's Hessian in z' = (z, lambda)
+    Lzz, Llz = _virtual_power(m, D, kin, Xd, A, lam, legs, plat, mass, gvec, mu, c * f1)
+    # T = ∂mu/∂z = J^{-T} L_lambda z; Q = ∂(J lambda)/∂z; ∇l̇
+    TF = _mtm(Ji, Llz)
+    du, L = legs.du, legs.L
+    Qx = (du - (_dot(n, du) * n)) / l
+    Q = torch.cat([Qx, _mtv(U, Qx) + _mtv(L, n)]).transpose(0, 1)
+    nd = (ud - ld * n) / l
+    Gl = torch.cat([nd, _mtv(U, nd) + _mtv(legs.V, n), n, _mtv(U, n)]).transpose(
+        0, 1
+    )  # (legs, 12, P): columns x, eta, ẋ, etȧ
+    T = TF.clone()
+    T[:, :12] += f1[:, None] * Gl
+    QT = _mtm(Q, TF)  # (6, 18, P)
+    H = Lzz
+    H[:6] -= QT
+    H[:, :6] -= QT.transpose(0, 1)
+    H[:12, :12] += _mtm((c * f2)[:, None] * Gl, Gl)
+    return InverseDynamicsDerivatives(mu + f0, T, H)
+
+
+def _task_force(m: Stewart, legs: _Points, plat: _Points, mass: Tensor, gvec: Tensor) -> Tensor:
+    """``F = Σ_points (∂u/∂X)ᵀ f`` ``(6, P)``: the legs' Lagrangian forces on the platform
+    joints and the platform's point masses' ``m (ü - g)``."""
+    from pkmpipe.ocp.period_derivatives import _Jet
+
+    u, ud, ua = legs.u, legs.ud, legs.ua
+    l = torch.sqrt(_dot(u, u))
+    k = _kappas(m, _Jet(l, 0.0 * l, 0.0 * l), 0.0 * l, 0.0 * l)
+    d = _dot(u, ud)
+    radial = k[1].d0 * _dot(u, ua) + k[4].d0 * _dot(ud, ud) + k[3].d0 * d * d
+    radial = radial + k[6].d0 * _dot(gvec, u)
+    f = radial * u + k[0].d0 * ua + (k[2].d0 * d) * ud + k[5].d0 * gvec
+    fp = mass * (plat.ua - gvec)
+    return torch.cat([f.sum(1) + fp.sum(1), _mtv(legs.U, f).sum(1) + _mtv(plat.U, fp).sum(1)])
+
+
+def _virtual_power(
+    m: Stewart,
+    D: _RotationDerivatives,
+    kin: dict[str, Any],
+    Xd: Tensor,
+    A: Tensor,
+    lam: Tensor,
+    legs: _Points,
+    plat: _Points,
+    mass: Tensor,
+    gvec: Tensor,
+    mu: Tensor,
+    nu: Tensor,
+) -> tuple[Tensor, Tensor]:
+    """``L_zz`` ``(18, 18, P)`` and ``L_lambda z`` ``(6, 18, P)`` of the virtual power
+    ``L = lambdaᵀ F - muᵀ J lambda + nuᵀ l̇`` (``lambda, mu, nu`` held fixed)."""
     Lm = (kin["D2"] * lam[None, 3:6, None, None]).sum(1)
     legs.virtual(lam, Lm)
     plat.virtual(lam, Lm)
@@ -526,34 +550,17 @@ def inverse_dynamics_derivatives(
     for key, blk in _chain(H2, plat.W(), targets).items():
         B[key] = blk if key not in B else B[key] + blk
     _second_order(B, D, Xd, A, lam, legs, plat, G1, G2)
-    P = X.shape[1]
-    Lzz = X.new_zeros(18, 18, P)
+    P = Xd.shape[1]
+    Lzz = Xd.new_zeros(18, 18, P)
+    Llz = Xd.new_zeros(6, 18, P)
     for (i, j), blk in B.items():
         if i < 6:
             Lzz[3 * i : 3 * i + 3, 3 * j : 3 * j + 3] = blk
             if i != j:
                 Lzz[3 * j : 3 * j + 3, 3 * i : 3 * i + 3] = blk.transpose(0, 1)
-    Llz = X.new_zeros(6, 18, P)
-    for (i, j), blk in B.items():
-        if i >= 6:
+        else:
             Llz[3 * (i - 6) : 3 * (i - 6) + 3, 3 * j : 3 * j + 3] = blk
-    # T = ∂mu/∂z = J^{-T} L_lambda z; Q = ∂(J lambda)/∂z; ∇l̇
-    TF = _bmm_tn(Ji, Llz)
-    du, L = legs.du, legs.L
-    Qx = (du - (_dot(n, du) * n)) / l
-    Q = torch.cat([Qx, _mtv(U, Qx) + _mtv(L, n)]).transpose(0, 1)
-    nd = (ud - ld * n) / l
-    Gl = torch.cat([nd, _mtv(U, nd) + _mtv(legs.V, n), n, _mtv(U, n)]).transpose(
-        0, 1
-    )  # (legs, 12, P): columns x, eta, ẋ, etȧ
-    T = TF.clone()
-    T[:, :12] += f1[:, None] * Gl
-    QT = _bmm_tn(Q, TF)  # (6, 18, P)
-    H = Lzz
-    H[:6] -= QT
-    H[:, :6] -= QT.transpose(0, 1)
-    H[:12, :12] += _bmm_tn((c * f2)[:, None] * Gl, Gl)
-    return InverseDynamicsDerivatives(mu + f0, T, H)
+    return Lzz, Llz
 
 
 def _second_order(

@@ -24,7 +24,7 @@ import torch
 
 from pkmpipe.machine.base import Machine
 from pkmpipe.machine.stewart import Stewart
-from pkmpipe.machine.stewart_derivatives import _bmm_tn, _mtm, inverse_dynamics_derivatives
+from pkmpipe.machine.stewart_derivatives import _mtm, inverse_dynamics_derivatives
 from pkmpipe.ocp.augmented_lagrangian import period_weights
 from pkmpipe.ocp.period_derivatives import _active
 from pkmpipe.ocp.transcription import DTYPE, BatchData, Transcription
@@ -148,7 +148,7 @@ def _forces(
     Gz = _mtm(alpha[:, None], T)[0]  # (18, E, b, N)
     Kz = _mtm(gamma[:, None], T)[0]
     bT = (beta[:, None] * T).reshape(D, 18, -1)
-    Hz = (r.H + _bmm_tn(bT, r.T)).reshape(18, 18, 2, b, N)
+    Hz = (r.H + _mtm(bT, r.T)).reshape(18, 18, 2, b, N)
     G[IH] += parts["dh"]
     # start of the period: z = u[0:18]
     G[:18] += Gz[:, 0]
