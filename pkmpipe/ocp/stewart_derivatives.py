@@ -155,24 +155,29 @@ def _forces(
     H[:18, :18] += Hz[:, :, 0]
     H[:18, IH] += Kz[:, 0]
     H[IH, :18] += Kz[:, 0]
-    # end: z1 = (X + h Ẋ + ½ h² v, Ẋ + h v, v)
-    col = [X, Xd, v]
-    Ku = _pull_vector(Kz[:, 1], h, col)
-    Gu = _pull_vector(Gz[:, 1], h, col)
-    G += Gu
-    Hu = _pull_vector(_pull_vector(Hz[:, :, 1], h, col).transpose(0, 1), h, col)
-    H += Hu
+    _end_state(G, H, Gz[:, 1], Hz[:, :, 1], Kz[:, 1], h, [X, Xd, v])
+    return parts["value"]
+
+
+def _end_state(
+    G: Tensor, H: Tensor, Gz: Tensor, Hz: Tensor, Kz: Tensor, h: Tensor, col: list[Tensor]
+) -> None:
+    """Chain the end state's force terms (gradient ``Gz``, Hessian ``Hz``, ``∂²/∂z∂h`` ``Kz`` in
+    ``z1 = (X + h Ẋ + ½ h² v, Ẋ + h v, v)``) to ``u``, with ``z1``'s own curvature."""
+    v = col[2]
+    Ku = _pull_vector(Kz, h, col)
+    G += _pull_vector(Gz, h, col)
+    H += _pull_vector(_pull_vector(Hz, h, col).transpose(0, 1), h, col)
     H[:, IH] += Ku
     H[IH, :] += Ku
-    # curvature of z1: ∂²X1/∂Ẋ∂h = I, ∂²X1/∂v∂h = h I, ∂²X1/∂h² = v, ∂²Ẋ1/∂v∂h = I
-    gX, gXd = Gz[IX, 1], Gz[IXD, 1]
+    # ∂²X1/∂Ẋ∂h = I, ∂²X1/∂v∂h = h I, ∂²X1/∂h² = v, ∂²Ẋ1/∂v∂h = I
+    gX, gXd = Gz[IX], Gz[IXD]
     cv = h * gX + gXd
     H[IXD, IH] += gX
     H[IH, IXD] += gX
     H[IV, IH] += cv
     H[IH, IV] += cv
     H[IH, IH] += (gX * v).sum(0)
-    return parts["value"]
 
 
 def _pull_vector(g: Tensor, h: Tensor, col: list[Tensor]) -> Tensor:
