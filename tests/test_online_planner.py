@@ -135,12 +135,66 @@ def test_every_model_kind_is_trained(online_planner):
     assert online_planner.default_models == tuple(online_planner.metadata["selected"])
 
 
-def test_single_move_and_batch_agree(online_planner, fresh):
-    pairs, _ = fresh
-    batch = online_planner.learned(pairs[:, :2], pairs[:, 2:])
-    one = online_planner.learned(pairs[3, :2], pairs[3, 2:])
-    np.testing.assert_allclose(one.h[0], batch.h[3], atol=1e-12)
-    np.testing.assert_allclose(one.v[0], batch.v[3], atol=1e-12)
+#: Fields of an :class:`~pkmpipe.ocp.transcription.Evaluation` compared row by row.
+EVALUATION_FIELDS = ("X", "Xd", "tau_start", "tau_end", "kappa", "cost_energy", "cost_kinetic")
+EVALUATION_FIELDS += ("cost_time", "g", "s", "final")
+
+
+@pytest.mark.parametrize("models", [("knn",), ("rbf", "knn", "mlp", "nefumop")])
+def test_single_moves_and_the_batch_agree(online_planner, monkeypatch, models):
+    """One move per call gives the numbers of the same move in a batch of 80 (where numpy's
+    batched code paths differ: cumulative sums by a loop, Fortran-ordered joins), on fresh
+    moves of which some take the force repair and some still fail verification (margins of
+    zero, one repair round): the same plans, figures and verification decisions."""
+    from pkmpipe.dataset.pairs import draw_pairs
+    from pkmpipe.online import repair
+
+    tight = online_planner.config.replace(
+        online=dataclasses.replace(
+            online_planner.config.online, speed_margin=0.0, force_margin=0.0, repair_rounds=1
+        )
+    )
+    planner = MultiStagePlanner(tight, online_planner.proposals, default_models=models)
+    stretched: list[int] = []
+    stretch = repair.stretch_periods
+
+    def counted(h, *args, **kwargs):
+        stretched.append(h.shape[0])
+        return stretch(h, *args, **kwargs)
+
+    monkeypatch.setattr(repair, "stretch_periods", counted)
+    pairs = draw_pairs(80, 313, tight.workspace)
+    batch = planner.learned(pairs[:, :2], pairs[:, 2:])
+    assert sum(stretched) > 0  # the repair ran in the batch
+    n_batch = len(stretched)
+    for i, pair in enumerate(pairs):
+        one = planner.learned(pair[:2], pair[2:])
+        np.testing.assert_allclose(one.h[0], batch.h[i], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(one.v[0], batch.v[i], rtol=1e-12, atol=1e-13)
+        for f in EVALUATION_FIELDS:
+            a, b = getattr(one.evaluation, f)[0], getattr(batch.evaluation, f)[i]
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-11, err_msg=f)
+        sa, sb = one.scores, batch.scores
+        for f in ("cost", "cost_energy", "cost_kinetic", "cost_time"):
+            np.testing.assert_allclose(getattr(sa, f)[0], getattr(sb, f)[i], rtol=1e-12)
+        assert sa.violations.keys() == sb.violations.keys()
+        for k in sa.violations:
+            np.testing.assert_allclose(sa.violations[k][0], sb.violations[k][i], atol=1e-12)
+        assert sa.active_of(0) == sb.active_of(i)
+        assert bool(sa.feasible[0]) == bool(sb.feasible[i])  # the same decision
+        assert one.model[0] == batch.model[i]
+        np.testing.assert_array_equal(one.candidate_feasible[:, 0], batch.candidate_feasible[:, i])
+    assert len(stretched) > n_batch  # ... and for single moves
+    failed = np.flatnonzero(~batch.feasible)
+    assert 0 < failed.size < len(pairs)  # both outcomes occur
+    # the moves that fail verification are refined, alone or in the batch
+    rows = np.concatenate([failed[:2], np.flatnonzero(batch.feasible)[:1]])
+    together = planner.plan(pairs[rows, :2], pairs[rows, 2:], refine=True)
+    for j, i in enumerate(rows):
+        (alone,) = planner.plan(pairs[i, :2], pairs[i, 2:], refine=True)
+        assert alone.stage == together[j].stage == ("learned" if batch.feasible[i] else "refined")
+        assert alone.learned_feasible == together[j].learned_feasible
+        np.testing.assert_allclose(alone.learned_cost, together[j].learned_cost, rtol=1e-12)
 
 
 def test_a_model_of_another_problem_is_refused(online_model_dir):

@@ -10,6 +10,8 @@ import numpy as np
 def namespace(*arrays: Any) -> Any:
     """``torch`` if any argument is a torch tensor, else ``numpy``."""
     for a in arrays:
+        if type(a) is np.ndarray:
+            continue
         if type(a).__module__.startswith("torch"):
             import torch
 
@@ -20,6 +22,16 @@ def namespace(*arrays: Any) -> Any:
 def stack_last(xp: Any, items: list[Any]) -> Any:
     """Stack along a new last axis (``np.stack(..., axis=-1)`` / ``torch.stack(..., dim=-1)``)."""
     return xp.stack(items, -1)
+
+
+def first_to_last(xp: Any, a: Any) -> Any:
+    """``a`` ``(k, ...)`` viewed as ``(..., k)`` (``np.moveaxis`` / ``torch.movedim``)."""
+    return a.transpose((*range(1, a.ndim), 0)) if xp is np else a.movedim(0, -1)
+
+
+def permute(xp: Any, a: Any, axes: tuple[int, ...]) -> Any:
+    """``a`` with its axes in the order ``axes`` (``np.transpose`` / ``torch.permute``)."""
+    return a.transpose(axes) if xp is np else a.permute(axes)
 
 
 def constant(xp: Any, values: Any, like: Any) -> Any:

@@ -11,6 +11,7 @@ the closed-form inverse and forward dynamics, and ALD's closed-form per-period d
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -86,9 +87,10 @@ class Biglide(Machine):
                 f"machine.R = {self.R} must exceed machine.r = {self.r} (rails outside the EE)"
             )
 
-    @property
+    @functools.cached_property
     def has_contact(self) -> bool:
-        """True where the task-space contact force is not identically zero."""
+        """True where the task-space contact force is not identically zero (asked on every
+        dynamics call: computed once)."""
         return any(c != 0.0 for c in (*self.C_v, *self.C_d))
 
     # --- kinematics ---------------------------------------------------------------------------

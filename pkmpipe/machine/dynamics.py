@@ -11,8 +11,8 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any
 
-from pkmpipe.machine._array import constant, namespace, stack_last
-from pkmpipe.machine.kinematics import jacobian_dx, slope_terms
+from pkmpipe.machine._array import concat, constant, first_to_last, namespace, stack_last
+from pkmpipe.machine.kinematics import jacobian_dx, leg_offsets_stacked, slope_terms
 
 if TYPE_CHECKING:
     from pkmpipe.machine.biglide import Biglide
@@ -108,37 +108,42 @@ def solve_transpose_jacobian(xp: Any, x: Any, F: Any, machine: Biglide) -> Any:
 
 
 def _mass_terms(xp: Any, x: Any, machine: Biglide) -> tuple[Any, ...]:
-    """What the fused dynamics share: ``p, q``, ``k12 = m_s + m_leg / 2``, the entries of ``M``
-    (``m11, m12, m22``) and of ``M' = dM/dx`` (``d11, d12``), with ``p, q`` and their
-    x-derivatives computed once."""
+    """What the fused dynamics share: ``pq = (p, q)`` stacked ``(2, ...)``, ``k12 = m_s +
+    m_leg / 2``, the entries of ``M`` (``m11, m12, m22``) and of ``M' = dM/dx`` (``d11,
+    d12``), with both legs' slopes and their x-derivatives computed in one pass over the
+    stacked leg offsets (half the array operations; each leg's numbers as before, to the bit)."""
     m = machine
-    a1, a2 = x - (m.R - m.r), x + (m.R - m.r)
+    a = leg_offsets_stacked(xp, x, machine)
     L2 = m.L**2
-    s1 = xp.sqrt(L2 - a1 * a1)
-    s2 = xp.sqrt(L2 - a2 * a2)
-    p, q = -a1 / s1, -a2 / s2
-    dp, dq = -L2 / (s1 * s1 * s1), -L2 / (s2 * s2 * s2)
+    s = xp.sqrt(L2 - a * a)
+    pq = -a / s
+    dpq = -L2 / (s * s * s)
+    p, q = pq[0], pq[1]
     k11, k12 = m.m_s + m.m_leg / 3.0, m.m_s + m.m_leg / 2.0
-    m11 = m.m_ee + 2.0 * m.m_leg / 3.0 + k11 * (p * p + q * q)
+    pp, pd = pq * pq, pq * dpq
+    m11 = m.m_ee + 2.0 * m.m_leg / 3.0 + k11 * (pp[0] + pp[1])
     m12 = k12 * (p + q)
     m22 = m.m_ee + 2.0 * m.m_s + 2.0 * m.m_leg
-    d11 = 2.0 * k11 * (p * dp + q * dq)
-    d12 = k12 * (dp + dq)
-    return p, q, k12, m11, m12, m22, d11, d12
+    d11 = 2.0 * k11 * (pd[0] + pd[1])
+    d12 = k12 * (dpq[0] + dpq[1])
+    return pq, k12, m11, m12, m22, d11, d12
 
 
 def inverse_dynamics(X: Any, Xd: Any, Xdd: Any, machine: Biglide) -> Any:
     """Actuator forces ``tau = J^{-T}(M Ẍ + c + G + f_c) + tau_f(J Ẋ)`` (N), shape ``(..., 2)`` (eq. 6).
 
-    Written out in components, with ``p, q`` and their x-derivatives computed once: the
-    solver differentiates this twice, so every operation saved counts. It equals the
-    composition of :func:`mass_matrix`, :func:`coriolis`, :func:`gravity`,
-    :func:`task_contact_force` and :func:`joint_friction` (checked by the tests).
+    Written out in components, with ``p, q`` and their x-derivatives computed once and the
+    two legs' friction in one pass: the solver differentiates this twice, and one move's
+    verification is a few dozen such operations, so every operation saved counts. It equals
+    the composition of :func:`mass_matrix`, :func:`coriolis`, :func:`gravity`,
+    :func:`task_contact_force` and :func:`joint_friction` (checked by the tests). The result
+    is a view with the leg axis last (not contiguous).
     """
     xp = namespace(X, Xd, Xdd)
     m = machine
     xd, yd = Xd[..., 0], Xd[..., 1]
-    p, q, k12, m11, m12, m22, d11, d12 = _mass_terms(xp, X[..., 0], machine)
+    pq, k12, m11, m12, m22, d11, d12 = _mass_terms(xp, X[..., 0], machine)
+    p, q = pq[0], pq[1]
     # c = ẋ M' Ẋ - ½ [Ẋᵀ M' Ẋ, 0] with M' = [[d11, d12], [d12, 0]]
     Fx = m11 * Xdd[..., 0] + m12 * Xdd[..., 1] + xd * (0.5 * d11 * xd)
     Fy = m12 * Xdd[..., 0] + m22 * Xdd[..., 1] + xd * (d12 * xd)
@@ -149,13 +154,10 @@ def inverse_dynamics(X: Any, Xd: Any, Xdd: Any, machine: Biglide) -> Any:
         fc = task_contact_force(Xd, machine)
         Fx, Fy = Fx + fc[..., 0], Fy + fc[..., 1]
     det = p - q
-    tau1 = (Fx - q * Fy) / det
-    tau2 = (p * Fy - Fx) / det
-    qd1, qd2 = p * xd + yd, q * xd + yd
-    sign = 2.0 / math.pi
-    tau1 = tau1 + m.F_v * qd1 + m.F_c * sign * xp.arctan(qd1 / m.eps_f)
-    tau2 = tau2 + m.F_v * qd2 + m.F_c * sign * xp.arctan(qd2 / m.eps_f)
-    return stack_last(xp, [tau1, tau2])
+    tau = concat(xp, [((Fx - q * Fy) / det)[None], ((p * Fy - Fx) / det)[None]], 0)  # per leg
+    qd = pq * xd + yd  # joint velocities q̇_i = p_i ẋ + ẏ
+    tau = tau + m.F_v * qd + m.F_c * (2.0 / math.pi) * xp.arctan(qd / m.eps_f)
+    return first_to_last(xp, tau)
 
 
 def decoupling_force(X: Any, Xd: Any, v: Any, machine: Biglide) -> Any:
@@ -172,7 +174,8 @@ def forward_dynamics(X: Any, Xd: Any, tau: Any, machine: Biglide) -> Any:
     xp = namespace(X, Xd, tau)
     m = machine
     xd, yd = Xd[..., 0], Xd[..., 1]
-    p, q, k12, m11, m12, m22, d11, d12 = _mass_terms(xp, X[..., 0], machine)
+    pq, k12, m11, m12, m22, d11, d12 = _mass_terms(xp, X[..., 0], machine)
+    p, q = pq[0], pq[1]
     qd1, qd2 = p * xd + yd, q * xd + yd
     sign = 2.0 / math.pi
     t1 = tau[..., 0] - m.F_v * qd1 - m.F_c * sign * xp.arctan(qd1 / m.eps_f)

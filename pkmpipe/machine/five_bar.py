@@ -45,6 +45,7 @@ broadcasts over leading axes; shapes as in :mod:`pkmpipe.machine.base`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -149,9 +150,10 @@ class FiveBar(Machine):
         """``A_i``, shape ``(2, 2)`` (m), one row per leg."""
         return np.array([[-0.5 * self.d, 0.0], [0.5 * self.d, 0.0]])
 
-    @property
+    @functools.cached_property
     def has_contact(self) -> bool:
-        """True where the task-space contact force is not identically zero."""
+        """True where the task-space contact force is not identically zero (asked on every
+        dynamics call: computed once)."""
         return any(c != 0.0 for c in (*self.C_v, *self.C_d))
 
     def _legs(self, X: Any) -> tuple[Any, Any]:

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pkmpipe.exceptions import KinematicsError
-from pkmpipe.machine._array import namespace, stack_last
+from pkmpipe.machine._array import constant, namespace, stack_last
 
 if TYPE_CHECKING:
     from pkmpipe.machine.biglide import Biglide
@@ -25,16 +25,23 @@ def leg_offsets(x: Any, machine: Biglide) -> tuple[Any, Any]:
     return x - d, x + d
 
 
+def leg_offsets_stacked(xp: Any, x: Any, machine: Biglide) -> Any:
+    """:func:`leg_offsets` stacked, ``(2, *x.shape)`` (m): one array operation for both legs
+    (``x + (r - R)`` is ``x - (R - r)`` to the bit)."""
+    d = machine.R - machine.r
+    return x[None] + constant(xp, [-d, d], x).reshape((2,) + (1,) * x.ndim)
+
+
 def slope_terms(x: Any, machine: Biglide) -> tuple[Any, Any]:
     """Jacobian entries ``p = -a1/s1`` and ``q = -a2/s2`` (dimensionless), shape ``x.shape``.
 
     ``s_i = sqrt(L² - a_i²)`` is the vertical extent of leg ``i``; ``p`` and ``q`` blow up at a
-    type-1 singularity (``|a_i| = L``).
+    type-1 singularity (``|a_i| = L``). Both legs in one pass (:func:`leg_offsets_stacked`).
     """
     xp = namespace(x)
-    a1, a2 = leg_offsets(x, machine)
-    L2 = machine.L**2
-    return -a1 / xp.sqrt(L2 - a1 * a1), -a2 / xp.sqrt(L2 - a2 * a2)
+    a = leg_offsets_stacked(xp, x, machine)
+    pq = -a / xp.sqrt(machine.L**2 - a * a)
+    return pq[0], pq[1]
 
 
 def inverse_kinematics(X: Any, machine: Biglide) -> Any:

@@ -144,9 +144,10 @@ def score(
     if hhi > hlo:
         active["period"] = ((hn <= hlo + BOUND_TOL) | (hn >= hhi - BOUND_TOL)).sum(axis=1)
     active["acceleration"] = (av >= vhi - BOUND_TOL).sum(axis=(1, 2))
-    violations["period"] = np.maximum(0.0, np.maximum(hlo - hn.min(axis=1), hn.max(axis=1) - hhi))
+    violations["period"] = np.maximum(0.0, np.maximum(hlo - hn, hn - hhi).max(axis=1))
     # (|v| - a_max) / a_max grows with |v|: its largest value is that of the largest |v| per axis
     violations["acceleration"] = np.maximum(0.0, ((av - vhi) / vhi).max(axis=(1, 2)))
+    norms = np.sqrt((final.reshape(B, 2, n) ** 2).sum(axis=2))  # |X_N - X_T|, |Ẋ_N|
     return Scores(
         cost=_numpy(ev.cost),
         cost_energy=_numpy(ev.cost_energy),
@@ -154,8 +155,8 @@ def score(
         cost_time=_numpy(ev.cost_time),
         violations=violations,
         active=active,
-        final_position_error=np.sqrt((final[:, :n] ** 2).sum(axis=1)),
-        final_speed=np.sqrt((final[:, n:] ** 2).sum(axis=1)),
+        final_position_error=norms[:, 0],
+        final_speed=norms[:, 1],
     )
 
 

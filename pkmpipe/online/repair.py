@@ -37,7 +37,7 @@ def clamp_speed(Xd: np.ndarray, v_max: float, margin: float) -> np.ndarray:
 
 def accelerations(h: np.ndarray, Xd: np.ndarray) -> np.ndarray:
     """``v_k = (Ẋ_{k+1} - Ẋ_k) / h_k`` (m/s²), ``(B, N, n)``."""
-    return np.diff(Xd, axis=1) / h[..., None]
+    return (Xd[:, 1:] - Xd[:, :-1]) / h[..., None]
 
 
 def fit_distance(
@@ -48,21 +48,23 @@ def fit_distance(
     can make it so (else as close as the bounds allow)."""
     sp = np.einsum("bki,bi->bk", Xd, u)
     mean_speed = 0.5 * (sp[:, 1:] + sp[:, :-1])  # (B, N) along the move, m/s
-    h = np.clip(h, h_lo, h_hi)
+    h = np.minimum(np.maximum(h, h_lo), h_hi)
+    tiny = 1e-12 * np.maximum(length, 1.0)
     for _ in range(FIT_ROUNDS):
         covered = h * mean_speed
-        longer = (covered.sum(axis=1) < length)[:, None]  # the periods must grow
+        total = covered.sum(axis=1)
+        longer = (total < length)[:, None]  # the periods must grow
         # a period can move unless it sits on the bound in the direction it must go
         free = np.where(longer, h < h_hi, h > h_lo)
-        fixed = np.where(free, 0.0, covered).sum(axis=1)
         movable = np.where(free, covered, 0.0).sum(axis=1)
-        ok = movable > 1e-12 * np.maximum(length, 1.0)
-        scale = np.maximum(np.where(ok, (length - fixed) / np.where(ok, movable, 1.0), 1.0), 0.0)
+        ok = movable > tiny
+        scale = np.maximum(
+            np.where(ok, (length - (total - movable)) / np.where(ok, movable, 1.0), 1.0), 0.0
+        )
         h = np.where(free, h * scale[:, None], h)
-        out = (h > h_hi) | (h < h_lo)
-        if not out.any():
+        if h.max() <= h_hi and h.min() >= h_lo:
             break  # no period left its bounds: the fit is exact
-        h = np.clip(h, h_lo, h_hi)
+        h = np.minimum(np.maximum(h, h_lo), h_hi)
     return h
 
 
