@@ -77,12 +77,13 @@ def project_to_goal(h: Any, v: Any, X0: Any, Xd0: Any, goal: Any, winv: Any = No
     xp = namespace(h)
     b = h.shape[0]
     t = concat(xp, [xp.zeros((b, 1), dtype=h.dtype), cumsum1(xp, h)], 1)
-    c = h * (t[:, -1:] - t[:, :-1]) - 0.5 * h * h  # (b, N): dX_N / dv_j per axis
+    hsq = h * h
+    c = h * (t[:, -1:] - t[:, :-1]) - 0.5 * hsq  # (b, N): dX_N / dv_j per axis (0.5 h h, exact)
     Xd = Xd0 + (h[..., None] * v).sum(1)
     X = X0 + t[:, -1:] * Xd0 + (c[..., None] * v).sum(1)
     rX, rV = X - goal, Xd  # (b, n)
     if winv is None:
-        cc, ch, hh = (c * c).sum(1)[:, None], (c * h).sum(1)[:, None], (h * h).sum(1)[:, None]
+        cc, ch, hh = (c * c).sum(1)[:, None], (c * h).sum(1)[:, None], hsq.sum(1)[:, None]
     else:
         cw, hw = c[..., None] * winv, h[..., None] * winv  # (b, N, n)
         cc, ch, hh = (
@@ -93,10 +94,10 @@ def project_to_goal(h: Any, v: Any, X0: Any, Xd0: Any, goal: Any, winv: Any = No
     det = cc * hh - ch * ch
     lam = (hh * rX - ch * rV) / det
     mu = (cc * rV - ch * rX) / det
-    dv = -(c[..., None] * lam[:, None] + h[..., None] * mu[:, None])
+    dv = c[..., None] * lam[:, None] + h[..., None] * mu[:, None]  # minus the correction
     if winv is not None:
-        dv = dv * winv
-    return v + dv
+        return v + -dv * winv
+    return v - dv
 
 
 def _mT(xp: Any, A: Any) -> Any:

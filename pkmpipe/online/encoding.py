@@ -47,7 +47,7 @@ def move_frame(starts: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, np.nd
     is the unit direction ``u``, the other columns span the directions across it."""
     D = np.asarray(goals, dtype=np.float64) - np.asarray(starts, dtype=np.float64)
     L = np.sqrt((D * D).sum(-1))
-    if np.any(L < MIN_LENGTH):
+    if (L < MIN_LENGTH).any():
         i = int(np.argmin(L))
         raise DataError(
             f"move {i}: start and goal coincide ({starts[i].tolist()}); the learned planner "

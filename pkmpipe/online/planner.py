@@ -408,11 +408,11 @@ class MultiStagePlanner:
         data = BatchData.from_arrays(starts, goals)
         ev = evaluate(self.tr, h, v, data)
         sc = score(self.tr, h, v, data, ev)
-        tmin, tmax = np.asarray(lim.tau_min), np.asarray(lim.tau_max)
         for _ in range(on.repair_rounds):
-            bad = np.flatnonzero(sc.violations["force"] > 0.0)
-            if bad.size == 0:
+            if not sc.violations["force"].any():  # the worst violation is >= 0
                 break
+            bad = np.flatnonzero(sc.violations["force"] > 0.0)
+            tmin, tmax = np.asarray(lim.tau_min), np.asarray(lim.tau_max)
             X, Xdb = ev.X[bad], ev.Xd[bad]
             rest = forces(
                 self.tr, X[:, :-1], Xdb[:, :-1], X[:, 1:], Xdb[:, 1:], np.zeros_like(v[bad])
@@ -522,7 +522,7 @@ class MultiStagePlanner:
             if A.ndim != 2 or A.shape[1] != n:
                 raise ConfigError(f"{name} has shape {np.shape(P)}; expected (B, {n}) or ({n},)")
             # NaN fails both comparisons: it counts as outside
-            if not ((A >= lo) & (A <= hi)).all():
+            if not ((A >= lo).all() and (A <= hi).all()):
                 bad = ~((A >= lo) & (A <= hi)).all(axis=1)
                 i = int(np.flatnonzero(bad)[0])
                 box = ", ".join(
