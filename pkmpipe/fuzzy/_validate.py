@@ -22,6 +22,6 @@ def as_matrix(name: str, A: Any, ncols: int | None = None, nrows: int | None = N
         raise DataError(f"{name} has {M.shape[1]} columns; expected {ncols}")
     if nrows is not None and M.shape[0] != nrows:
         raise DataError(f"{name} has {M.shape[0]} rows; the inputs have {nrows}")
-    if not np.all(np.isfinite(M)):
+    if not np.isfinite(M).all():
         raise DataError(f"{name} holds NaN or infinite values")
     return M

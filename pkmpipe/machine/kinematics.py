@@ -29,7 +29,9 @@ def leg_offsets_stacked(xp: Any, x: Any, machine: Biglide) -> Any:
     """:func:`leg_offsets` stacked, ``(2, *x.shape)`` (m): one array operation for both legs
     (``x + (r - R)`` is ``x - (R - r)`` to the bit)."""
     d = machine.R - machine.r
-    return x[None] + constant(xp, [-d, d], x).reshape((2,) + (1,) * x.ndim)
+    offsets = constant(xp, [-d, d], x)
+    ndim = getattr(x, "ndim", 0)
+    return x + offsets if ndim == 0 else x[None] + offsets.reshape((2,) + (1,) * ndim)
 
 
 def slope_terms(x: Any, machine: Biglide) -> tuple[Any, Any]:

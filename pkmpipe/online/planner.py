@@ -522,7 +522,7 @@ class MultiStagePlanner:
             if A.ndim != 2 or A.shape[1] != n:
                 raise ConfigError(f"{name} has shape {np.shape(P)}; expected (B, {n}) or ({n},)")
             # NaN fails both comparisons: it counts as outside
-            if not ((A >= lo).all() and (A <= hi).all()):
+            if not ((A >= lo) & (A <= hi)).all():
                 bad = ~((A >= lo) & (A <= hi)).all(axis=1)
                 i = int(np.flatnonzero(bad)[0])
                 box = ", ".join(

@@ -32,7 +32,7 @@ FIT_ROUNDS = 4
 def clamp_speed(Xd: np.ndarray, v_max: float, margin: float) -> np.ndarray:
     """Velocities with every component in ``±(1 - margin) v_max`` (m/s)."""
     lim = (1.0 - margin) * v_max
-    return np.clip(Xd, -lim, lim)
+    return np.minimum(np.maximum(Xd, -lim), lim)
 
 
 def accelerations(h: np.ndarray, Xd: np.ndarray) -> np.ndarray:
