@@ -133,3 +133,74 @@ def test_the_kink_gradients_match_central_differences_on_the_platform():
             rtol=1e-5,
             atol=1e-6 * max(1.0, math.sqrt(m)),
         )
+
+
+def _platform_point(N: int, passage: bool, seed: int):
+    """A solver on the Stewart platform (one passage row if asked), two perturbed initial
+    guesses ``z`` and multipliers that put every inequality just inside the kink band."""
+    from pkmpipe.ocp.cases import reference_cases
+    from pkmpipe.ocp.initial import initial_guess
+
+    cfg = load_config(STEWART_TOML, [f"problem.N={N}"])
+    ref = reference_cases(cfg)
+    mid = [0.5 * (a + b) for a, b in zip(ref.start, ref.goal, strict=True)]
+    problem = make_problem(cfg, ref.start, ref.goal, passages=[mid] if passage else ())
+    solver = BatchSolver([problem, problem])
+    h, v = initial_guess(problem)
+    z0 = torch.as_tensor(np.concatenate([h, v.ravel()]), dtype=f64)
+    rng = np.random.default_rng(seed)
+    z = z0[None] * torch.as_tensor(1.0 + 0.02 * rng.normal(size=(2, z0.numel())), dtype=f64)
+    if passage:  # each row passes 0.5 mm from its passage: inside the tolerance, near the kink
+        k = problem.passage_indices
+        with torch.no_grad():
+            X = solver.evaluate(z, solver.data).X[:, list(k)].numpy()
+        solver = BatchSolver(
+            [make_problem(cfg, ref.start, ref.goal, [[x[0, 0] + 5e-4, *x[0, 1:]]], k) for x in X]
+        )
+    with torch.no_grad():
+        g0 = solver.evaluate(z, solver.data).g
+    mu = torch.tensor([10.0, 30.0], dtype=f64)
+    band = 0.5
+    rho = (-mu[:, None] * g0 - 0.5 * mu[:, None] * band).clamp(min=0.0)
+    prm = ALParams(solver.data, rho, torch.zeros(2, 0, dtype=f64), mu)
+    return solver, z, prm, band
+
+
+def test_the_closed_form_kink_gradients_equal_reverse_mode_on_the_platform():
+    solver, z, prm, band = _platform_point(5, passage=True, seed=4)
+    assert solver.period_row_derivatives is not None
+    ref = near_kinks(solver, z, prm, band)
+    f, g, H, new = solver.derivatives_and_kinks(z, prm, band)
+    assert ref is not None
+    assert new is not None
+    # every kind has rows near their kink, in both rows of the batch
+    for kind, sl in solver.layout.ineq.items():
+        assert bool(ref.mask[:, sl].any(-1).all()), kind
+    assert torch.equal(new.mask, ref.mask)
+    torch.testing.assert_close(new.t, ref.t, rtol=1e-12, atol=1e-12)
+    scale = ref.a.abs().amax(-1, keepdim=True).clamp(min=1e-300)
+    assert float(((new.a - ref.a).abs() / scale).max()) <= 1e-10
+    # and the derivatives are those of exact_derivatives
+    f0, g0, H0 = solver.exact_derivatives(z, prm)
+    for x, x0 in ((f, f0), (g, g0), (H, H0)):
+        assert torch.equal(x, x0)
+
+
+def test_the_closed_form_kink_gradients_leave_ald_unchanged():
+    # the reference move at N = 10 (`pkm plan --config configs/stewart.toml`), one thread
+    cfg = load_config(STEWART_TOML, ["problem.N=10"])
+    runs = []
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for closed in (True, False):
+            solver = BatchSolver([make_problem(cfg)])
+            if not closed:
+                solver.period_row_derivatives = None  # the reverse-mode fallback
+            runs.append(solver.run()[0])
+    finally:
+        torch.set_num_threads(threads)
+    a, b = runs
+    assert (a.n_outer, a.n_inner) == (b.n_outer, b.n_inner)
+    assert [h.inner_iterations for h in a.history] == [h.inner_iterations for h in b.history]
+    assert abs(a.cost - b.cost) <= 1e-9 * abs(b.cost)

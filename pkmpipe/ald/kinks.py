@@ -58,6 +58,51 @@ class Kinks:
         return (self.mask.to(DTYPE) * t * t).sum(-1) / (2.0 * self.mu)
 
 
+@dataclass(frozen=True)
+class RowKinks:
+    """One row's kinks, sparse: ``t`` ``(m,)``, the constraints near their kink ``idx`` ``(k,)``
+    and their gradients ``a`` ``(k, n)`` (what a rejected step keeps, :class:`NewtonCache`)."""
+
+    t: Tensor
+    idx: Tensor
+    a: Tensor
+
+
+def split_kinks(kinks: Kinks | None, b: int) -> list[RowKinks | None]:
+    """``kinks`` of ``b`` rows as each row's (``None`` where a row has none)."""
+    if kinks is None:
+        return [None] * b
+    out: list[RowKinks | None] = []
+    for r in range(b):
+        idx = torch.nonzero(kinks.mask[r])[:, 0]
+        out.append(RowKinks(kinks.t[r], idx, kinks.a[r, idx]) if idx.numel() else None)
+    return out
+
+
+def join_kinks(rows: list[RowKinks | None], mu: Tensor, m: int, n: int) -> Kinks | None:
+    """The :class:`Kinks` of ``rows`` (penalties ``mu`` ``(b,)``, ``m`` inequalities, ``n``
+    variables), ``None`` where no row has any."""
+    if all(r is None for r in rows):
+        return None
+    b = len(rows)
+    mask = torch.zeros((b, m), dtype=torch.bool)
+    t = torch.zeros((b, m), dtype=DTYPE)
+    a = torch.zeros((b, m, n), dtype=DTYPE)
+    for j, r in enumerate(rows):
+        if r is not None:
+            mask[j, r.idx] = True
+            t[j] = r.t
+            a[j, r.idx] = r.a
+    return Kinks(mask, t, a, mu)
+
+
+def kink_mask(g: Tensor, prm: ALParams, band: float) -> tuple[Tensor, Tensor]:
+    """``t = rho + mu g`` ``(b, m)`` at the scaled inequalities ``g`` and the mask of the
+    inactive ones within ``mu band`` of their kink, ``-mu band < t <= 0``."""
+    t = prm.rho + prm.mu[:, None] * g
+    return t, (t <= 0) & (t > -prm.mu[:, None] * band)
+
+
 def near_kinks(state: SolverState, z: Tensor, prm: ALParams, band: float) -> Kinks | None:
     """The inactive constraints within ``mu band`` of their kink at ``z`` ``(b, n)`` (``g``
     scaled: within ``band`` of the shifted limit ``g = -rho / mu``), their gradients by reverse
@@ -65,8 +110,7 @@ def near_kinks(state: SolverState, z: Tensor, prm: ALParams, band: float) -> Kin
     with torch.enable_grad():
         zz = z.detach().clone().requires_grad_(True)
         gz = state.evaluate(zz, prm.data).g
-        t = prm.rho + prm.mu[:, None] * gz.detach()
-        mask = (t <= 0) & (t > -prm.mu[:, None] * band)
+        t, mask = kink_mask(gz.detach(), prm, band)
         if not bool(mask.any()):
             return None
         r, i = torch.nonzero(mask, as_tuple=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import torch
 
+from pkmpipe.ald.kinks import Kinks, kink_mask, near_kinks
 from pkmpipe.ald.state import ALParams, SolverState
 from pkmpipe.ocp.augmented_lagrangian import augmented_lagrangian
 from pkmpipe.ocp.transcription import DTYPE, Evaluation, rollout
@@ -39,15 +40,54 @@ class LagrangianMixin(SolverState):
         ``X_k = X_0 + t_k Ẋ_0 + Σ_{j<k} v_j (h_j (t_k - t_j) - h_j²/2)``) adds its first- and
         second-order terms in closed form; the travel-time penalty is added analytically.
         """
+        f, g, H, _, _ = self._derivatives(z, prm, None)
+        return f, g, H
+
+    def derivatives_and_kinks(
+        self, z: Tensor, prm: ALParams, band: float
+    ) -> tuple[Tensor, Tensor, Tensor, Kinks | None]:
+        """:meth:`exact_derivatives` and the kinks within ``band`` (:mod:`pkmpipe.ald.kinks`;
+        none for ``band <= 0``). Their gradients come from the inequality rows' Jacobians in
+        ``u_k`` of the machine's closed-form block (:attr:`period_row_derivatives`), chained to
+        ``z`` like the block's gradient; without one, by reverse mode (:func:`near_kinks`)."""
+        if band <= 0.0:
+            return (*self.exact_derivatives(z, prm), None)
+        if self.period_row_derivatives is None:
+            return (*self.exact_derivatives(z, prm), near_kinks(self, z, prm, band))
+        with torch.no_grad():
+            t, mask = kink_mask(self.evaluate(z, prm.data).g, prm, band)
+        if not bool(mask.any()):
+            return (*self.exact_derivatives(z, prm), None)
+        f, g, H, J, rows = self._derivatives(z, prm, mask)
+        assert rows is not None
+        Ju, period = rows
+        r, i = torch.nonzero(mask, as_tuple=True)
+        a = torch.zeros((*t.shape, z.shape[1]), dtype=DTYPE)
+        a[r, i] = torch.einsum("km,kmn->kn", Ju[r, i], J[r, period[i]])
+        a[:, self.time_col, : self.N] += 1.0 / self.tr.config.limits.T_max
+        a[~mask] = 0.0
+        return f, g, H, Kinks(mask, t, a, prm.mu)
+
+    def _derivatives(
+        self, z: Tensor, prm: ALParams, want: Tensor | None
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, tuple[Tensor, Tensor] | None]:
+        """:meth:`exact_derivatives`, the Jacobian ``J`` ``(b, N, m, n)`` of every ``u_k`` in
+        ``z`` and, where ``want`` ``(b, m_ineq)`` is given, the inequality rows' Jacobians in
+        their ``u_k`` and those periods (:attr:`period_row_derivatives`)."""
         tr, N, n, d = self.tr, self.N, self.n, self.d
         m = 3 * d + 1
         data = prm.data
         h, v = self.split(z)
         b = z.shape[0]
         X, Xd = rollout(tr, h, v, data)
-        f, Gu, Hu = self.period_derivatives(
-            tr, X[:, :-1], Xd[:, :-1], v, h, data, prm.rho, prm.sigma, prm.mu, self.period_weights
-        )
+        args = (tr, X[:, :-1], Xd[:, :-1], v, h, data, prm.rho, prm.sigma, prm.mu)
+        rows = None
+        if want is None:
+            f, Gu, Hu = self.period_derivatives(*args, self.period_weights)
+        else:
+            assert self.period_row_derivatives is not None
+            f, Gu, Hu, Ju, period = self.period_row_derivatives(*args, self.period_weights, want)
+            rows = (Ju, period)
         with torch.no_grad():
             # travel-time penalty: Phi(rho_T, (Σh - T_max) / T_max)
             T_max = tr.config.limits.T_max
@@ -88,7 +128,7 @@ class LagrangianMixin(SolverState):
             Psi = _after(lX * t[..., None]) - t[..., None] * Lam  # Σ_{k>j} λX_k (t_k - t_j)
             H = H + rollout_curvature(h, v, Lam, Gam, Psi)
             H[:, :N, :N] += (prm.mu * (tT > 0)).reshape(b, 1, 1) / T_max**2
-        return f, g, H
+        return f, g, H, J, rows
 
     def value_and_grad(self, z: Tensor, prm: ALParams) -> tuple[Tensor, Tensor]:
         """AL value ``(b,)`` and its exact gradient ``(b, n)`` (reverse-mode autodiff)."""

@@ -198,6 +198,8 @@ class BatchSolver(NewtonMixin, BFGSMixin):
         self.period_weights[self.time_col] = 0.0
         # the machine's closed-form per-period derivatives, else automatic differentiation
         self.period_derivatives = cfg.machine.period_derivatives() or period_al_derivatives_autodiff
+        # and the inequality rows' Jacobians with them (the kinks' gradients), else reverse mode
+        self.period_row_derivatives = cfg.machine.period_row_derivatives()
         self.step_scale = None  # the Euclidean trust region unless rows are warm-started
 
     def run(self) -> list[PlanResult]:

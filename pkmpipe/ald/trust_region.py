@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from pkmpipe.ald.kinks import KINK_ROUNDS, Kinks, near_kinks
+from pkmpipe.ald.kinks import KINK_ROUNDS, Kinks, RowKinks, join_kinks, split_kinks
 from pkmpipe.ald.lagrangian import LagrangianMixin
 from pkmpipe.ald.manifold import ManifoldMixin, free_gram
 from pkmpipe.ald.state import STEP_TOL, Duals
@@ -170,6 +170,7 @@ class NewtonCache:
     free: Tensor  # (B, n)
     chi: Tensor  # (B,)
     reduced: ReducedModel
+    kinks: list[RowKinks | None]  # (B,), the kinks near the iterate (solver.kink_band)
 
     @classmethod
     def empty(cls, B: int, n: int, m: int) -> NewtonCache:
@@ -187,6 +188,7 @@ class NewtonCache:
             zeros(B, n),
             zeros(B),
             ReducedModel(zeros(B, n, n), zeros(B, n), zeros(B, n, n), zeros(B, n)),
+            [None] * B,
         )
 
     def model(self, rows: Tensor) -> ReducedModel:
@@ -204,9 +206,12 @@ class NewtonCache:
         free: Tensor,
         chi: Tensor,
         model: ReducedModel,
+        kinks: list[RowKinks | None],
     ) -> None:
         """Keep the values of ``rows[keep]`` (their iterate stays) and drop the others."""
         self.valid[rows.numpy()] = keep.numpy()
+        for row, k, rk in zip(rows.tolist(), keep.tolist(), kinks, strict=True):
+            self.kinks[row] = rk if k else None
         r = rows[keep]
         self.f[r], self.g[r], self.H[r], self.A[r] = f[keep], g[keep], H[keep], A[keep]
         self.free[r], self.chi[r] = free[keep], chi[keep]
@@ -245,10 +250,13 @@ class NewtonMixin(LagrangianMixin, ManifoldMixin):
         hit = cache.valid[rows]
         f, g, H, A = cache.f[r_t], cache.g[r_t], cache.H[r_t], cache.A[r_t]
         free, chi_t = cache.free[r_t], cache.chi[r_t]
+        row_kinks = [cache.kinks[r] if c else None for r, c in zip(rows.tolist(), hit, strict=True)]
         if not hit.all():
             m = torch.as_tensor(np.flatnonzero(~hit))
             zm, pm = zr[m], pr.index(m)
-            f[m], g[m], Hm = self.exact_derivatives(zm, pm)
+            f[m], g[m], Hm, km = self.derivatives_and_kinks(zm, pm, self.opts.kink_band)
+            for j, rk in zip(m.tolist(), split_kinks(km, len(m)), strict=True):
+                row_kinks[j] = rk
             _, A[m] = self.final_jacobian(zm, pm.data)
             with torch.no_grad():
                 free[m], rm = self.free_mask(zm, g[m], A[m])
@@ -277,9 +285,8 @@ class NewtonMixin(LagrangianMixin, ManifoldMixin):
         if D is not None:
             d = d / D
         g_base, H_base = gs, Hs  # the function's own model, for the prediction and the cache
-        kinks = None
-        if self.opts.kink_band > 0.0:
-            kinks = near_kinks(self, zs, pr.index(sel), self.opts.kink_band)
+        sel_kinks = [row_kinks[j] for j in sel.tolist()]
+        kinks = join_kinks(sel_kinks, pr.mu[sel], self.layout.n_ineq, self.n)
         if kinks is not None:
             d, gs, Hs, gS, HS = kink_step(kinks, d, g_base, H_base, As, fr, Rs, D)
         # variables the step pushes out of the box are pinned where it leaves the box (on the
@@ -325,7 +332,7 @@ class NewtonMixin(LagrangianMixin, ManifoldMixin):
         z[upd] = zt[ok]
         iters[rows[go]] += 1
         # a rejected step leaves the row where it was: keep what was computed there
-        cache.store(r_t[sel], ~ok, fs, g_base, H_base, As, free[sel], chi_t[sel], model)
+        cache.store(r_t[sel], ~ok, fs, g_base, H_base, As, free[sel], chi_t[sel], model, sel_kinks)
         tiny = (step.abs().amax(-1) <= STEP_TOL).numpy() & ok.numpy()
         stop[np.flatnonzero(go)[tiny]] = True
         return chi_r, stop

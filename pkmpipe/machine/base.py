@@ -242,3 +242,10 @@ class Machine(abc.ABC):
         platform's), or ``None``: ALD then
         differentiates the block automatically (:mod:`pkmpipe.ocp.period_autodiff`), exactly."""
         return None
+
+    def period_row_derivatives(self) -> Any:
+        """:meth:`period_derivatives` that also returns the inequality rows' Jacobians in their
+        period's variables (the signature of
+        :func:`pkmpipe.ocp.stewart_derivatives.period_al_row_derivatives_stewart`), or ``None``:
+        ALD then takes the gradients of the kinks (:mod:`pkmpipe.ald.kinks`) by reverse mode."""
+        return None

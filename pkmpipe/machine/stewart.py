@@ -761,6 +761,15 @@ class Stewart(Machine):
 
         return period_al_derivatives_stewart
 
+    def period_row_derivatives(self) -> Any:
+        """:func:`pkmpipe.ocp.stewart_derivatives.period_al_row_derivatives_stewart`, or ``None``
+        with a task contact force."""
+        if self.has_contact:
+            return None
+        from pkmpipe.ocp.stewart_derivatives import period_al_row_derivatives_stewart
+
+        return period_al_row_derivatives_stewart
+
     def static_forces(self, X: Any) -> Any:
         """Leg forces (N) holding the platform at rest at ``X``, shape ``(..., 6)``."""
         return self.inverse_dynamics(X, 0.0 * X, 0.0 * X)

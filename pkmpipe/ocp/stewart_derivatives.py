@@ -62,7 +62,36 @@ def period_al_derivatives_stewart(
         raise NotImplementedError("the signed conditioning row is not covered")
     w = period_weights(tr, weights)
     with torch.no_grad():
-        return _derivatives(tr, Xk, Xdk, vk, hk, data, rho, sigma, mu, w)
+        return _derivatives(tr, Xk, Xdk, vk, hk, data, rho, sigma, mu, w, None)
+
+
+def period_al_row_derivatives_stewart(
+    tr: Transcription,
+    Xk: Tensor,
+    Xdk: Tensor,
+    vk: Tensor,
+    hk: Tensor,
+    data: BatchData,
+    rho: Tensor,
+    sigma: Tensor,
+    mu: Tensor,
+    weights: Tensor,
+    want: Tensor,
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """:func:`period_al_derivatives_stewart` and the Jacobians of the inequality rows in their
+    period's ``u_k``: ``Ju`` ``(b, m_ineq, 19)`` (the travel-time row's is zero: it couples all
+    periods) and ``period`` ``(m_ineq,)``, the period each row's ``u_k`` is that of. The force
+    rows' come from the block's ``∂tau/∂z``; the conditioning rows' only where ``want``
+    ``(b, m_ineq)`` asks (``kappa``'s gradient by automatic differentiation)."""
+    if tr.signed_conditioning:
+        raise NotImplementedError("the signed conditioning row is not covered")
+    w = period_weights(tr, weights)
+    out: dict[str, Tensor] = {}
+    with torch.no_grad():
+        f, G, H = _derivatives(tr, Xk, Xdk, vk, hk, data, rho, sigma, mu, w, out)
+        u = torch.cat([Xk, Xdk, vk], -1).permute(2, 0, 1)
+        Ju, period = _rows_jacobian(tr, u, hk, out["T"], data, want)
+    return f, G, H, Ju, period
 
 
 def _derivatives(
@@ -76,6 +105,7 @@ def _derivatives(
     sigma: Tensor,
     mu: Tensor,
     w: Tensor,
+    out: dict[str, Tensor] | None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     b, N = hk.shape
     G = hk.new_zeros(M, b, N)
@@ -83,7 +113,7 @@ def _derivatives(
     u = torch.cat([Xk, Xdk, vk], -1).permute(2, 0, 1).contiguous()  # (18, b, N)
     h = hk.contiguous()
     value = -(w * rho * rho).sum(-1) * (0.5 / mu)
-    value = value + _forces(G, H, tr, u, h, rho, w, mu)
+    value = value + _forces(G, H, tr, u, h, rho, w, mu, out)
     value = value + _kinetic_and_time(G, H, tr, u, h)
     value = value + _sample_rows(G, H, tr, u, rho, w, mu)
     if tr.n_passages:
@@ -100,8 +130,10 @@ def _forces(
     rho: Tensor,
     w: Tensor,
     mu: Tensor,
+    out: dict[str, Tensor] | None = None,
 ) -> Tensor:
-    """Energy quadrature and force rows at both ends of every period; returns their value."""
+    """Energy quadrature and force rows at both ends of every period; returns their value (and
+    puts the forces' Jacobian ``∂tau/∂z`` ``(6, 18, 2, b, N)`` at both ends in ``out["T"]``)."""
     cfg, lim = tr.config, tr.config.limits
     b, N = h.shape
     X, Xd, v = u[IX], u[IXD], u[IV]
@@ -145,6 +177,8 @@ def _forces(
     r = inverse_dynamics_derivatives(machine, Xe, Xde, ve, outer)
     alpha, beta, gamma = parts["alpha"], parts["beta"], parts["gamma"]
     T = r.T.reshape(D, 18, 2, b, N)
+    if out is not None:
+        out["T"] = T
     Gz = _mtm(alpha[:, None], T)[0]  # (18, E, b, N)
     Kz = _mtm(gamma[:, None], T)[0]
     bT = (beta[:, None] * T).reshape(D, 18, -1)
@@ -355,3 +389,72 @@ def _passages(
         outer[k, k] += wt / tol
     H[IX, IX][:, :, :, idx] += outer
     return value
+
+
+def _rows_jacobian(
+    tr: Transcription, u: Tensor, h: Tensor, T: Tensor, data: BatchData, want: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Jacobians ``(b, m_ineq, 19)`` of the inequality rows in their period's ``u_k`` and those
+    periods ``(m_ineq,)``, in the layout of :func:`pkmpipe.ocp.transcription.evaluate_periods`;
+    ``u`` ``(18, b, N)``, the forces' ``T`` ``(6, 18, 2, b, N)``."""
+    lim, layout = tr.config.limits, tr.layout()
+    b, N = h.shape
+    Ju = h.new_zeros(b, layout.n_ineq, M)
+    period = torch.zeros(layout.n_ineq, dtype=torch.long)
+    ks = torch.arange(N)
+    # forces (end, bound, k, leg): (tau - bound) / bound at the start u_k or the end state
+    bound = torch.tensor([lim.tau_max, lim.tau_min], dtype=DTYPE)[:, None, :, None]  # (2,1,6,1)
+    Jf = h.new_zeros(b, 2, 2, N, D, M)
+    Jf[:, 0, :, :, :, :18] = T[:, :, 0].permute(2, 3, 0, 1)[:, None] / bound
+    end = _pull_vector(T[:, :, 1].transpose(0, 1), h, [u[IX], u[IXD], u[IV]])  # (19, 6, b, N)
+    Jf[:, 1] = end.permute(2, 3, 1, 0)[:, None] / bound
+    sl = layout.ineq["force"]
+    Ju[:, sl] = Jf.reshape(b, -1, M)
+    period[sl] = ks[None, None, :, None].expand(2, 2, N, D).reshape(-1)
+    after = ks[1:]  # rows at the first sample of periods 1 … N-1
+    # velocity (bound, k, axis): ± Ẋ_a / v_a - 1
+    vs = torch.tensor(lim.velocity_limits(tr.machine), dtype=DTYPE)
+    sl = layout.ineq["velocity"]
+    Jv = Ju[:, sl].view(b, 2, N - 1, D, M)
+    for a in range(D):
+        Jv[:, 0, :, a, 6 + a] = 1.0 / vs[a]
+        Jv[:, 1, :, a, 6 + a] = -1.0 / vs[a]
+    period[sl] = after[None, :, None].expand(2, N - 1, D).reshape(-1)
+    # workspace (axis, bound, k): (X_a - hi) / half, (X_a - lo) / -half
+    ws = tr.config.workspace
+    half = 0.5 * (torch.tensor(ws.upper, dtype=DTYPE) - torch.tensor(ws.lower, dtype=DTYPE))
+    sl = layout.ineq["workspace"]
+    Jw = Ju[:, sl].view(b, D, 2, N - 1, M)
+    for a in range(D):
+        Jw[:, a, 0, :, a] = 1.0 / half[a]
+        Jw[:, a, 1, :, a] = -1.0 / half[a]
+    period[sl] = after[None, None, :].expand(D, 2, N - 1).reshape(-1)
+    sl = layout.ineq["conditioning"]
+    period[sl] = after.repeat(2)
+    _conditioning_rows(tr, u, want[:, sl], Ju[:, sl])
+    if tr.n_passages and not tr.exact_passages:
+        # (|X - p|² - tol²) / (2 tol) at the first sample of period k_l
+        idx = torch.tensor(tr.passage_indices)
+        sl = layout.ineq["passage"]
+        diff = u[IX][:, :, idx] - data.passages.permute(2, 0, 1)  # (6, b, P)
+        Ju[:, sl, :6] = (diff / lim.tol_pass).permute(1, 2, 0)
+        period[sl] = idx
+    return Ju, period
+
+
+def _conditioning_rows(tr: Transcription, u: Tensor, want: Tensor, Jk: Tensor) -> None:
+    """Fill the conditioning rows' Jacobians ``Jk`` ``(b, 2 (N-1), 19)`` (upper rows, then lower)
+    where ``want`` ``(b, 2 (N-1))`` asks: ``kappa``'s gradient (automatic differentiation of
+    :meth:`~pkmpipe.machine.stewart.Stewart.condition_number`) over the rows' scales."""
+    lim = tr.config.limits
+    n1 = want.shape[1] // 2
+    on = want[:, :n1] | want[:, n1:]
+    if not bool(on.any()):
+        return
+    ib, ik = on.nonzero(as_tuple=True)
+    X = u[IX, :, 1:].permute(1, 2, 0)[ib, ik]
+    with torch.enable_grad():
+        Xr = X.detach().clone().requires_grad_(True)
+        (g,) = torch.autograd.grad(tr.machine.condition_number(Xr).sum(), Xr)
+    Jk[ib, ik, :6] = g / lim.kappa_max
+    Jk[ib, n1 + ik, :6] = -g / max(lim.kappa_min, 1.0)
