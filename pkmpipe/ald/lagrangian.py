@@ -9,12 +9,18 @@ travel-time penalty added analytically.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
 import torch
 
 from pkmpipe.ald.kinks import Kinks, kink_mask, near_kinks
 from pkmpipe.ald.state import ALParams, SolverState
 from pkmpipe.ocp.augmented_lagrangian import augmented_lagrangian
 from pkmpipe.ocp.transcription import DTYPE, Evaluation, rollout
+
+if TYPE_CHECKING:
+    from pkmpipe.ocp.stewart_derivatives import RowJacobians
 
 Tensor = torch.Tensor
 
@@ -54,13 +60,16 @@ class LagrangianMixin(SolverState):
             return (*self.exact_derivatives(z, prm), None)
         if self.period_row_derivatives is None:
             return (*self.exact_derivatives(z, prm), near_kinks(self, z, prm, band))
-        with torch.no_grad():
-            t, mask = kink_mask(self.evaluate(z, prm.data).g, prm, band)
-        if not bool(mask.any()):
-            return (*self.exact_derivatives(z, prm), None)
-        f, g, H, J, rows = self._derivatives(z, prm, mask)
+
+        def select(gz: Tensor) -> Tensor:
+            return kink_mask(gz, prm, band)[1]
+
+        f, g, H, J, rows = self._derivatives(z, prm, select)
         assert rows is not None
-        Ju, period = rows
+        t, mask = kink_mask(rows.g, prm, band)
+        if not bool(mask.any()):
+            return f, g, H, None
+        Ju, period = rows.Ju, rows.period
         r, i = torch.nonzero(mask, as_tuple=True)
         a = torch.zeros((*t.shape, z.shape[1]), dtype=DTYPE)
         a[r, i] = torch.einsum("km,kmn->kn", Ju[r, i], J[r, period[i]])
@@ -69,11 +78,11 @@ class LagrangianMixin(SolverState):
         return f, g, H, Kinks(mask, t, a, prm.mu)
 
     def _derivatives(
-        self, z: Tensor, prm: ALParams, want: Tensor | None
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor, tuple[Tensor, Tensor] | None]:
+        self, z: Tensor, prm: ALParams, select: Callable[[Tensor], Tensor] | None
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, RowJacobians | None]:
         """:meth:`exact_derivatives`, the Jacobian ``J`` ``(b, N, m, n)`` of every ``u_k`` in
-        ``z`` and, where ``want`` ``(b, m_ineq)`` is given, the inequality rows' Jacobians in
-        their ``u_k`` and those periods (:attr:`period_row_derivatives`)."""
+        ``z`` and, with ``select`` (the rows asked for, from their values), the inequality rows
+        (:attr:`period_row_derivatives`)."""
         tr, N, n, d = self.tr, self.N, self.n, self.d
         m = 3 * d + 1
         data = prm.data
@@ -82,12 +91,11 @@ class LagrangianMixin(SolverState):
         X, Xd = rollout(tr, h, v, data)
         args = (tr, X[:, :-1], Xd[:, :-1], v, h, data, prm.rho, prm.sigma, prm.mu)
         rows = None
-        if want is None:
+        if select is None:
             f, Gu, Hu = self.period_derivatives(*args, self.period_weights)
         else:
             assert self.period_row_derivatives is not None
-            f, Gu, Hu, Ju, period = self.period_row_derivatives(*args, self.period_weights, want)
-            rows = (Ju, period)
+            f, Gu, Hu, rows = self.period_row_derivatives(*args, self.period_weights, select)
         with torch.no_grad():
             # travel-time penalty: Phi(rho_T, (Σh - T_max) / T_max)
             T_max = tr.config.limits.T_max

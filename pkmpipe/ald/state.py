@@ -69,7 +69,7 @@ class SolverState:
     time_col: int
     period_weights: Tensor
     period_derivatives: Callable[..., tuple[Tensor, Tensor, Tensor]]
-    period_row_derivatives: Callable[..., tuple[Tensor, Tensor, Tensor, Tensor, Tensor]] | None
+    period_row_derivatives: Callable[..., tuple[Any, ...]] | None
     warm: list[Any]
     warm_rows: np.ndarray
     #: per-row scale ``D`` ``(B, n)`` of the trust region ``|D d| <= radius``, or ``None``

@@ -20,6 +20,9 @@ of :func:`pkmpipe.ocp.transcription.evaluate_periods`, in its layout.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import torch
 
 from pkmpipe.machine.base import Machine
@@ -65,6 +68,20 @@ def period_al_derivatives_stewart(
         return _derivatives(tr, Xk, Xdk, vk, hk, data, rho, sigma, mu, w, None)
 
 
+@dataclass(frozen=True)
+class RowJacobians:
+    """The inequality rows beside the block (:func:`period_al_row_derivatives_stewart`): their
+    values ``g`` ``(b, m_ineq)`` (those of :func:`pkmpipe.ocp.transcription.evaluate_periods`
+    to round-off), the rows asked for ``want`` ``(b, m_ineq)``, their Jacobians in their
+    period's ``u_k`` ``Ju`` ``(b, m_ineq, 19)`` (the travel-time row's is zero: it couples all
+    periods) and ``period`` ``(m_ineq,)``, the period each row's ``u_k`` is that of."""
+
+    g: Tensor
+    want: Tensor
+    Ju: Tensor
+    period: Tensor
+
+
 def period_al_row_derivatives_stewart(
     tr: Transcription,
     Xk: Tensor,
@@ -76,13 +93,12 @@ def period_al_row_derivatives_stewart(
     sigma: Tensor,
     mu: Tensor,
     weights: Tensor,
-    want: Tensor,
-) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-    """:func:`period_al_derivatives_stewart` and the Jacobians of the inequality rows in their
-    period's ``u_k``: ``Ju`` ``(b, m_ineq, 19)`` (the travel-time row's is zero: it couples all
-    periods) and ``period`` ``(m_ineq,)``, the period each row's ``u_k`` is that of. The force
-    rows' come from the block's ``∂tau/∂z``; the conditioning rows' only where ``want``
-    ``(b, m_ineq)`` asks (``kappa``'s gradient by automatic differentiation)."""
+    select: Callable[[Tensor], Tensor],
+) -> tuple[Tensor, Tensor, Tensor, RowJacobians]:
+    """:func:`period_al_derivatives_stewart` and the inequality rows (:class:`RowJacobians`),
+    ``select`` mapping their values ``g`` to the rows asked for. The force rows' Jacobians come
+    from the block's ``∂tau/∂z``; the conditioning rows' only where asked (``kappa``'s gradient
+    by automatic differentiation)."""
     if tr.signed_conditioning:
         raise NotImplementedError("the signed conditioning row is not covered")
     w = period_weights(tr, weights)
@@ -90,8 +106,10 @@ def period_al_row_derivatives_stewart(
     with torch.no_grad():
         f, G, H = _derivatives(tr, Xk, Xdk, vk, hk, data, rho, sigma, mu, w, out)
         u = torch.cat([Xk, Xdk, vk], -1).permute(2, 0, 1)
+        g = _rows_values(tr, u, hk, out, data)
+        want = select(g)
         Ju, period = _rows_jacobian(tr, u, hk, out["T"], data, want)
-    return f, G, H, Ju, period
+    return f, G, H, RowJacobians(g, want, Ju, period)
 
 
 def _derivatives(
@@ -115,7 +133,7 @@ def _derivatives(
     value = -(w * rho * rho).sum(-1) * (0.5 / mu)
     value = value + _forces(G, H, tr, u, h, rho, w, mu, out)
     value = value + _kinetic_and_time(G, H, tr, u, h)
-    value = value + _sample_rows(G, H, tr, u, rho, w, mu)
+    value = value + _sample_rows(G, H, tr, u, rho, w, mu, out)
     if tr.n_passages:
         value = value + _passages(G, H, tr, u, data, rho, sigma, w, mu)
     return value, G.permute(1, 2, 0).contiguous(), H.permute(2, 3, 0, 1).contiguous()
@@ -133,7 +151,8 @@ def _forces(
     out: dict[str, Tensor] | None = None,
 ) -> Tensor:
     """Energy quadrature and force rows at both ends of every period; returns their value (and
-    puts the forces' Jacobian ``∂tau/∂z`` ``(6, 18, 2, b, N)`` at both ends in ``out["T"]``)."""
+    puts the forces ``(6, 2, b, N)`` and their Jacobian ``∂tau/∂z`` ``(6, 18, 2, b, N)`` at both
+    ends in ``out["tau"]``, ``out["T"]``)."""
     cfg, lim = tr.config, tr.config.limits
     b, N = h.shape
     X, Xd, v = u[IX], u[IXD], u[IV]
@@ -178,7 +197,7 @@ def _forces(
     alpha, beta, gamma = parts["alpha"], parts["beta"], parts["gamma"]
     T = r.T.reshape(D, 18, 2, b, N)
     if out is not None:
-        out["T"] = T
+        out["T"], out["tau"] = T, r.tau.reshape(D, 2, b, N)
     Gz = _mtm(alpha[:, None], T)[0]  # (18, E, b, N)
     Kz = _mtm(gamma[:, None], T)[0]
     bT = (beta[:, None] * T).reshape(D, 18, -1)
@@ -270,7 +289,14 @@ def _kinetic_and_time(G: Tensor, H: Tensor, tr: Transcription, u: Tensor, h: Ten
 
 
 def _sample_rows(
-    G: Tensor, H: Tensor, tr: Transcription, u: Tensor, rho: Tensor, w: Tensor, mu: Tensor
+    G: Tensor,
+    H: Tensor,
+    tr: Transcription,
+    u: Tensor,
+    rho: Tensor,
+    w: Tensor,
+    mu: Tensor,
+    out: dict[str, Tensor] | None = None,
 ) -> Tensor:
     """Velocity, workspace and conditioning rows at the first sample of periods ``1 … N-1``;
     returns their value. Period 0 (the fixed start) gets zero multipliers and weights."""
@@ -308,11 +334,18 @@ def _sample_rows(
     value = value + val
     G[IX] += g1
     H[eye, eye] += h1
-    return value + _conditioning(G, H, tr, u, rho, w, mu)
+    return value + _conditioning(G, H, tr, u, rho, w, mu, out)
 
 
 def _conditioning(
-    G: Tensor, H: Tensor, tr: Transcription, u: Tensor, rho: Tensor, w: Tensor, mu: Tensor
+    G: Tensor,
+    H: Tensor,
+    tr: Transcription,
+    u: Tensor,
+    rho: Tensor,
+    w: Tensor,
+    mu: Tensor,
+    out: dict[str, Tensor] | None = None,
 ) -> Tensor:
     """Conditioning rows ``(kappa - kappa_max)/kappa_max``, ``(kappa_min - kappa)/max(kappa_min, 1)``
     at periods ``1 … N-1``; ``kappa``'s derivatives (automatic differentiation of
@@ -321,6 +354,8 @@ def _conditioning(
     b, N = u.shape[1:]
     X = u[IX, :, 1:].permute(1, 2, 0)  # (b, N-1, 6)
     kap = tr.machine.condition_number(X)
+    if out is not None:
+        out["kappa"] = kap
     sl = tr.layout().ineq["conditioning"]
     rho_k, w_k = rho[:, sl].reshape(b, 2, N - 1), w[sl].reshape(2, N - 1)
     s_hi, s_lo = lim.kappa_max, max(lim.kappa_min, 1.0)
@@ -389,6 +424,39 @@ def _passages(
         outer[k, k] += wt / tol
     H[IX, IX][:, :, :, idx] += outer
     return value
+
+
+def _rows_values(
+    tr: Transcription, u: Tensor, h: Tensor, out: dict[str, Tensor], data: BatchData
+) -> Tensor:
+    """The scaled inequalities ``(b, m_ineq)`` from the block's states ``u`` ``(18, b, N)``,
+    forces and condition numbers (``out``), in the layout of
+    :func:`pkmpipe.ocp.transcription.evaluate_periods` and by its formulas."""
+    lim, ws = tr.config.limits, tr.config.workspace
+    b = h.shape[0]
+    bound = torch.tensor([lim.tau_max, lim.tau_min], dtype=DTYPE)[:, None, :]  # (2, 1, 6)
+    tau = out["tau"].permute(2, 1, 3, 0)[:, :, None]  # (b, end, 1, N, 6)
+    g_force = ((tau - bound) / bound).reshape(b, -1)
+    vs = torch.tensor(lim.velocity_limits(tr.machine), dtype=DTYPE)
+    signs = torch.tensor([1.0, -1.0], dtype=DTYPE)[:, None, None]
+    Xdi = u[IXD, :, 1:].permute(1, 2, 0) / vs  # (b, N-1, 6)
+    g_vel = (Xdi[:, None] * signs - 1.0).reshape(b, -1)
+    hi, lo = torch.tensor(ws.upper, dtype=DTYPE), torch.tensor(ws.lower, dtype=DTYPE)
+    half = 0.5 * (hi - lo)
+    Xi = u[IX, :, 1:].permute(1, 2, 0)[:, :, None]  # (b, N-1, 1, 6)
+    g_ws = ((Xi - torch.stack([hi, lo])) / torch.stack([half, -half])).permute(0, 3, 2, 1)
+    kap = out["kappa"]
+    g_kappa = torch.cat(
+        [(kap - lim.kappa_max) / lim.kappa_max, (lim.kappa_min - kap) / max(lim.kappa_min, 1.0)],
+        1,
+    )
+    g_time = (h.sum(-1, keepdim=True) - lim.T_max) / lim.T_max
+    parts = [g_force, g_vel, g_ws.reshape(b, -1), g_kappa, g_time]
+    if tr.n_passages and not tr.exact_passages:
+        tol = lim.tol_pass
+        diff = u[IX][:, :, list(tr.passage_indices)] - data.passages.permute(2, 0, 1)
+        parts.append(((diff * diff).sum(0) - tol * tol) / (2.0 * tol))
+    return torch.cat(parts, 1)
 
 
 def _rows_jacobian(
