@@ -11,7 +11,10 @@ Here the model gains, for the inactive constraints near their kink (``-mu band <
 their linearized penalty ``max(0, t + mu ∇g·d)² / (2 mu)``: piecewise quadratic, exact for a
 linear ``g``. The step is found by active-set rounds on the crossing set (a constraint the step
 activates enters with its quadratic ``(t + mu ∇g·d)² / (2 mu)``; one it no longer activates
-leaves), and the predicted reduction counts the piecewise term as it is.
+leaves), and the predicted reduction counts the piecewise term as it is. The constraints' values
+and gradients come with the Newton derivatives
+(:meth:`~pkmpipe.ald.lagrangian.LagrangianMixin.derivatives_and_kinks`: from the machine's
+closed-form period block where it has one, else by :func:`near_kinks`'s reverse mode).
 """
 
 from __future__ import annotations
@@ -106,7 +109,8 @@ def kink_mask(g: Tensor, prm: ALParams, band: float) -> tuple[Tensor, Tensor]:
 def near_kinks(state: SolverState, z: Tensor, prm: ALParams, band: float) -> Kinks | None:
     """The inactive constraints within ``mu band`` of their kink at ``z`` ``(b, n)`` (``g``
     scaled: within ``band`` of the shifted limit ``g = -rho / mu``), their gradients by reverse
-    mode through the evaluation; ``None`` where there is none."""
+    mode through the evaluation (the fallback without closed-form period derivatives);
+    ``None`` where there is none."""
     with torch.enable_grad():
         zz = z.detach().clone().requires_grad_(True)
         gz = state.evaluate(zz, prm.data).g
