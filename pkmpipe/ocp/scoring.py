@@ -49,6 +49,8 @@ class Scores:
         ``|X_N - X_T|`` (m).
     final_speed : ndarray
         ``|Ẋ_N|`` (m/s).
+    worst_scaled_violation : ndarray
+        The worst of :attr:`violations` per plan, final state aside (it has its own tolerance).
     """
 
     cost: np.ndarray
@@ -59,6 +61,7 @@ class Scores:
     active: dict[str, np.ndarray]
     final_position_error: np.ndarray
     final_speed: np.ndarray
+    worst_scaled_violation: np.ndarray
 
     @property
     def n(self) -> int:
@@ -68,13 +71,6 @@ class Scores:
     def max_violation(self) -> np.ndarray:
         """The worst of :attr:`violations` per plan, final state included (as ALD reports)."""
         return np.maximum(self.worst_scaled_violation, self.violations["final_state"])
-
-    @property
-    def worst_scaled_violation(self) -> np.ndarray:
-        """The worst violation per plan, final state aside (it has its own tolerance)."""
-        return np.asarray(
-            np.maximum.reduce([v for k, v in self.violations.items() if k != "final_state"])
-        )
 
     @property
     def feasible(self) -> np.ndarray:
@@ -109,44 +105,44 @@ def score(
         ev = evaluate(tr, h, v, data)
     g = _numpy(ev.g)
     B = g.shape[0]
-    r = None if rho is None else _numpy(rho)
     layout = tr.layout()
-    kinds = [(k, sl) for k, sl in layout.ineq.items() if sl.stop > sl.start]
+    kinds, starts = layout.segments
+    (hlo, hhi), (_vlo, vhi_axes) = tr.bounds()
+    hn = _numpy(h)
+    N = hn.shape[1]
+    av = np.abs(_numpy(v)).reshape(B, N, -1)  # (B, N, n)
+    vhi = np.asarray(vhi_axes)  # per task axis, broadcast over the periods
+    # every kind's worst violation in one pass over g and the period and acceleration rows
+    # (contiguous, in this order); (|v| - a_max) / a_max is the acceleration's scaled violation
+    rows = np.concatenate([g, hlo - hn, hn - hhi, ((av - vhi) / vhi).reshape(B, -1)], axis=1)
+    worst = np.maximum.reduceat(np.maximum(rows, 0.0), [*starts, g.shape[1], g.shape[1] + 2 * N], 1)
     violations: dict[str, np.ndarray] = {}
     active: dict[str, np.ndarray] = {}
+    count = None
     if kinds:
-        # every kind's worst violation and active count in one pass over g (kinds are contiguous)
-        starts = [sl.start for _, sl in kinds]
-        worst = np.maximum.reduceat(np.maximum(g, 0.0), starts, axis=1)
         on = g > -ACTIVE_TOL
-        if r is not None:
-            on |= r > 0
+        if rho is not None:
+            on |= _numpy(rho) > 0
         count = np.add.reduceat(on, starts, axis=1)
-        for j, (kind, _) in enumerate(kinds):
-            violations[kind], active[kind] = worst[:, j], count[:, j]
-    for kind, sl in layout.ineq.items():  # kinds without constraints, in layout order
-        if sl.stop == sl.start:
-            violations[kind] = np.zeros(B)
-            active[kind] = np.zeros(B, dtype=int)
-    order = list(layout.ineq)
-    violations = {k: violations[k] for k in order}
-    active = {k: active[k] for k in order}
+    j = 0
+    for kind, sl in layout.ineq.items():  # in layout order; kinds without rows hold zeros
+        if sl.stop > sl.start:
+            violations[kind], active[kind] = worst[:, j], count[:, j]  # type: ignore[index]
+            j += 1
+        else:
+            violations[kind], active[kind] = np.zeros(B), np.zeros(B, dtype=int)
+    worst_scaled = worst.max(axis=1)
     if layout.n_eq:
         violations["passage"] = np.abs(_numpy(ev.s)).max(axis=1)
         active["passage"] = np.full(B, layout.n_eq)
+        worst_scaled = np.maximum(worst_scaled, violations["passage"])
     final = _numpy(ev.final)
     n = final.shape[1] // 2
     violations["final_state"] = np.abs(final).max(axis=1)
-    (hlo, hhi), (_vlo, vhi_axes) = tr.bounds()
-    hn = _numpy(h)
-    av = np.abs(_numpy(v)).reshape(B, hn.shape[1], -1)  # (B, N, n)
-    vhi = np.asarray(vhi_axes)  # per task axis, broadcast over the periods
     if hhi > hlo:
         active["period"] = ((hn <= hlo + BOUND_TOL) | (hn >= hhi - BOUND_TOL)).sum(axis=1)
     active["acceleration"] = (av >= vhi - BOUND_TOL).sum(axis=(1, 2))
-    violations["period"] = np.maximum(0.0, np.maximum(hlo - hn, hn - hhi).max(axis=1))
-    # (|v| - a_max) / a_max grows with |v|: its largest value is that of the largest |v| per axis
-    violations["acceleration"] = np.maximum(0.0, ((av - vhi) / vhi).max(axis=(1, 2)))
+    violations["period"], violations["acceleration"] = worst[:, -2], worst[:, -1]
     norms = np.sqrt((final.reshape(B, 2, n) ** 2).sum(axis=2))  # |X_N - X_T|, |Ẋ_N|
     return Scores(
         cost=_numpy(ev.cost),
@@ -157,6 +153,7 @@ def score(
         active=active,
         final_position_error=norms[:, 0],
         final_speed=norms[:, 1],
+        worst_scaled_violation=worst_scaled,
     )
 
 

@@ -616,6 +616,7 @@ def _take_scores(sc: Scores, rows: np.ndarray) -> Scores:
         {k: v[rows] for k, v in sc.active.items()},
         sc.final_position_error[rows],
         sc.final_speed[rows],
+        sc.worst_scaled_violation[rows],
     )
 
 
@@ -627,6 +628,7 @@ def _put_scores(sc: Scores, rows: np.ndarray, new: Scores) -> None:
         "cost_time",
         "final_position_error",
         "final_speed",
+        "worst_scaled_violation",
     ):
         getattr(sc, name)[rows] = getattr(new, name)
     for k in sc.violations:
