@@ -75,16 +75,19 @@ def project_to_goal(h: Any, v: Any, X0: Any, Xd0: Any, goal: Any, winv: Any = No
     full Jacobian, in a handful of array operations).
     """
     xp = namespace(h)
-    b = h.shape[0]
-    t = concat(xp, [xp.zeros((b, 1), dtype=h.dtype), cumsum1(xp, h)], 1)
-    hsq = h * h
-    c = h * (t[:, -1:] - t[:, :-1]) - 0.5 * hsq  # (b, N): dX_N / dv_j per axis (0.5 h h, exact)
-    Xd = Xd0 + (h[..., None] * v).sum(1)
-    X = X0 + t[:, -1:] * Xd0 + (c[..., None] * v).sum(1)
-    rX, rV = X - goal, Xd  # (b, n)
+    t = cumsum1(xp, h)  # (b, N): t_{j+1}
+    T = t[:, -1:]
+    c = h * ((T - t) + 0.5 * h)  # (b, N): dX_N / dv_j per axis, h_j (T - t_j) - h_j² / 2
     if winv is None:
-        cc, ch, hh = (c * c).sum(1)[:, None], (c * h).sum(1)[:, None], hsq.sum(1)[:, None]
+        # [[Σ c², Σ c h, Σ c v], [Σ c h, Σ h², Σ h v]] by one product, (b, 2, 2 + n)
+        W = concat(xp, [c[..., None], h[..., None], v], 2)  # (b, N, 2 + n)
+        G = _mT(xp, W[..., :2]) @ W
+        cc, ch, hh = G[:, 0, 0:1], G[:, 0, 1:2], G[:, 1, 1:2]
+        rX = X0 + T * Xd0 + G[:, 0, 2:] - goal  # (b, n): X_N - X_T
+        rV = Xd0 + G[:, 1, 2:]  # Ẋ_N
     else:
+        rX = X0 + T * Xd0 + (c[..., None] * v).sum(1) - goal
+        rV = Xd0 + (h[..., None] * v).sum(1)
         cw, hw = c[..., None] * winv, h[..., None] * winv  # (b, N, n)
         cc, ch, hh = (
             (cw * c[..., None]).sum(1),
