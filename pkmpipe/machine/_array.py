@@ -29,6 +29,11 @@ def first_to_last(xp: Any, a: Any) -> Any:
     return a.transpose((*range(1, a.ndim), 0)) if xp is np else a.movedim(0, -1)
 
 
+def flip_first(xp: Any, a: Any) -> Any:
+    """``a`` reversed along its first axis (a view in numpy, ``torch.flip`` copies)."""
+    return a[::-1] if xp is np else a.flip(0)
+
+
 def permute(xp: Any, a: Any, axes: tuple[int, ...]) -> Any:
     """``a`` with its axes in the order ``axes`` (``np.transpose`` / ``torch.permute``)."""
     return a.transpose(axes) if xp is np else a.permute(axes)

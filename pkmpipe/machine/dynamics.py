@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any
 
-from pkmpipe.machine._array import concat, constant, first_to_last, namespace, stack_last
+from pkmpipe.machine._array import constant, first_to_last, flip_first, namespace, stack_last
 from pkmpipe.machine.kinematics import jacobian_dx, leg_offsets_stacked, slope_terms
 
 if TYPE_CHECKING:
@@ -109,9 +109,10 @@ def solve_transpose_jacobian(xp: Any, x: Any, F: Any, machine: Biglide) -> Any:
 
 def _mass_terms(xp: Any, x: Any, machine: Biglide) -> tuple[Any, ...]:
     """What the fused dynamics share: ``pq = (p, q)`` stacked ``(2, ...)``, ``k12 = m_s +
-    m_leg / 2``, the entries of ``M`` (``m11, m12, m22``) and of ``M' = dM/dx`` (``d11,
-    d12``), with both legs' slopes and their x-derivatives computed in one pass over the
-    stacked leg offsets (half the array operations; each leg's numbers as before, to the bit)."""
+    m_leg / 2``, the entries of ``M`` (``m11, m12, m22``) and of ``M' = dM/dx`` (``d11 / 2``
+    and ``d12``), with both legs' slopes and their x-derivatives computed in one pass over the
+    stacked leg offsets (half the array operations; each leg's numbers as before, to the bit:
+    halving is exact)."""
     m = machine
     a = leg_offsets_stacked(xp, x, machine)
     L2 = m.L**2
@@ -124,9 +125,9 @@ def _mass_terms(xp: Any, x: Any, machine: Biglide) -> tuple[Any, ...]:
     m11 = m.m_ee + 2.0 * m.m_leg / 3.0 + k11 * (pp[0] + pp[1])
     m12 = k12 * (p + q)
     m22 = m.m_ee + 2.0 * m.m_s + 2.0 * m.m_leg
-    d11 = 2.0 * k11 * (pd[0] + pd[1])
+    half_d11 = k11 * (pd[0] + pd[1])
     d12 = k12 * (dpq[0] + dpq[1])
-    return pq, k12, m11, m12, m22, d11, d12
+    return pq, k12, m11, m12, m22, half_d11, d12
 
 
 def inverse_dynamics(X: Any, Xd: Any, Xdd: Any, machine: Biglide) -> Any:
@@ -142,10 +143,10 @@ def inverse_dynamics(X: Any, Xd: Any, Xdd: Any, machine: Biglide) -> Any:
     xp = namespace(X, Xd, Xdd)
     m = machine
     xd, yd = Xd[..., 0], Xd[..., 1]
-    pq, k12, m11, m12, m22, d11, d12 = _mass_terms(xp, X[..., 0], machine)
+    pq, k12, m11, m12, m22, half_d11, d12 = _mass_terms(xp, X[..., 0], machine)
     p, q = pq[0], pq[1]
     # c = ẋ M' Ẋ - ½ [Ẋᵀ M' Ẋ, 0] with M' = [[d11, d12], [d12, 0]]
-    Fx = m11 * Xdd[..., 0] + m12 * Xdd[..., 1] + xd * (0.5 * d11 * xd)
+    Fx = m11 * Xdd[..., 0] + m12 * Xdd[..., 1] + xd * (half_d11 * xd)
     Fy = m12 * Xdd[..., 0] + m22 * Xdd[..., 1] + xd * (d12 * xd)
     if m.g_y != 0.0:
         Fx = Fx - m.g_y * k12 * (p + q)
@@ -153,8 +154,9 @@ def inverse_dynamics(X: Any, Xd: Any, Xdd: Any, machine: Biglide) -> Any:
     if m.has_contact:
         fc = task_contact_force(Xd, machine)
         Fx, Fy = Fx + fc[..., 0], Fy + fc[..., 1]
-    det = p - q
-    tau = concat(xp, [((Fx - q * Fy) / det)[None], ((p * Fy - Fx) / det)[None]], 0)  # per leg
+    # J^{-T} F per leg: ((Fx - q Fy) / (p - q), (Fx - p Fy) / (q - p)), both legs at once
+    qp = flip_first(xp, pq)
+    tau = (Fx - qp * Fy) / (pq - qp)
     qd = pq * xd + yd  # joint velocities q̇_i = p_i ẋ + ẏ
     tau = tau + m.F_v * qd + m.F_c * (2.0 / math.pi) * xp.arctan(qd / m.eps_f)
     return first_to_last(xp, tau)
@@ -174,14 +176,14 @@ def forward_dynamics(X: Any, Xd: Any, tau: Any, machine: Biglide) -> Any:
     xp = namespace(X, Xd, tau)
     m = machine
     xd, yd = Xd[..., 0], Xd[..., 1]
-    pq, k12, m11, m12, m22, d11, d12 = _mass_terms(xp, X[..., 0], machine)
+    pq, k12, m11, m12, m22, half_d11, d12 = _mass_terms(xp, X[..., 0], machine)
     p, q = pq[0], pq[1]
     qd1, qd2 = p * xd + yd, q * xd + yd
     sign = 2.0 / math.pi
     t1 = tau[..., 0] - m.F_v * qd1 - m.F_c * sign * xp.arctan(qd1 / m.eps_f)
     t2 = tau[..., 1] - m.F_v * qd2 - m.F_c * sign * xp.arctan(qd2 / m.eps_f)
     # Jᵀ (tau - tau_f) - c, with c = [½ d11 ẋ², d12 ẋ²] (M' = [[d11, d12], [d12, 0]])
-    rx = p * t1 + q * t2 - xd * (0.5 * d11 * xd)
+    rx = p * t1 + q * t2 - xd * (half_d11 * xd)
     ry = t1 + t2 - xd * (d12 * xd)
     if m.g_y != 0.0:
         rx = rx + m.g_y * k12 * (p + q)
