@@ -47,7 +47,7 @@ def move_frame(starts: np.ndarray, goals: np.ndarray) -> tuple[np.ndarray, np.nd
     is the unit direction ``u``, the other columns span the directions across it."""
     D = np.asarray(goals, dtype=np.float64) - np.asarray(starts, dtype=np.float64)
     L = np.sqrt((D * D).sum(-1))
-    if (L < MIN_LENGTH).any():
+    if L.min() < MIN_LENGTH:
         i = int(np.argmin(L))
         raise DataError(
             f"move {i}: start and goal coincide ({starts[i].tolist()}); the learned planner "
@@ -112,7 +112,7 @@ def decode(
     h = np.asfortranarray(np.exp(F[:, :N]) * h_max)
     comp = F[:, N:].reshape(B, n, N - 1).transpose(0, 2, 1) * v_max  # (B, N-1, n)
     Xd = np.zeros((B, N + 1, n), order="F")
-    Xd[:, 1:N] = np.einsum("bkj,bij->bki", comp, E)
+    np.matmul(comp, E.transpose(0, 2, 1), out=Xd[:, 1:N])  # Σ_j comp_kj E_ij
     return h, Xd
 
 

@@ -404,8 +404,8 @@ class MultiStagePlanner:
         h, Xd = decode(features, starts, goals, self.N, lim.h_max, lim.v_max, E)
         Xd = repair.clamp_speed(Xd, lim.v_max, on.speed_margin)
         h = repair.fit_distance(h, Xd, L, u, hlo, hhi)
-        v = self._onto_goal(h, repair.accelerations(h, Xd), starts, goals)
         data = BatchData.from_arrays(starts, goals)
+        v = self._onto_goal(h, repair.accelerations(h, Xd), data)
         ev = evaluate(self.tr, h, v, data)
         sc = score(self.tr, h, v, data, ev)
         for _ in range(on.repair_rounds):
@@ -421,18 +421,16 @@ class MultiStagePlanner:
                 h[bad], (ev.tau_start[bad], ev.tau_end[bad]), rest, tmin, tmax, on.force_margin, hhi
             )
             hb = repair.fit_distance(hb, Xdb, L[bad], u[bad], hlo, hhi)
-            vb = self._onto_goal(hb, repair.accelerations(hb, Xdb), starts[bad], goals[bad])
-            db = BatchData.from_arrays(starts[bad], goals[bad])
+            db = data.index(bad)
+            vb = self._onto_goal(hb, repair.accelerations(hb, Xdb), db)
             evb = evaluate(self.tr, hb, vb, db)
             h[bad], v[bad] = hb, vb
             _put(ev, bad, evb)
             _put_scores(sc, bad, score(self.tr, hb, vb, db, evb))
         return h, v, ev, sc
 
-    def _onto_goal(
-        self, h: np.ndarray, v: np.ndarray, starts: np.ndarray, goals: np.ndarray
-    ) -> np.ndarray:
-        return np.asarray(project_to_goal(h, v, starts, np.zeros_like(starts), goals))
+    def _onto_goal(self, h: np.ndarray, v: np.ndarray, data: BatchData) -> np.ndarray:
+        return np.asarray(project_to_goal(h, v, data.X0, data.Xd0, data.goal))
 
     # --- all stages ------------------------------------------------------------------------------
 
@@ -509,7 +507,6 @@ class MultiStagePlanner:
     def check_moves(self, starts: Any, goals: Any) -> tuple[np.ndarray, np.ndarray]:
         """Starts and goals as ``(B, n)`` float arrays inside the workspace, else
         :class:`ConfigError` naming the move, the point and the box."""
-        ws = self.config.workspace
         lo, hi = self._box
         n = lo.size
         out = []
@@ -521,7 +518,22 @@ class MultiStagePlanner:
             A = A.reshape(1, -1) if A.ndim == 1 else A
             if A.ndim != 2 or A.shape[1] != n:
                 raise ConfigError(f"{name} has shape {np.shape(P)}; expected (B, {n}) or ({n},)")
-            # NaN fails both comparisons: it counts as outside
+            out.append(A)
+        S, G = out
+        if S.shape != G.shape:
+            raise ConfigError(f"starts {S.shape} and goals {G.shape} must have the same shape")
+        if S.shape[0] == 0:
+            raise ConfigError("starts and goals hold no move: give at least one")
+        # both inside the box, in one test (NaN fails both comparisons: it counts as outside)
+        if not ((np.minimum(S, G) >= lo) & (np.maximum(S, G) <= hi)).all():
+            self._outside(S, G)
+        return S, G
+
+    def _outside(self, S: np.ndarray, G: np.ndarray) -> None:
+        """:class:`ConfigError` naming the first start or goal outside the workspace."""
+        ws = self.config.workspace
+        lo, hi = self._box
+        for name, A in (("starts", S), ("goals", G)):
             if not ((A >= lo) & (A <= hi)).all():
                 bad = ~((A >= lo) & (A <= hi)).all(axis=1)
                 i = int(np.flatnonzero(bad)[0])
@@ -534,13 +546,6 @@ class MultiStagePlanner:
                     f"{name}[{i}] = {tuple(float(x) for x in A[i])} is outside the workspace "
                     f"{box} {units}"
                 )
-            out.append(A)
-        S, G = out
-        if S.shape != G.shape:
-            raise ConfigError(f"starts {S.shape} and goals {G.shape} must have the same shape")
-        if S.shape[0] == 0:
-            raise ConfigError("starts and goals hold no move: give at least one")
-        return S, G
 
     def _model_names(self, models: Sequence[str] | None) -> tuple[str, ...]:
         if models is None:

@@ -46,7 +46,7 @@ def fit_distance(
     """Periods ``(B, N)`` within ``[h_lo, h_hi]`` such that the distance covered along ``u``
     ``(B, n)`` by the velocity profile ``Xd`` is ``length`` ``(B,)`` (m), where the free periods
     can make it so (else as close as the bounds allow)."""
-    sp = np.einsum("bki,bi->bk", Xd, u)
+    sp = (Xd @ u[:, :, None])[..., 0]  # (B, N+1): speeds along u
     mean_speed = 0.5 * (sp[:, 1:] + sp[:, :-1])  # (B, N) along the move, m/s
     h = np.minimum(np.maximum(h, h_lo), h_hi)
     tiny = 1e-12 * np.maximum(length, 1.0)
@@ -56,7 +56,7 @@ def fit_distance(
         longer = (total < length)[:, None]  # the periods must grow
         # a period can move unless it sits on the bound in the direction it must go
         free = np.where(longer, h < h_hi, h > h_lo)
-        movable = np.where(free, covered, 0.0).sum(axis=1)
+        movable = (covered * free).sum(axis=1)
         ok = movable > tiny
         scale = np.maximum(
             np.where(ok, (length - (total - movable)) / np.where(ok, movable, 1.0), 1.0), 0.0
