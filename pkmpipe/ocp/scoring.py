@@ -107,11 +107,11 @@ def score(
     B = g.shape[0]
     layout = tr.layout()
     kinds, starts = layout.segments
-    (hlo, hhi), (_vlo, vhi_axes) = tr.bounds()
+    (hlo, hhi), _ = tr.bounds()
     hn = _numpy(h)
     N = hn.shape[1]
     av = np.abs(_numpy(v)).reshape(B, N, -1)  # (B, N, n)
-    vhi = np.asarray(vhi_axes)  # per task axis, broadcast over the periods
+    vhi = tr.constants["a_max"]  # per task axis, broadcast over the periods
     # every kind's worst violation in one pass over g and the period and acceleration rows
     # (contiguous, in this order); (|v| - a_max) / a_max is the acceleration's scaled violation
     rows = np.concatenate([g, hlo - hn, hn - hhi, ((av - vhi) / vhi).reshape(B, -1)], axis=1)

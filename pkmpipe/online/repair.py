@@ -54,8 +54,9 @@ def fit_distance(
         covered = h * mean_speed
         total = covered.sum(axis=1)
         longer = (total < length)[:, None]  # the periods must grow
-        # a period can move unless it sits on the bound in the direction it must go
-        free = np.where(longer, h < h_hi, h > h_lo)
+        # a period can move unless it sits on the bound in the direction it must go (every
+        # period is within its bounds here: off that bound is free)
+        free = h != np.where(longer, h_hi, h_lo)
         movable = (covered * free).sum(axis=1)
         ok = movable > tiny
         scale = np.maximum(
