@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ import torch
 from rich.console import Console
 from rich.table import Table
 
+from bench import torch_host
 from bench.stewart import _interleaved_medians
 from pkmpipe.config import load_config
 from pkmpipe.dataset.pairs import admissible_ends, draw_pairs
@@ -77,12 +77,7 @@ def run(n: int, N: int, repeat: int) -> dict[str, Any]:
         "N": N,
         "repeat": repeat,
         "seconds_per_trajectory": {k: s / n for k, s in seconds.items()},
-        "machine": {
-            "node": platform.node(),
-            "python": platform.python_version(),
-            "torch": torch.__version__,
-            "threads": torch.get_num_threads(),
-        },
+        "machine": torch_host(),
     }
 
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -27,6 +26,7 @@ import torch
 from rich.console import Console
 from rich.table import Table
 
+from bench import torch_host
 from pkmpipe.machine.base import Machine
 from pkmpipe.machine.stewart import STEWART_DEFAULTS, Stewart
 
@@ -99,12 +99,7 @@ def run(batch: tuple[int, ...], repeat: int, seed: int = 0) -> dict[str, Any]:
         "repeat": repeat,
         "seconds": rows,
         "max_abs_difference_N": agree,
-        "machine": {
-            "node": platform.node(),
-            "python": platform.python_version(),
-            "torch": torch.__version__,
-            "threads": torch.get_num_threads(),
-        },
+        "machine": torch_host(),
     }
 
 
