@@ -10,17 +10,13 @@ travel-time penalty added analytically.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 import torch
 
 from pkmpipe.ald.kinks import Kinks, kink_mask, near_kinks
 from pkmpipe.ald.state import ALParams, SolverState
-from pkmpipe.ocp.augmented_lagrangian import augmented_lagrangian
+from pkmpipe.ocp.augmented_lagrangian import RowJacobians, augmented_lagrangian
 from pkmpipe.ocp.transcription import DTYPE, Evaluation, rollout
-
-if TYPE_CHECKING:
-    from pkmpipe.ocp.stewart_derivatives import RowJacobians
 
 Tensor = torch.Tensor
 

@@ -6,6 +6,8 @@ Powell–Hestenes on the equalities ``s = 0``, Rockafellar on the inequalities `
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 
 from pkmpipe.ocp.transcription import DTYPE, Evaluation, Transcription
@@ -42,3 +44,18 @@ def period_weights(tr: Transcription, weights: Tensor) -> Tensor:
             "out (it couples all periods)"
         )
     return w
+
+
+@dataclass(frozen=True)
+class RowJacobians:
+    """The inequality rows beside the block (``Machine.period_row_derivatives()``, e.g.
+    :func:`pkmpipe.ocp.stewart_derivatives.period_al_row_derivatives_stewart`): their
+    values ``g`` ``(b, m_ineq)`` (those of :func:`pkmpipe.ocp.transcription.evaluate_periods`
+    to round-off), the rows asked for ``want`` ``(b, m_ineq)``, their Jacobians in their
+    period's ``u_k`` ``Ju`` ``(b, m_ineq, m)`` (the travel-time row's is zero: it couples all
+    periods) and ``period`` ``(m_ineq,)``, the period each row's ``u_k`` is that of."""
+
+    g: Tensor
+    want: Tensor
+    Ju: Tensor
+    period: Tensor

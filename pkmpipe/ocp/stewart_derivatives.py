@@ -21,14 +21,13 @@ of :func:`pkmpipe.ocp.transcription.evaluate_periods`, in its layout.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import torch
 
 from pkmpipe.machine.base import Machine
 from pkmpipe.machine.stewart import Stewart
 from pkmpipe.machine.stewart_derivatives import _mtm, inverse_dynamics_derivatives
-from pkmpipe.ocp.augmented_lagrangian import period_weights
+from pkmpipe.ocp.augmented_lagrangian import RowJacobians, period_weights
 from pkmpipe.ocp.period_derivatives import _active
 from pkmpipe.ocp.transcription import DTYPE, BatchData, Transcription
 
@@ -66,20 +65,6 @@ def period_al_derivatives_stewart(
     w = period_weights(tr, weights)
     with torch.no_grad():
         return _derivatives(tr, Xk, Xdk, vk, hk, data, rho, sigma, mu, w, None)
-
-
-@dataclass(frozen=True)
-class RowJacobians:
-    """The inequality rows beside the block (:func:`period_al_row_derivatives_stewart`): their
-    values ``g`` ``(b, m_ineq)`` (those of :func:`pkmpipe.ocp.transcription.evaluate_periods`
-    to round-off), the rows asked for ``want`` ``(b, m_ineq)``, their Jacobians in their
-    period's ``u_k`` ``Ju`` ``(b, m_ineq, 19)`` (the travel-time row's is zero: it couples all
-    periods) and ``period`` ``(m_ineq,)``, the period each row's ``u_k`` is that of."""
-
-    g: Tensor
-    want: Tensor
-    Ju: Tensor
-    period: Tensor
 
 
 def period_al_row_derivatives_stewart(
