@@ -17,6 +17,7 @@ from cli.main import app
 from pkmpipe.config import load_config
 from pkmpipe.evaluation.recheck import recheck, recheck_dataset
 from pkmpipe.machine.stewart import Stewart
+from pkmpipe.machine.workspace import straight_paths
 
 ROOT = Path(__file__).resolve().parent.parent
 STEWART_TOML = str(ROOT / "configs" / "stewart.toml")
@@ -38,6 +39,17 @@ def test_the_config_file_brings_the_kind_defaults_and_the_learning_inputs():
     assert cfg.machine.payload_key == "m_p"
     assert min(masses) < cfg.machine.m_p < max(masses)
     assert any(abs(m - cfg.machine.m_p) <= 0.5 for m in masses)
+
+
+def test_straight_paths_interpolate_six_coordinates():
+    # the report's conditioning section draws the reference move's straight line in the
+    # machine's own coordinates (it assumed planar pairs once, and pkm evaluate failed)
+    a = np.array([0.1, -0.2, 1.0, 0.05, -0.1, 0.17])
+    b = np.array([-0.1, 0.2, 1.1, -0.05, 0.1, -0.17])
+    line = straight_paths(np.concatenate([a, b])[None], n=5)[0]
+    assert line.shape == (5, 6)
+    for i, t in enumerate(np.linspace(0.0, 1.0, 5)):
+        np.testing.assert_allclose(line[i], (1 - t) * a + t * b, rtol=0, atol=1e-15)
 
 
 def test_join_poses_reads_six_numbers_and_leaves_the_rest():

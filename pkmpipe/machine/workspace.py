@@ -94,10 +94,12 @@ def path_admissible(machine: Machine, P: np.ndarray, kappa_max: float) -> np.nda
 
 
 def straight_paths(pairs: np.ndarray, n: int = 200) -> np.ndarray:
-    """Straight lines start → goal of ``pairs`` ``(m, 4)`` (``x0, y0, xT, yT``), sampled at
-    ``n`` evenly spaced poses, ``(m, n, 2)``."""
+    """Straight lines start → goal of ``pairs`` ``(m, 2 d)`` (the start pose, then the goal:
+    ``x0, y0, xT, yT`` for a planar machine), sampled at ``n`` evenly spaced poses,
+    ``(m, n, d)``."""
+    d = pairs.shape[-1] // 2
     t = np.linspace(0.0, 1.0, n)[None, :, None]
-    return pairs[:, None, :2] + t * (pairs[:, None, 2:] - pairs[:, None, :2])
+    return pairs[:, None, :d] + t * (pairs[:, None, d:] - pairs[:, None, :d])
 
 
 def _fields(machine: Machine) -> list[tuple[str, str]]:
