@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from pkmpipe.machine.jets import Jet, friction_jet
 from pkmpipe.machine.stewart import Stewart
 
 Tensor = torch.Tensor
@@ -281,8 +282,6 @@ def _leg_scalar(
     ``δu·f(u, u̇, ü) - mu n·δu + nu n·u̇`` (``f`` its Lagrangian force on the platform joint):
     ``Σ_t kappa_t(l) monomial_t`` in the atoms ``l = |u|``, ``a = u·ü``, ``b = u·δu``,
     ``c = ü·δu``, ``d = u·u̇``, ``e = u̇·δu``, ``q = |u̇|²``, ``gu = g·u``, ``gd = g·δu``."""
-    from pkmpipe.ocp.period_derivatives import _Jet
-
     u, ud, ua, du = legs.u, legs.ud, legs.ua, legs.du
     l = torch.sqrt(_dot(u, u))
     n = u / l
@@ -296,7 +295,7 @@ def _leg_scalar(
         "gu": _dot(gvec, u),
         "gd": _dot(gvec, du),
     }
-    k = _kappas(m, _Jet(l, torch.ones_like(l), torch.zeros_like(l)), mu, nu)
+    k = _kappas(m, Jet(l, torch.ones_like(l), torch.zeros_like(l)), mu, nu)
     b, d = at["b"], at["d"]
     mono = [at["c"], at["a"] * b, d * at["e"], d * d * b, at["q"] * b, at["gd"], at["gu"] * b, b, d]
     dl = sum(kt.d1 * mt for kt, mt in zip(k, mono, strict=True))
@@ -374,7 +373,7 @@ def _atom_hessian(grads: dict[str, _Grad], pairs: list[tuple[str, str, Tensor]])
     return H
 
 
-def _kappas(m: Stewart, L: Any, mu: Tensor, nu: Tensor) -> list[Any]:
+def _kappas(m: Stewart, L: Jet, mu: Tensor, nu: Tensor) -> list[Jet]:
     """Jets in ``l`` of the coefficients of the leg scalar's monomials
     ``(c, ab, de, d²b, qb, gδ, gu b, b, d)``."""
     k0, s0, m2 = m._leg_constants()
@@ -446,13 +445,6 @@ _ZZ = [(i, j) for i in range(6) for j in range(i, 6)]
 _LZ = [(i, j) for i in (ZLX, ZLE) for j in range(6)]
 
 
-def _friction(m: Stewart, s: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """``tau_f(s)`` and its first two derivatives in the joint speed ``s``."""
-    from pkmpipe.ocp.period_derivatives import _smooth
-
-    return _smooth(s, m.F_v, m.F_c, m.eps_f)
-
-
 def inverse_dynamics_derivatives(
     m: Stewart, X: Tensor, Xd: Tensor, A: Tensor, weights: Callable[[Tensor], Tensor]
 ) -> InverseDynamicsDerivatives:
@@ -485,7 +477,7 @@ def inverse_dynamics_derivatives(
     Ji = torch.linalg.inv(J.permute(2, 0, 1)).permute(1, 2, 0)  # (6, legs, P)
     mu = _mtm(Ji, _task_force(m, legs, plat, mass, gvec)[:, None])[:, 0]  # J^{-T} F
     ld = _dot(n, ud)
-    f0, f1, f2 = _friction(m, ld)
+    f0, f1, f2 = friction_jet(ld, m.F_v, m.F_c, m.eps_f)
     c = weights(mu + f0)
     lam = _mtm(Ji.transpose(0, 1), c[:, None])[:, 0]  # J^{-1} c
     Lzz, Llz = _virtual_power(m, D, kin, Xd, A, lam, legs, plat, mass, gvec, mu, c * f1)
@@ -511,11 +503,9 @@ def inverse_dynamics_derivatives(
 def _task_force(m: Stewart, legs: _Points, plat: _Points, mass: Tensor, gvec: Tensor) -> Tensor:
     """``F = Σ_points (∂u/∂X)ᵀ f`` ``(6, P)``: the legs' Lagrangian forces on the platform
     joints and the platform's point masses' ``m (ü - g)``."""
-    from pkmpipe.ocp.period_derivatives import _Jet
-
     u, ud, ua = legs.u, legs.ud, legs.ua
     l = torch.sqrt(_dot(u, u))
-    k = _kappas(m, _Jet(l, 0.0 * l, 0.0 * l), 0.0 * l, 0.0 * l)
+    k = _kappas(m, Jet(l, 0.0 * l, 0.0 * l), 0.0 * l, 0.0 * l)
     d = _dot(u, ud)
     radial = k[1].d0 * _dot(u, ua) + k[4].d0 * _dot(ud, ud) + k[3].d0 * d * d
     radial = radial + k[6].d0 * _dot(gvec, u)

@@ -7,13 +7,16 @@ conditioning row is active (usually none).
 Every AL term is a function of one period's ``u_k = (X_k, Ẋ_k, v_k, h_k)`` (``m = 3 d + 1 = 19``):
 
 - the energy cost and the force rows, ``Phi(tau_k^-, tau_k^+, h_k)`` with the forces at both ends
-  of the period (:func:`pkmpipe.machine.stewart_derivatives.inverse_dynamics_derivatives` gives
-  ``∂tau/∂z`` and ``Σ_i (∂Phi/∂tau_i) ∇²tau_i`` at ``z = (X, Ẋ, v)``); the end state
+  of the period (:func:`pkmpipe.ocp.period_terms.force_terms`;
+  :func:`pkmpipe.machine.stewart_derivatives.inverse_dynamics_derivatives` gives ``∂tau/∂z`` and
+  ``Σ_i (∂Phi/∂tau_i) ∇²tau_i`` at ``z = (X, Ẋ, v)``); the end state
   ``step_exact(X_k, Ẋ_k, v_k, h_k)`` is chained in closed form;
-- the kinetic-energy quadrature and the travel-time cost (polynomials);
-- the velocity, workspace, conditioning and passage rows at the period's first sample.
+- the conditioning rows (:func:`pkmpipe.ocp.period_terms.conditioning_terms` of ``kappa``);
+- the kinetic-energy quadrature, the travel-time cost, the velocity, workspace and passage rows,
+  as on every machine (:mod:`pkmpipe.ocp.period_terms`).
 
-Layout: small axes lead (gradient ``(m, b, N)``, Hessian ``(m, m, b, N)``, both triangles) so
+Layout: small axes lead (gradient ``(m, b, N)``, Hessian ``(m, m, b, N)``, both triangles, in a
+:class:`~pkmpipe.ocp.period_terms.PeriodBlock`) so
 that every operation runs on contiguous ``(b, N)`` blocks. The rows of ``g`` and ``s`` are those
 of :func:`pkmpipe.ocp.transcription.evaluate_periods`, in its layout.
 """
@@ -27,8 +30,8 @@ import torch
 from pkmpipe.machine.base import Machine
 from pkmpipe.machine.stewart import Stewart
 from pkmpipe.machine.stewart_derivatives import _mtm, inverse_dynamics_derivatives
+from pkmpipe.ocp import period_terms as terms
 from pkmpipe.ocp.augmented_lagrangian import RowJacobians, period_weights
-from pkmpipe.ocp.period_derivatives import _active
 from pkmpipe.ocp.transcription import DTYPE, BatchData, Transcription
 
 Tensor = torch.Tensor
@@ -111,17 +114,18 @@ def _derivatives(
     out: dict[str, Tensor] | None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     b, N = hk.shape
-    G = hk.new_zeros(M, b, N)
-    H = hk.new_zeros(M, M, b, N)
+    acc = terms.PeriodBlock(terms.Slots.natural(D), b, N, hk, upper=False)
     u = torch.cat([Xk, Xdk, vk], -1).permute(2, 0, 1).contiguous()  # (18, b, N)
     h = hk.contiguous()
     value = -(w * rho * rho).sum(-1) * (0.5 / mu)
-    value = value + _forces(G, H, tr, u, h, rho, w, mu, out)
-    value = value + _kinetic_and_time(G, H, tr, u, h)
-    value = value + _sample_rows(G, H, tr, u, rho, w, mu, out)
+    value = value + _forces(acc.G, acc.H, tr, u, h, rho, w, mu, out)
+    value = value + terms.kinetic_and_time(acc, tr, u, h)
+    value = value + terms.box_rows(acc, tr, u, rho, w, mu)
+    value = value + _conditioning(acc, tr, u, rho, w, mu, out)
     if tr.n_passages:
-        value = value + _passages(G, H, tr, u, data, rho, sigma, w, mu)
-    return value, G.permute(1, 2, 0).contiguous(), H.permute(2, 3, 0, 1).contiguous()
+        value = value + terms.passages(acc, tr, Xk, data, rho, sigma, w, mu)
+    G, H = acc.result()
+    return value, G, H
 
 
 def _forces(
@@ -138,48 +142,26 @@ def _forces(
     """Energy quadrature and force rows at both ends of every period; returns their value (and
     puts the forces ``(6, 2, b, N)`` and their Jacobian ``∂tau/∂z`` ``(6, 18, 2, b, N)`` at both
     ends in ``out["tau"]``, ``out["T"]``)."""
-    cfg, lim = tr.config, tr.config.limits
     b, N = h.shape
     X, Xd, v = u[IX], u[IXD], u[IV]
     X1 = X + h * Xd + 0.5 * h * h * v
     Xd1 = Xd + h * v
-    tmax = torch.tensor(lim.tau_max, dtype=DTYPE)[:, None, None, None]  # (I, 1, 1, 1)
-    tmin = torch.tensor(lim.tau_min, dtype=DTYPE)[:, None, None, None]
-    w_e = tr.weights[0]
-    if cfg.cost.quadrature == "left":
-        ce = torch.stack([w_e / tmax**2, 0.0 * tmax], 1)  # (I, E, 1, 1, 1)
-    else:
-        ce = (0.5 * w_e / tmax**2)[:, None].expand(-1, 2, -1, -1, -1)
-    ce = ce[..., 0]  # (I, E, 1, 1)
-    tmax, tmin = tmax[..., 0], tmin[..., 0]  # (I, 1, 1)
-    sl = tr.layout().ineq["force"]
-    # blocks (start <= max, start >= min, end <= max, end >= min) -> (s, I, E, b, N)
-    rho_f = rho[:, sl].reshape(b, 2, 2, N, D).permute(2, 4, 1, 0, 3)
-    w_f = w[sl].reshape(2, 2, N, D).permute(1, 3, 0, 2)[..., None, :]
-    mu_ = mu[:, None]
-    parts: dict[str, Tensor] = {}
+    parts: list[terms.ForceTerms] = []
 
     def outer(tau: Tensor) -> Tensor:
-        T = tau.reshape(D, 2, b, N)
-        t_up, a_up = _active(rho_f[0], (T - tmax[..., None]) / tmax[..., None], mu_)
-        t_lo, a_lo = _active(rho_f[1], (tmin[..., None] - T) / -tmin[..., None], mu_)
-        wt_up, wt_lo = w_f[0] * t_up, w_f[1] * t_lo
-        ceT = ce * T
-        parts["value"] = (h * (ceT * T).sum((0, 1))).sum(-1) + (wt_up * t_up + wt_lo * t_lo).sum(
-            (0, 1, 3)
-        ) * (0.5 / mu)
-        tm, tn = tmax[..., None], tmin[..., None]
-        parts["beta"] = mu_ * (w_f[0] * a_up / tm**2 + w_f[1] * a_lo / tn**2) + 2.0 * h * ce
-        parts["gamma"] = 2.0 * ceT
-        parts["dh"] = (ceT * T).sum((0, 1))
-        parts["alpha"] = wt_up / tm + wt_lo / tn + 2.0 * h * ceT
-        return parts["alpha"].reshape(D, -1)
+        # tau (I, E·b·N) -> (E, I, b, N), the layout of force_terms
+        ft = terms.force_terms(
+            tr, tau.reshape(D, 2, b, N).transpose(0, 1).contiguous(), h, rho, w, mu
+        )
+        parts.append(ft)
+        return ft.alpha.transpose(0, 1).reshape(D, -1)
 
     Xe, Xde, ve = (torch.stack([a, a1], 1).reshape(D, -1) for a, a1 in ((X, X1), (Xd, Xd1), (v, v)))
     machine = tr.machine
     assert isinstance(machine, Stewart)
     r = inverse_dynamics_derivatives(machine, Xe, Xde, ve, outer)
-    alpha, beta, gamma = parts["alpha"], parts["beta"], parts["gamma"]
+    (ft,) = parts
+    alpha, beta, gamma = (t.transpose(0, 1) for t in (ft.alpha, ft.beta, ft.gamma))  # (I, E, b, N)
     T = r.T.reshape(D, 18, 2, b, N)
     if out is not None:
         out["T"], out["tau"] = T, r.tau.reshape(D, 2, b, N)
@@ -187,14 +169,14 @@ def _forces(
     Kz = _mtm(gamma[:, None], T)[0]
     bT = (beta[:, None] * T).reshape(D, 18, -1)
     Hz = (r.H + _mtm(bT, r.T)).reshape(18, 18, 2, b, N)
-    G[IH] += parts["dh"]
+    G[IH] += ft.dh
     # start of the period: z = u[0:18]
     G[:18] += Gz[:, 0]
     H[:18, :18] += Hz[:, :, 0]
     H[:18, IH] += Kz[:, 0]
     H[IH, :18] += Kz[:, 0]
     _end_state(G, H, Gz[:, 1], Hz[:, :, 1], Kz[:, 1], h, [X, Xd, v])
-    return parts["value"]
+    return ft.value
 
 
 def _end_state(
@@ -237,94 +219,8 @@ def _pull_vector(g: Tensor, h: Tensor, col: list[Tensor]) -> Tensor:
     )
 
 
-def _kinetic_and_time(G: Tensor, H: Tensor, tr: Transcription, u: Tensor, h: Tensor) -> Tensor:
-    """Kinetic-energy quadrature and travel-time cost; returns their value."""
-    vs = torch.tensor(tr.config.limits.velocity_limits(tr.machine), dtype=DTYPE)[:, None, None]
-    cv = tr.weights[1] / vs**2  # (D, 1, 1)
-    V, a = u[IXD], u[IV]
-    value = tr.weights[2] * h.sum(-1)
-    G[IH] += tr.weights[2]
-    eye = torch.arange(D)
-    xd, vv = eye + 6, eye + 12
-    if tr.config.cost.quadrature == "left":
-        value = value + (cv * h * V * V).sum((0, 2))
-        G[IXD] += 2.0 * cv * h * V
-        G[IH] += (cv * V * V).sum(0)
-        H[xd, xd] += 2.0 * cv * h
-        H[xd, IH] += 2.0 * cv * V
-        H[IH, xd] += 2.0 * cv * V
-        return value
-    # ∫_0^h (V + t a)² dt = h V² + h² V a + h³ a² / 3, per axis
-    h2 = h * h
-    Vha = V + h * a
-    value = value + (cv * (h * V * V + h2 * V * a + h2 * h * a * a / 3.0)).sum((0, 2))
-    G[IXD] += cv * (2.0 * h * V + h2 * a)
-    G[IV] += cv * h2 * (V + 2.0 * h * a / 3.0)
-    G[IH] += (cv * Vha * Vha).sum(0)
-    H[xd, xd] += 2.0 * cv * h
-    H[xd, vv] += cv * h2
-    H[vv, xd] += cv * h2
-    H[vv, vv] += (2.0 / 3.0) * cv * h2 * h
-    H[xd, IH] += 2.0 * cv * Vha
-    H[IH, xd] += 2.0 * cv * Vha
-    H[vv, IH] += 2.0 * cv * h * Vha
-    H[IH, vv] += 2.0 * cv * h * Vha
-    H[IH, IH] += (2.0 * cv * a * Vha).sum(0)
-    return value
-
-
-def _sample_rows(
-    G: Tensor,
-    H: Tensor,
-    tr: Transcription,
-    u: Tensor,
-    rho: Tensor,
-    w: Tensor,
-    mu: Tensor,
-    out: dict[str, Tensor] | None = None,
-) -> Tensor:
-    """Velocity, workspace and conditioning rows at the first sample of periods ``1 … N-1``;
-    returns their value. Period 0 (the fixed start) gets zero multipliers and weights."""
-    cfg, lim, layout = tr.config, tr.config.limits, tr.layout()
-    b, N = u.shape[1:]
-    mu2 = mu[:, None]
-    inv2mu = 0.5 / mu
-
-    def pad(t: Tensor) -> Tensor:  # (..., N-1) -> (..., N), zero for period 0
-        return torch.cat([torch.zeros_like(t[..., :1]), t], -1)
-
-    def box(x: Tensor, rows: Tensor, wts: Tensor, lo: Tensor, hi: Tensor, scale: Tensor) -> tuple:
-        """Rows ``(x - hi)/scale <= 0``, ``(lo - x)/scale <= 0`` per axis: value, ∂/∂x, ∂²/∂x²."""
-        t1, a1 = _active(rows[0], (x - hi) / scale, mu2)
-        t2, a2 = _active(rows[1], (lo - x) / scale, mu2)
-        w1t, w2t = wts[0] * t1, wts[1] * t2
-        val = (w1t * t1 + w2t * t2).sum((0, 2)) * inv2mu
-        return val, (w1t - w2t) / scale, mu2 * (wts[0] * a1 + wts[1] * a2) / scale**2
-
-    eye = torch.arange(D)
-    vs = torch.tensor(lim.velocity_limits(tr.machine), dtype=DTYPE)[:, None, None]
-    sl = layout.ineq["velocity"]
-    rows = pad(rho[:, sl].reshape(b, 2, N - 1, D).permute(1, 3, 0, 2))
-    wts = pad(w[sl].reshape(2, N - 1, D).permute(0, 2, 1))[:, :, None]
-    value, g1, h1 = box(u[IXD], rows, wts, -vs, vs, vs)
-    G[IXD] += g1
-    H[eye + 6, eye + 6] += h1
-    ws = cfg.workspace
-    lo = torch.tensor(ws.lower, dtype=DTYPE)[:, None, None]
-    hi = torch.tensor(ws.upper, dtype=DTYPE)[:, None, None]
-    sl = layout.ineq["workspace"]
-    rows = pad(rho[:, sl].reshape(b, D, 2, N - 1).permute(2, 1, 0, 3))
-    wts = pad(w[sl].reshape(D, 2, N - 1).permute(1, 0, 2))[:, :, None]
-    val, g1, h1 = box(u[IX], rows, wts, lo, hi, 0.5 * (hi - lo))
-    value = value + val
-    G[IX] += g1
-    H[eye, eye] += h1
-    return value + _conditioning(G, H, tr, u, rho, w, mu, out)
-
-
 def _conditioning(
-    G: Tensor,
-    H: Tensor,
+    acc: terms.PeriodBlock,
     tr: Transcription,
     u: Tensor,
     rho: Tensor,
@@ -332,33 +228,24 @@ def _conditioning(
     mu: Tensor,
     out: dict[str, Tensor] | None = None,
 ) -> Tensor:
-    """Conditioning rows ``(kappa - kappa_max)/kappa_max``, ``(kappa_min - kappa)/max(kappa_min, 1)``
-    at periods ``1 … N-1``; ``kappa``'s derivatives (automatic differentiation of
-    :meth:`~pkmpipe.machine.stewart.Stewart.condition_number`) only where a row is active."""
-    lim = tr.config.limits
-    b, N = u.shape[1:]
+    """Conditioning rows at periods ``1 … N-1``
+    (:func:`~pkmpipe.ocp.period_terms.conditioning_terms`); ``kappa``'s derivatives (automatic
+    differentiation of :meth:`~pkmpipe.machine.stewart.Stewart.condition_number`) only where a
+    row is active."""
     X = u[IX, :, 1:].permute(1, 2, 0)  # (b, N-1, 6)
     kap = tr.machine.condition_number(X)
     if out is not None:
         out["kappa"] = kap
-    sl = tr.layout().ineq["conditioning"]
-    rho_k, w_k = rho[:, sl].reshape(b, 2, N - 1), w[sl].reshape(2, N - 1)
-    s_hi, s_lo = lim.kappa_max, max(lim.kappa_min, 1.0)
-    mu2 = mu[:, None]
-    t1, a1 = _active(rho_k[:, 0], (kap - lim.kappa_max) / s_hi, mu2)
-    t2, a2 = _active(rho_k[:, 1], (lim.kappa_min - kap) / s_lo, mu2)
-    w1t, w2t = w_k[0] * t1, w_k[1] * t2
-    value = (w1t * t1 + w2t * t2).sum(-1) * (0.5 / mu)
-    dk = w1t / s_hi - w2t / s_lo
-    ddk = mu2 * (w_k[0] * a1 / s_hi**2 + w_k[1] * a2 / s_lo**2)
+    # period 0 has no conditioning rows: a zero in its place, with zero weights
+    value, dk, ddk = terms.conditioning_terms(tr, torch.nn.functional.pad(kap, (1, 0)), rho, w, mu)
     on = (dk != 0.0) | (ddk != 0.0)
     if bool(on.any()):
         ib, ik = on.nonzero(as_tuple=True)
-        g, Hk = _kappa_derivatives(tr.machine, X[ib, ik])
+        g, Hk = _kappa_derivatives(tr.machine, X[ib, ik - 1])
         dka, ddka = dk[ib, ik], ddk[ib, ik]
-        G[IX, ib, ik + 1] += dka * g.T
+        acc.G[IX, ib, ik] += dka * g.T
         Hadd = ddka[:, None, None] * g[:, :, None] * g[:, None, :] + dka[:, None, None] * Hk
-        H[IX, IX, ib, ik + 1] += Hadd.permute(1, 2, 0)
+        acc.H[IX, IX, ib, ik] += Hadd.permute(1, 2, 0)
     return value
 
 
@@ -370,45 +257,6 @@ def _kappa_derivatives(machine: Machine, X: Tensor) -> tuple[Tensor, Tensor]:
         dirs = torch.eye(D, dtype=X.dtype)[:, None, :].expand(D, *X.shape)
         (Hk,) = torch.autograd.grad(g, Xr, grad_outputs=dirs, is_grads_batched=True)
     return g.detach(), Hk.permute(1, 2, 0).detach()
-
-
-def _passages(
-    G: Tensor,
-    H: Tensor,
-    tr: Transcription,
-    u: Tensor,
-    data: BatchData,
-    rho: Tensor,
-    sigma: Tensor,
-    w: Tensor,
-    mu: Tensor,
-) -> Tensor:
-    """Passage rows at their samples ``k_l`` (the first sample of period ``k_l``); returns their
-    value."""
-    idx = torch.tensor(tr.passage_indices)
-    b = u.shape[1]
-    diff = u[IX][:, :, idx] - data.passages.permute(2, 0, 1)  # (6, b, P)
-    if tr.exact_passages:
-        sg = sigma.reshape(b, -1, D).permute(2, 0, 1)
-        value = (sg * diff + 0.5 * mu[:, None] * diff * diff).sum((0, 2))
-        G[IX, :, idx] += sg + mu[:, None] * diff
-        for k in range(D):
-            H[k, k][:, idx] += mu[:, None]
-        return value
-    tol = tr.config.limits.tol_pass
-    sl = tr.layout().ineq["passage"]
-    rho_p, w_p = rho[:, sl], w[sl]
-    tp, ap = _active(rho_p, ((diff * diff).sum(0) - tol * tol) / (2.0 * tol), mu[:, None])
-    wt = w_p * tp
-    value = (wt * tp).sum(-1) * (0.5 / mu)
-    dx = diff / tol  # (6, b, P)
-    G[IX, :, idx] += wt * dx
-    c2 = w_p * ap * mu[:, None]
-    outer = c2 * dx[:, None] * dx[None]
-    for k in range(D):
-        outer[k, k] += wt / tol
-    H[IX, IX][:, :, :, idx] += outer
-    return value
 
 
 def _rows_values(
