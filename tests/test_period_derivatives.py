@@ -9,13 +9,11 @@ perturbed, with random multipliers that make many inequality rows active.
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
+from period_points import evaluation, random_iterate, split
 
 from pkmpipe.config import Config, load_config
-from pkmpipe.ocp.initial import initial_guess
-from pkmpipe.ocp.integrators import step_exact
 from pkmpipe.ocp.period_autodiff import period_al_derivatives_autodiff
 from pkmpipe.ocp.period_derivatives import period_al_derivatives
 from pkmpipe.ocp.problem import (
@@ -25,10 +23,12 @@ from pkmpipe.ocp.problem import (
     circle_passages,
     make_problem,
 )
-from pkmpipe.ocp.transcription import DTYPE, BatchData, Transcription, evaluate_periods, rollout
+from pkmpipe.ocp.transcription import DTYPE
 
 #: Relative agreement with autodiff (value, gradient, Hessian blocks).
 REL = 1e-9
+#: Noise on the initial guesses' X, Ẋ, v (m, m/s, m/s²): |q̇| ~ eps_f, the dry friction is curved.
+PERTURB = (0.01, 0.01, 0.1)
 
 MOVES = [((-0.7, -1.1), (0.7, -1.6)), ((0.3, -0.9), (-0.5, -1.5)), ((0.6, -1.7), (0.55, -0.8))]
 
@@ -49,51 +49,9 @@ def _problems(
     return [make_problem(cfg, s, g) for s, g in MOVES]
 
 
-def _point(problems: list[PlanningProblem], seed: int):
-    """Perturbed initial guesses as local variables ``U`` (b, N, 7), plus multipliers."""
-    rng = np.random.default_rng(seed)
-    tr = Transcription.of(problems[0])
-    data = BatchData.of(problems)
-    h0, v0 = zip(*(initial_guess(p) for p in problems), strict=True)
-    h = torch.tensor(np.array(h0), dtype=DTYPE)
-    v = torch.tensor(np.array(v0), dtype=DTYPE)
-    X, Xd = rollout(tr, h, v, data)
-    b, N = h.shape
-
-    def noise(*shape: int) -> torch.Tensor:
-        return torch.tensor(rng.standard_normal(shape), dtype=DTYPE)
-
-    U = torch.cat(
-        [
-            X[:, :-1] + 0.01 * noise(b, N, 2),
-            Xd[:, :-1] + 0.01 * noise(b, N, 2),  # |q̇| ~ eps_f: the dry friction is curved here
-            v + 0.1 * noise(b, N, 2),
-            (h * (1.0 + 0.2 * noise(b, N)).clamp(min=0.2))[..., None],
-        ],
-        -1,
-    )
-    mu = torch.tensor(rng.uniform(5.0, 500.0, b), dtype=DTYPE)
-    ev = _evaluation(tr, U, data)
-    g = ev.g
-    # rho + mu g = mu |g| * (normal noise): about half the rows active, many rho > 0
-    rho = torch.clamp(-mu[:, None] * g + mu[:, None] * g.abs() * noise(*g.shape), min=0.0)
-    rho = rho * torch.tensor(rng.uniform(size=g.shape) > 0.2, dtype=DTYPE)
-    sigma = noise(b, ev.s.shape[1])
-    layout = tr.layout()
-    weights = torch.ones(layout.n_ineq, dtype=DTYPE)
-    weights[layout.ineq["travel_time"]] = 0.0
-    return tr, data, U, rho, sigma, mu, weights
-
-
-def _evaluation(tr: Transcription, U: torch.Tensor, data: BatchData):
-    Xk, Xdk, vk, hk = U[..., 0:2], U[..., 2:4], U[..., 4:6], U[..., 6]
-    X1, Xd1 = step_exact(Xk, Xdk, vk, hk)
-    return evaluate_periods(tr, Xk, Xdk, X1, Xd1, hk, vk, data)
-
-
 def _reference_al(tr, U, data, rho, sigma, mu, weights):
     """The AL per row, written from the transcription (SPEC §5)."""
-    ev = _evaluation(tr, U, data)
+    ev = evaluation(tr, *split(U), data)
     val = ev.cost_energy + ev.cost_kinetic + ev.cost_time
     val = val + (sigma * ev.s).sum(-1) + 0.5 * mu * (ev.s**2).sum(-1)
     t = torch.relu(rho + mu[:, None] * ev.g)
@@ -104,11 +62,12 @@ def _check(
     problems: list[PlanningProblem], seed: int = 0, masked: tuple[str, ...] = ()
 ) -> dict[str, float]:
     """Max relative errors of value, gradient and Hessian; the rows of ``masked`` kinds weigh 0."""
-    tr, data, U, rho, sigma, mu, weights = _point(problems, seed)
+    it = random_iterate(problems, seed, PERTURB)
+    tr, data, U, (rho, sigma, mu, weights) = it.tr, it.data, it.U, it.multipliers
     for kind in masked:
         weights[tr.layout().ineq[kind]] = 0.0
     b, N, _ = U.shape
-    share = float((torch.relu(rho + mu[:, None] * _evaluation(tr, U, data).g) > 0).to(DTYPE).mean())
+    share = float((torch.relu(rho + mu[:, None] * it.evaluation().g) > 0).to(DTYPE).mean())
     assert share > 0.2, share  # the penalty's second branch is really exercised
 
     def total(flat: torch.Tensor) -> torch.Tensor:
@@ -130,9 +89,7 @@ def _check(
     assert float(off.abs().max()) == 0.0
 
     with torch.no_grad():
-        f, g, H = period_al_derivatives(
-            tr, U[..., 0:2], U[..., 2:4], U[..., 4:6], U[..., 6], data, rho, sigma, mu, weights
-        )
+        f, g, H = period_al_derivatives(*it.args)
     assert f.shape == (b,)
     assert g.shape == (b, N, 7)
     assert H.shape == (b, N, 7, 7)
@@ -193,38 +150,24 @@ def test_masked_rows() -> None:
     """A 0 weight removes a row (the solver masks the travel time; here more kinds)."""
     problems = _problems(Config(), passages=True)
     _check(problems, seed=3, masked=("force", "velocity", "passage"))
-    tr, data, U, rho, sigma, mu, weights = _point(problems, 3)
-    args = (U[..., 0:2], U[..., 2:4], U[..., 4:6], U[..., 6], data, rho, sigma, mu)
-    _, _, H = period_al_derivatives(tr, *args, weights)
-    weights[tr.layout().ineq["force"]] = 0.0
-    _, _, H2 = period_al_derivatives(tr, *args, weights)
+    it = random_iterate(problems, 3, PERTURB)
+    _, _, H = period_al_derivatives(*it.args)
+    it.weights[it.tr.layout().ineq["force"]] = 0.0
+    _, _, H2 = period_al_derivatives(*it.args)
     assert float((H - H2).abs().max()) > 1e-3 * float(H.abs().max())
 
 
 def test_travel_time_row_must_be_masked() -> None:
-    tr, data, U, rho, sigma, mu, weights = _point(_problems(Config()), 4)
+    *args, weights = random_iterate(_problems(Config()), 4, PERTURB).args
     with pytest.raises(ValueError, match="travel-time row"):
-        period_al_derivatives(
-            tr,
-            U[..., 0:2],
-            U[..., 2:4],
-            U[..., 4:6],
-            U[..., 6],
-            data,
-            rho,
-            sigma,
-            mu,
-            torch.ones_like(weights),
-        )
+        period_al_derivatives(*args, torch.ones_like(weights))
 
 
 def test_contact_in_the_dynamics_is_not_covered() -> None:
     cfg = load_config(overrides=["machine.C_v=[10.0, 10.0]", "machine.C_dec=[0.1, 0.1]"])
-    tr, data, U, rho, sigma, mu, weights = _point(_problems(cfg), 5)
+    it = random_iterate(_problems(cfg), 5, PERTURB)
     with pytest.raises(NotImplementedError, match="C_dec"):
-        period_al_derivatives(
-            tr, U[..., 0:2], U[..., 2:4], U[..., 4:6], U[..., 6], data, rho, sigma, mu, weights
-        )
+        period_al_derivatives(*it.args)
 
 
 # --- the generic fallback: automatic differentiation of the same block ----------------------
@@ -246,8 +189,7 @@ def test_autodiff_fallback_matches_the_closed_form(case: str) -> None:
     """The generic fallback (any machine) and the biglide's closed form agree to round-off."""
     overrides, kw = CASES[case]
     cfg = load_config(overrides=overrides)
-    tr, data, U, rho, sigma, mu, weights = _point(_problems(cfg, **kw), seed=11)
-    args = (tr, U[..., 0:2], U[..., 2:4], U[..., 4:6], U[..., 6], data, rho, sigma, mu, weights)
+    args = random_iterate(_problems(cfg, **kw), 11, PERTURB).args
     with torch.no_grad():
         f, g, H = period_al_derivatives(*args)
     f2, g2, H2 = period_al_derivatives_autodiff(*args)
@@ -259,17 +201,6 @@ def test_autodiff_fallback_matches_the_closed_form(case: str) -> None:
 
 
 def test_autodiff_fallback_refuses_the_travel_time_row() -> None:
-    tr, data, U, rho, sigma, mu, weights = _point(_problems(Config()), 4)
+    *args, weights = random_iterate(_problems(Config()), 4, PERTURB).args
     with pytest.raises(ValueError, match="travel-time row"):
-        period_al_derivatives_autodiff(
-            tr,
-            U[..., 0:2],
-            U[..., 2:4],
-            U[..., 4:6],
-            U[..., 6],
-            data,
-            rho,
-            sigma,
-            mu,
-            torch.ones_like(weights),
-        )
+        period_al_derivatives_autodiff(*args, torch.ones_like(weights))

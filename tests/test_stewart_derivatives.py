@@ -13,24 +13,24 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
+from period_points import random_iterate
 
 from pkmpipe.config import load_config
 from pkmpipe.dataset.pairs import admissible_ends, draw_pairs
 from pkmpipe.machine.stewart import Stewart
 from pkmpipe.machine.stewart_derivatives import inverse_dynamics_derivatives
-from pkmpipe.ocp.initial import initial_guess
-from pkmpipe.ocp.integrators import step_exact
 from pkmpipe.ocp.period_autodiff import period_al_derivatives_autodiff
 from pkmpipe.ocp.problem import PlanningProblem, make_problem
 from pkmpipe.ocp.stewart_derivatives import period_al_derivatives_stewart
-from pkmpipe.ocp.transcription import DTYPE, BatchData, Transcription, evaluate_periods, rollout
+from pkmpipe.ocp.transcription import DTYPE
 
 #: Relative agreement (per period: to the largest entry of its gradient / Hessian block).
 REL = 1e-9
 CONFIG = "configs/stewart.toml"
+#: Noise on the initial guesses' X, Ẋ, v at the perturbed points (m, rad; m/s, rad/s; m/s², rad/s²).
+PERTURB = (0.02, 0.05, 0.5)
 
 
 def _states(m: Stewart, P: int, seed: int) -> tuple[torch.Tensor, ...]:
@@ -93,45 +93,6 @@ def _problems(overrides: list[str], kind: str, n: int = 3) -> list[PlanningProbl
     return [make_problem(cfg, a, b, energy_only=energy_only) for a, b in zip(s, g, strict=True)]
 
 
-def _point(problems: list[PlanningProblem], seed: int, perturb: bool):
-    """Local variables of (perturbed) initial guesses and multipliers (random, or zero)."""
-    rng = np.random.default_rng(seed)
-    tr, data = Transcription.of(problems[0]), BatchData.of(problems)
-    h0, v0 = zip(*(initial_guess(p) for p in problems), strict=True)
-    h = torch.tensor(np.array(h0), dtype=DTYPE)
-    v = torch.tensor(np.array(v0), dtype=DTYPE)
-    X, Xd = rollout(tr, h, v, data)
-    b, N = h.shape
-
-    def noise(*shape: int) -> torch.Tensor:
-        return torch.tensor(rng.standard_normal(shape), dtype=DTYPE)
-
-    Xk, Xdk = X[:, :-1], Xd[:, :-1]
-    layout = tr.layout()
-    mu = torch.tensor(rng.uniform(5.0, 500.0, b), dtype=DTYPE)
-    if perturb:
-        Xk = Xk + 0.02 * noise(b, N, 6)
-        Xdk = Xdk + 0.05 * noise(b, N, 6)
-        v = v + 0.5 * noise(b, N, 6)
-        h = h * (1.0 + 0.2 * noise(b, N)).clamp(min=0.2)
-        g = _evaluation(tr, Xk, Xdk, v, h, data).g
-        # rho + mu g = mu |g| * (normal noise): about half the rows active, many rho > 0
-        rho = torch.clamp(-mu[:, None] * g + mu[:, None] * g.abs() * noise(*g.shape), min=0.0)
-        rho = rho * torch.tensor(rng.uniform(size=g.shape) > 0.2, dtype=DTYPE)
-        sigma = noise(b, layout.n_eq)
-    else:
-        rho = torch.zeros(b, layout.n_ineq, dtype=DTYPE)
-        sigma = torch.zeros(b, layout.n_eq, dtype=DTYPE)
-    weights = torch.ones(layout.n_ineq, dtype=DTYPE)
-    weights[layout.ineq["travel_time"]] = 0.0
-    return tr, (Xk, Xdk, v, h), data, rho, sigma, mu, weights
-
-
-def _evaluation(tr, Xk, Xdk, v, h, data):
-    X1, Xd1 = step_exact(Xk, Xdk, v, h)
-    return evaluate_periods(tr, Xk, Xdk, X1, Xd1, h, v, data)
-
-
 CASES = {
     "default": ([], "moves"),
     "left": (["cost.quadrature='left'"], "moves"),
@@ -147,10 +108,9 @@ CASES = {
 @pytest.mark.parametrize("case", list(CASES))
 def test_period_derivatives_match_autodiff(case: str, perturb: bool) -> None:
     overrides, kind = CASES[case]
-    tr, (Xk, Xdk, v, h), data, rho, sigma, mu, weights = _point(
-        _problems(overrides, kind), seed=len(case), perturb=perturb
-    )
-    ev = _evaluation(tr, Xk, Xdk, v, h, data)
+    it = random_iterate(_problems(overrides, kind), len(case), PERTURB if perturb else None)
+    tr, (rho, sigma, mu, weights) = it.tr, it.multipliers
+    ev = it.evaluation()
     if perturb:
         active = torch.relu(rho + mu[:, None] * ev.g) > 0
         kinds = ["force", "velocity", "workspace"]
@@ -158,7 +118,7 @@ def test_period_derivatives_match_autodiff(case: str, perturb: bool) -> None:
         kinds += ["passage"] if case == "passages_tol" else []
         for name in kinds:  # the penalty's second branch is really exercised, row kind by kind
             assert bool(active[:, tr.layout().ineq[name]].any()), name
-    args = (tr, Xk, Xdk, v, h, data, rho, sigma, mu, weights)
+    args = it.args
     f_ref, g_ref, H_ref = period_al_derivatives_autodiff(*args)
     f, g, H = period_al_derivatives_stewart(*args)
     assert g.shape == g_ref.shape
@@ -175,10 +135,6 @@ def test_period_derivatives_match_autodiff(case: str, perturb: bool) -> None:
 
 
 def test_period_derivatives_refuse_the_travel_time_row() -> None:
-    tr, (Xk, Xdk, v, h), data, rho, sigma, mu, weights = _point(
-        _problems([], "moves"), seed=1, perturb=False
-    )
+    *args, weights = random_iterate(_problems([], "moves"), seed=1, scale=None).args
     with pytest.raises(ValueError, match="travel-time row"):
-        period_al_derivatives_stewart(
-            tr, Xk, Xdk, v, h, data, rho, sigma, mu, torch.ones_like(weights)
-        )
+        period_al_derivatives_stewart(*args, torch.ones_like(weights))
