@@ -67,7 +67,7 @@ def _outer(a: Tensor, b: Tensor) -> Tensor:
     return a[:, None] * b[None]
 
 
-def _mtm(A: Tensor, B: Tensor) -> Tensor:
+def mtm(A: Tensor, B: Tensor) -> Tensor:
     """``Σ_k A[k, i] B[k, j]`` of ``(K, I, ...)`` and ``(K, J, ...)`` blocks: ``Aᵀ B``."""
     out = A[0][:, None] * B[0][None]
     for k in range(1, A.shape[0]):
@@ -102,7 +102,7 @@ def _stack_apply(Ms: Tensor, p: Tensor) -> Tensor:
 
 def _moment(g: Tensor, p: Tensor) -> Tensor:
     """``Σ_j g_j p_jᵀ`` ``(3, 3, P)`` of per-point vectors ``g`` ``(3, L, P)``."""
-    return _mtm(g.transpose(0, 1), p.T[..., None])
+    return mtm(g.transpose(0, 1), p.T[..., None])
 
 
 # --- the rotation and its derivatives -----------------------------------------------------------
@@ -434,7 +434,7 @@ def _chain(
             if cw != c1 or (k1, c2) not in HW:
                 continue
             hw = HW[(k1, c2)]
-            term = hw.sum(2) if Wb is None else _mtm(Wb, hw).sum(2)
+            term = hw.sum(2) if Wb is None else mtm(Wb, hw).sum(2)
             acc = term if acc is None else acc + term
         if acc is not None:
             out[(c1, c2)] = acc
@@ -475,14 +475,14 @@ def inverse_dynamics_derivatives(
     n = u / l
     J = torch.cat([n, _mtv(U, n)]).transpose(0, 1)  # (legs, 6, P)
     Ji = torch.linalg.inv(J.permute(2, 0, 1)).permute(1, 2, 0)  # (6, legs, P)
-    mu = _mtm(Ji, _task_force(m, legs, plat, mass, gvec)[:, None])[:, 0]  # J^{-T} F
+    mu = mtm(Ji, _task_force(m, legs, plat, mass, gvec)[:, None])[:, 0]  # J^{-T} F
     ld = _dot(n, ud)
     f0, f1, f2 = friction_jet(ld, m.F_v, m.F_c, m.eps_f)
     c = weights(mu + f0)
-    lam = _mtm(Ji.transpose(0, 1), c[:, None])[:, 0]  # J^{-1} c
+    lam = mtm(Ji.transpose(0, 1), c[:, None])[:, 0]  # J^{-1} c
     Lzz, Llz = _virtual_power(m, D, kin, Xd, A, lam, legs, plat, mass, gvec, mu, c * f1)
     # T = ∂mu/∂z = J^{-T} L_lambda z; Q = ∂(J lambda)/∂z; ∇l̇
-    TF = _mtm(Ji, Llz)
+    TF = mtm(Ji, Llz)
     du, L = legs.du, legs.L
     Qx = (du - (_dot(n, du) * n)) / l
     Q = torch.cat([Qx, _mtv(U, Qx) + _mtv(L, n)]).transpose(0, 1)
@@ -492,11 +492,11 @@ def inverse_dynamics_derivatives(
     )  # (legs, 12, P): columns x, eta, ẋ, etȧ
     T = TF.clone()
     T[:, :12] += f1[:, None] * Gl
-    QT = _mtm(Q, TF)  # (6, 18, P)
+    QT = mtm(Q, TF)  # (6, 18, P)
     H = Lzz
     H[:6] -= QT
     H[:, :6] -= QT.transpose(0, 1)
-    H[:12, :12] += _mtm((c * f2)[:, None] * Gl, Gl)
+    H[:12, :12] += mtm((c * f2)[:, None] * Gl, Gl)
     return InverseDynamicsDerivatives(mu + f0, T, H)
 
 

@@ -29,7 +29,7 @@ import torch
 
 from pkmpipe.machine.base import Machine
 from pkmpipe.machine.stewart import Stewart
-from pkmpipe.machine.stewart_derivatives import _mtm, inverse_dynamics_derivatives
+from pkmpipe.machine.stewart_derivatives import inverse_dynamics_derivatives, mtm
 from pkmpipe.ocp import period_terms as terms
 from pkmpipe.ocp.augmented_lagrangian import RowJacobians, period_weights
 from pkmpipe.ocp.transcription import DTYPE, BatchData, Transcription
@@ -165,10 +165,10 @@ def _forces(
     T = r.T.reshape(D, 18, 2, b, N)
     if out is not None:
         out["T"], out["tau"] = T, r.tau.reshape(D, 2, b, N)
-    Gz = _mtm(alpha[:, None], T)[0]  # (18, E, b, N)
-    Kz = _mtm(gamma[:, None], T)[0]
+    Gz = mtm(alpha[:, None], T)[0]  # (18, E, b, N)
+    Kz = mtm(gamma[:, None], T)[0]
     bT = (beta[:, None] * T).reshape(D, 18, -1)
-    Hz = (r.H + _mtm(bT, r.T)).reshape(18, 18, 2, b, N)
+    Hz = (r.H + mtm(bT, r.T)).reshape(18, 18, 2, b, N)
     G[IH] += ft.dh
     # start of the period: z = u[0:18]
     G[:18] += Gz[:, 0]
