@@ -213,7 +213,11 @@ def _plan_moves(
         doc = plans[0].summary() if pairs is None else [p.summary() for p in plans]
         typer.echo(json.dumps(doc, indent=2))
     else:
-        console.print(move_table(plans[0]) if len(plans) == 1 else moves_table(plans))
+        console.print(
+            move_table(plans[0], cfg.machine.task_units)
+            if len(plans) == 1
+            else moves_table(plans, cfg.machine.task_units)
+        )
         print_written(out, plot)
     bad = [i for i, p in enumerate(plans) if not p.success]
     if bad:

@@ -297,3 +297,25 @@ def test_the_stewart_moves_converge_in_few_newton_iterations():
         assert res.n_inner <= 120
         chk = recheck(cfg, p.start, p.goal, res.trajectory.h, res.trajectory.v)
         assert chk.max_violation <= 1e-6
+
+
+def test_a_pairs_file_of_one_stewart_move_shows_its_six_coordinates(runner, tmp_path):
+    # the move table names every task coordinate and the machine's units (m and rad)
+    start = [0.05, -0.10, 1.95, 0.05, 0.02, -0.10]
+    goal = [-0.15, 0.10, 2.00, -0.05, 0.05, 0.10]
+    names = ("x", "y", "z", "phi", "theta", "psi")
+    header = [f"{c}0" for c in names] + [f"{c}T" for c in names]
+    f = tmp_path / "pairs.csv"
+    f.write_text(",".join(header) + "\n" + ",".join(str(v) for v in start + goal) + "\n")
+    res = runner.invoke(
+        app,
+        ["plan", "--config", STEWART_TOML, "--set", "problem.N=6", "--pairs", str(f)],
+    )
+    assert res.exit_code == 0, res.output
+    # the row as one text, whatever the console's width wrapped
+    row = res.output[res.output.index(" move ") : res.output.index(" stage ")]
+    move = " ".join(row.replace("│", " ").split())
+    for v in start + goal:
+        assert f"{v:.4f}" in move
+    assert "m, rad, rest to rest" in move
+    assert "final position error (m, rad)" in " ".join(res.output.split())
