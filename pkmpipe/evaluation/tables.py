@@ -4,12 +4,10 @@ tables of ``pkm evaluate`` both show."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Protocol
 
 from pkmpipe.evaluation.sections import EvaluationReport, Outcome
-from pkmpipe.formatting import MISSING, unit_text
+from pkmpipe.formatting import MISSING, TextTable, unit_text
 from pkmpipe.formatting import number as _f
 from pkmpipe.formatting import sci as _e
 from pkmpipe.records import Skipped
@@ -34,27 +32,7 @@ RMS_SPLITS = ("train", "test", "check", "test_perturbed", "check_perturbed")
 NOT_RUN = "not run"
 
 
-@dataclass(frozen=True)
-class TextTable:
-    """A table of text cells: ``header`` the column titles, ``rows`` as many cells each;
-    ``short_header`` the narrower titles a console table shows instead, where they differ."""
-
-    header: tuple[str, ...]
-    rows: tuple[tuple[str, ...], ...]
-    short_header: tuple[str, ...] | None = None
-
-    @property
-    def console_header(self) -> tuple[str, ...]:
-        """The column titles of the console table."""
-        return self.short_header or self.header
-
-
-def _table(
-    header: Sequence[str], rows: Sequence[Sequence[str]], short: Sequence[str] | None = None
-) -> TextTable:
-    return TextTable(
-        tuple(header), tuple(tuple(r) for r in rows), None if short is None else tuple(short)
-    )
+_table = TextTable.of
 
 
 def case_name(r: EvaluationReport) -> str:
@@ -218,7 +196,7 @@ def speed_table(r: EvaluationReport) -> TextTable:
             ]
             for k, v in r.speed.variants.items()
         ],
-        short=[
+        short_header=[
             "variant",
             "query (µs)",
             "speedup",
