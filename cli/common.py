@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import errno
 import functools
+import os
 import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Protocol, TypeVar
 
 import typer
-from rich.console import Console
+from rich.console import Console, ConsoleDimensions
 from rich.markup import escape
 from rich.progress import Progress, ProgressColumn
+from rich.table import Table
 
 from pkmpipe.config import MAX_SEED, Config, load_config
 from pkmpipe.exceptions import PkmpipeError, shown
@@ -20,8 +22,44 @@ from pkmpipe.exceptions import PkmpipeError, shown
 if TYPE_CHECKING:
     import numpy as np
 
-console = Console()
-err_console = Console(stderr=True)
+#: The consoles' width where neither a terminal nor ``COLUMNS`` gives one (a pipe, a file, a CI
+#: log), instead of rich's 80: the benchmarks' width.
+PIPED_WIDTH = 160
+
+
+def _terminal_found() -> bool:
+    """Whether standard input, output or error is a terminal that reports its width (where
+    rich reads the console's width)."""
+    for fd in (0, 1, 2):
+        try:
+            if os.get_terminal_size(fd).columns > 0:
+                return True
+        except (OSError, ValueError):
+            continue
+    return False
+
+
+class _Console(Console):
+    """A rich console :data:`PIPED_WIDTH` wide where rich would fall back to 80 columns for
+    want of a terminal and of ``COLUMNS``; a width given, ``COLUMNS`` and a terminal's width
+    still rule. Decided at each use: the test runner swaps the streams."""
+
+    @property
+    def size(self) -> ConsoleDimensions:
+        size = super().size
+        if self._width is not None or self.is_dumb_terminal:
+            return size
+        if os.environ.get("COLUMNS", "").isdigit() or _terminal_found():
+            return size
+        return ConsoleDimensions(PIPED_WIDTH, size.height)
+
+    @size.setter
+    def size(self, new_size: tuple[int, int]) -> None:
+        Console.size.fset(self, new_size)  # type: ignore[attr-defined]
+
+
+console: Console = _Console()
+err_console: Console = _Console(stderr=True)
 
 ConfigOption = Annotated[
     Path | None,
@@ -56,6 +94,15 @@ F = TypeVar("F", bound=Callable[..., Any])
 def force_option(folder: str) -> Any:
     """The ``--force`` option of the stage that writes ``DIR/folder``."""
     return typer.Option("--force", help=f"Rebuild even if DIR/{folder} is up to date.")
+
+
+def print_table(table: Table, keys: int = 1) -> None:
+    """Print ``table`` laid out to the console's width (:func:`cli.layout.fit`: wrapped, or
+    transposed with its first ``keys`` columns naming the columns)."""
+    from cli.layout import fit
+
+    for t in fit(console, table, keys):
+        console.print(t)
 
 
 class StageResult(Protocol):

@@ -25,8 +25,10 @@ from cli.common import (
     console,
     force_option,
     print_outcome,
+    print_table,
     user_errors,
 )
+from cli.layout import rich_table
 from pkmpipe.formatting import number as _f
 from pkmpipe.formatting import unit_text
 
@@ -69,18 +71,18 @@ def evaluate_command(
         result = run_evaluate(run_dir, cfg, force=force, progress=on_step, wait=wait)
     r = result.report
     print_outcome(result, timed=True)
-    for table in (
-        anchors_table(r),
-        table2(r),
-        cases_table(r),
-        rms_table(r),
-        closed_loop_table(r),
-        speed_table(r),
-        *online_tables(r),
-        robustness_table(r),
+    for table, keys in (
+        (anchors_table(r), 1),
+        (table2(r), 1),
+        (cases_table(r), 1),
+        (rms_table(r), 2),
+        (closed_loop_table(r), 1),
+        (speed_table(r), 1),
+        *((t, 1) for t in online_tables(r)),
+        (robustness_table(r), 2),
     ):
         if table is not None:
-            console.print(table)
+            print_table(table, keys)
     for name, reason in skipped_cases(r):
         console.print(f"[dim]{escape(name)} not run: {escape(reason)}[/]")
     console.print(f"report: {result.directory / REPORT_MD}")
@@ -94,17 +96,11 @@ def _console(title: str, t: TextTable, left: tuple[str, ...] = ()) -> Table:
     """A report section's table (:mod:`pkmpipe.evaluation.tables`) on the console: the columns
     ``left`` left-aligned, the rest right-aligned; a status coloured, a case not run dimmed
     (why it was not run follows the tables, :func:`skipped_cases`)."""
-    table = Table(title=title)
-    header = t.console_header
-    for col in header:
-        table.add_column(col, justify="left" if col in left else "right")
-    status = header.index("status") if "status" in header else None
-    for row in t.rows:
-        cells = [escape(c) for c in row]
-        if status is not None:
-            cells[status] = _status(row[status])
-        table.add_row(*cells)
-    return table
+
+    def cell(column: str, text: str) -> str:
+        return _status(text) if column == "status" else escape(text)
+
+    return rich_table(title, t, left, cell)
 
 
 def anchors_table(r: EvaluationReport) -> Table:

@@ -20,6 +20,7 @@ from cli.common import (
     output_file,
     parse_pose,
     pose_option,
+    print_table,
     print_written,
     seed_value,
     user_errors,
@@ -164,8 +165,8 @@ def execute_command(
         f"kd = {cfg.execute.kd:g} 1/s"
     )
     for name in report.executions:
-        console.print(move_table(report, name))
-    console.print(summary_table(report))
+        print_table(move_table(report, name))
+    print_table(summary_table(report))
     print_written(out)
 
 

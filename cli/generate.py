@@ -22,6 +22,7 @@ from cli.common import (
     config_from,
     console,
     err_console,
+    print_table,
     seed_value,
     user_errors,
 )
@@ -140,7 +141,7 @@ def generate_command(
             highlight=False,
         )
         return
-    console.print(_summary_table(report))
+    print_table(_summary_table(report))
 
 
 @contextlib.contextmanager

@@ -21,6 +21,7 @@ from cli.common import (
     output_file,
     parse_pose,
     pose_option,
+    print_table,
     print_written,
     user_errors,
     user_moves,
@@ -156,8 +157,8 @@ def plan_command(
     if as_json:
         typer.echo(json.dumps(result.summary(), indent=2))
     else:
-        console.print(history_table(result))
-        console.print(summary_table(result))
+        print_table(history_table(result))
+        print_table(summary_table(result))
         print_written(out, plot)
     if result.status is not Status.CONVERGED:
         bad = [k for k, v in result.violations.items() if v > 1e-6]
@@ -213,7 +214,7 @@ def _plan_moves(
         doc = plans[0].summary() if pairs is None else [p.summary() for p in plans]
         typer.echo(json.dumps(doc, indent=2))
     else:
-        console.print(move_table(plans[0]) if len(plans) == 1 else moves_table(plans))
+        print_table(move_table(plans[0]) if len(plans) == 1 else moves_table(plans))
         print_written(out, plot)
     bad = [i for i, p in enumerate(plans) if not p.success]
     if bad:

@@ -19,8 +19,11 @@ from cli.common import (
     console,
     force_option,
     print_outcome,
+    print_table,
     user_errors,
 )
+from cli.layout import rich_table
+from pkmpipe.formatting import TextTable
 from pkmpipe.formatting import number as _fmt
 from pkmpipe.fuzzy.stages import SPLITS, TrainResult, run_train
 
@@ -62,7 +65,7 @@ def train_command(
     with progress:
         result = run_train(run_dir, cfg, force=force, callback=on_epoch, wait=wait)
     print_outcome(result)
-    console.print(rms_table(result))
+    print_table(rms_table(result))
     p = result.planner
     kept = (
         f"kept epoch {result.best_epoch} of {result.n_epochs} (lowest checking RMS)"
@@ -77,7 +80,7 @@ def train_command(
     if proposal.get("skipped"):
         console.print(f"online planner (whole moves): not trained: {proposal['skipped']}")
     elif proposal:
-        console.print(proposal_table(proposal))
+        print_table(proposal_table(proposal))
 
 
 def proposal_table(proposal: dict) -> Table:
@@ -106,25 +109,33 @@ def _pct(v: float | None) -> str:
     return "–" if v is None else f"{100 * v:.0f}%"
 
 
-def rms_table(result: TrainResult) -> Table:
-    """RMS error per split: normalized (each output, and all three) and physical units."""
-    outputs = result.planner.output_names
-    table = Table(title="NeFuMOP RMS error per split")
-    table.add_column("split")
-    table.add_column("rows", justify="right")
-    table.add_column("all (norm.)", justify="right")
-    for o in outputs:
-        table.add_column(f"{o} (norm.)", justify="right")
-    for o in outputs:
-        table.add_column(f"{o} ({result.planner.units.get(o, '')})", justify="right")
+def rms_text(result: TrainResult) -> TextTable:
+    """RMS error per split: normalized (all outputs, and each one) and each output in its
+    units."""
+    outputs, unit_of = result.planner.output_names, result.planner.units
+    header = [
+        "split",
+        "rows",
+        "all (norm.)",
+        *(f"{o} (norm.)" for o in outputs),
+        *(f"{o} ({unit_of.get(o, '')})" for o in outputs),
+    ]
+    rows = []
     for split in SPLITS:
         entry = result.metrics[split]
         norm, phys = entry["normalized"], entry["physical"]
-        table.add_row(
-            split,
-            str(entry["n"]),
-            _fmt(norm["all"]),
-            *(_fmt(norm[o]) for o in outputs),
-            *(_fmt(phys[o]) for o in outputs),
+        rows.append(
+            [
+                split,
+                str(entry["n"]),
+                _fmt(norm["all"]),
+                *(_fmt(norm[o]) for o in outputs),
+                *(_fmt(phys[o]) for o in outputs),
+            ]
         )
-    return table
+    return TextTable.of(header, rows)
+
+
+def rms_table(result: TrainResult) -> Table:
+    """:func:`rms_text` on the console."""
+    return rich_table("NeFuMOP RMS error per split", rms_text(result), left=("split",))
