@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.table import Table
@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from pkmpipe.config import Config
     from pkmpipe.execution.run import ControllerSummary, ExecutionReport
     from pkmpipe.fuzzy.planner import OnlinePlanner
+    from pkmpipe.machine.base import Machine
     from pkmpipe.online.planner import MultiStagePlanner
 
 #: Moves listed one by one in a controller's table; beyond this, only the summary.
@@ -97,8 +98,6 @@ def execute_command(
     set_: SetOption = None,
 ) -> None:
     """Execute moves with the re-planning controller and its baselines on a plant."""
-    import dataclasses
-
     from pkmpipe.execution.plant import plant_machine
     from pkmpipe.execution.run import CONTROLLERS, execute_moves
 
@@ -154,13 +153,8 @@ def execute_command(
             json.dumps(_json_ready({k: s.to_dict() for k, s in report.summaries.items()}), indent=2)
         )
         return
-    changed = {
-        k: v
-        for k, v in dataclasses.asdict(plant).items()  # type: ignore[call-overload]
-        if getattr(cfg.machine, k) != v
-    }
     console.print(
-        f"plant: {changed or 'the model itself'}; force noise "
+        f"plant: {plant_changes(cfg.machine, plant) or 'the model itself'}; force noise "
         f"{report.plant.force_noise:g}; gains kp = {cfg.execute.kp:g} 1/s², "
         f"kd = {cfg.execute.kd:g} 1/s"
     )
@@ -168,6 +162,18 @@ def execute_command(
         print_table(move_table(report, name))
     print_table(summary_table(report))
     print_written(out)
+
+
+def plant_changes(model: Machine, plant: Machine) -> dict[str, Any]:
+    """The parameters in which ``plant`` differs from ``model``, ``{name: plant's value}``
+    (the constructor's fields: not a cache such as the platform's ``_cache``)."""
+    import dataclasses
+
+    return {
+        f.name: getattr(plant, f.name)
+        for f in dataclasses.fields(plant)  # type: ignore[arg-type]
+        if f.init and getattr(model, f.name) != getattr(plant, f.name)
+    }
 
 
 def trained_config(model: Path) -> Config | None:

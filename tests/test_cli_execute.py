@@ -204,3 +204,15 @@ def test_missing_moves_and_outside_points(model: Path) -> None:
         invoke("--model", str(model), "--start", "-0.4", "-1.4", "--goal", "0.95", "-1.2"),
         "goal = (0.95, -1.2) is outside the workspace",
     )
+
+
+def test_the_plant_line_names_changed_parameters_not_caches() -> None:
+    import dataclasses
+
+    from cli.execute import plant_changes
+    from pkmpipe.machine.stewart import Stewart
+
+    model, plant = Stewart(), Stewart(m_p=1000.0)
+    plant.inverse_kinematics(np.array([0.0, 0.0, 2.0, 0.0, 0.0, 0.0]))  # fills its array cache
+    assert plant_changes(model, plant) == {"m_p": 1000.0}
+    assert plant_changes(model, dataclasses.replace(model)) == {}
