@@ -214,7 +214,12 @@ def _plan_moves(
         doc = plans[0].summary() if pairs is None else [p.summary() for p in plans]
         typer.echo(json.dumps(doc, indent=2))
     else:
-        print_table(move_table(plans[0]) if len(plans) == 1 else moves_table(plans))
+        units = cfg.machine.task_units
+        print_table(
+            move_table(plans[0], task_units=units)
+            if len(plans) == 1
+            else moves_table(plans, task_units=units)
+        )
         print_written(out, plot)
     bad = [i for i, p in enumerate(plans) if not p.success]
     if bad:

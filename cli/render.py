@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 from rich.table import Table
 
+from pkmpipe.formatting import speed_unit_text, unit_text
 from pkmpipe.result import PlanResult, Status
 
 if TYPE_CHECKING:
@@ -74,16 +75,20 @@ def _status(p: MovePlan) -> str:
     return f"[{'green' if p.success else 'bold red'}]{p.status.value}[/]"
 
 
-def move_table(p: MovePlan, title: str = "Online plan (SPEC §10)") -> Table:
-    """One move of the multi-stage planner: stage, status, verification figures, latency."""
+def _pose(x: Sequence[float]) -> str:
+    return "(" + ", ".join(f"{c:.4f}" for c in x) + ")"
+
+
+def move_table(
+    p: MovePlan, title: str = "Online plan (SPEC §10)", task_units: Sequence[str] = ("m",)
+) -> Table:
+    """One move of the multi-stage planner: stage, status, verification figures, latency; the
+    poses in every task coordinate (``task_units``)."""
+    tu = unit_text(task_units)
     table = Table(title=title, show_header=False)
     table.add_column("what")
     table.add_column("value", justify="right")
-    table.add_row(
-        "move",
-        f"({p.start[0]:.4f}, {p.start[1]:.4f}) → ({p.goal[0]:.4f}, "
-        f"{p.goal[1]:.4f}) m, rest to rest",
-    )
+    table.add_row("move", f"{_pose(p.start)} → {_pose(p.goal)} {tu}, rest to rest")
     table.add_row("stage", p.stage)
     table.add_row("status", f"{_status(p)} ({p.message})")
     if p.model:
@@ -95,8 +100,8 @@ def move_table(p: MovePlan, title: str = "Online plan (SPEC §10)") -> Table:
     )
     table.add_row("travel time (s)", f"{p.travel_time:.4f}")
     table.add_row("worst scaled violation", f"{p.worst_violation:.1e}")
-    table.add_row("final position error (m)", f"{p.final_position_error:.1e}")
-    table.add_row("final speed (m/s)", f"{p.final_speed:.1e}")
+    table.add_row(f"final position error ({tu})", f"{p.final_position_error:.1e}")
+    table.add_row(f"final speed ({speed_unit_text(task_units)})", f"{p.final_speed:.1e}")
     if p.stage != "ald":
         table.add_row("learned stage (ms per move)", f"{1e3 * p.learned_seconds:.3f}")
     if p.stage == "refined":
@@ -117,7 +122,9 @@ def move_table(p: MovePlan, title: str = "Online plan (SPEC §10)") -> Table:
     return table
 
 
-def moves_table(plans: Sequence[MovePlan], limit: int = 30) -> Table:
+def moves_table(
+    plans: Sequence[MovePlan], limit: int = 30, task_units: Sequence[str] = ("m",)
+) -> Table:
     """Many moves: one row each (the first ``limit``), and the totals in the caption."""
     table = Table(title=f"{len(plans)} moves")
     for col in (
@@ -128,7 +135,7 @@ def moves_table(plans: Sequence[MovePlan], limit: int = 30) -> Table:
         "cost",
         "travel time (s)",
         "worst violation",
-        "final error (m)",
+        f"final error ({unit_text(task_units)})",
         "learned (ms)",
         "ALD inner",
     ):

@@ -36,6 +36,11 @@ def unit_text(units: Sequence[str]) -> str:
     return ", ".join(sorted(set(units)))
 
 
+def speed_unit_text(units: Sequence[str]) -> str:
+    """The rates of the distinct ``units``, as :func:`unit_text` (``m/s`` or ``m/s, rad/s``)."""
+    return ", ".join(f"{u}/s" for u in sorted(set(units)))
+
+
 @dataclass(frozen=True)
 class TextTable:
     """A table of text cells: ``header`` the column titles, ``rows`` as many cells each;

@@ -458,3 +458,43 @@ def test_output_that_is_a_directory_is_refused(runner, tmp_path):
         runner.invoke(app, ["plan", "--out", str(tmp_path / "x.parquet")]),
         "is a directory; give a file name",
     )
+
+
+def test_a_move_of_six_coordinates_is_shown_whole_with_its_units() -> None:
+    from types import SimpleNamespace
+
+    from rich.console import Console
+
+    from cli.render import move_table
+    from pkmpipe.online.planner import PlanStatus
+
+    start, goal = (0.0, 0.0, 2.0, 0.0, 0.0, 0.0), (0.1, -0.05, 2.1, 0.01, 0.02, 0.05)
+    plan = SimpleNamespace(
+        start=start,
+        goal=goal,
+        stage="learned",
+        status=PlanStatus.FEASIBLE,
+        success=True,
+        message="verified",
+        model="knn",
+        cost=2.0,
+        cost_energy=0.5,
+        cost_kinetic=1.0,
+        cost_time=0.5,
+        travel_time=0.5,
+        worst_violation=0.0,
+        final_position_error=1e-16,
+        final_speed=1e-17,
+        learned_seconds=1e-3,
+        violations={},
+        active={},
+    )
+    console = Console(width=200, record=True)
+    units = ("m", "m", "m", "rad", "rad", "rad")
+    console.print(move_table(plan, task_units=units))  # type: ignore[arg-type]
+    text = console.export_text()
+    pose = "({})".format
+    move = f"{pose(', '.join(f'{c:.4f}' for c in start))} → {pose(', '.join(f'{c:.4f}' for c in goal))}"
+    assert f"{move} m, rad, rest to rest" in text
+    assert "final position error (m, rad)" in text
+    assert "final speed (m/s, rad/s)" in text

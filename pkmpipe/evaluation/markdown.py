@@ -20,7 +20,7 @@ from pkmpipe.evaluation.tables import (
 )
 from pkmpipe.formatting import number as _f
 from pkmpipe.formatting import sci as _e
-from pkmpipe.formatting import unit_text
+from pkmpipe.formatting import speed_unit_text, unit_text
 from pkmpipe.records import Skipped
 
 __all__ = ["render_markdown", "render_online"]
@@ -488,7 +488,7 @@ def render_online(d: OnlineEvaluation, task_units: Sequence[str] = ("m",)) -> li
     """Markdown lines of the multi-stage online planner's evaluation (positions in
     ``task_units``)."""
     tu = unit_text(task_units)
-    speed = ", ".join(f"{u}/s" for u in sorted(set(task_units)))
+    speed = speed_unit_text(task_units)
     L = [
         f"{d.n_moves} moves ({d.source}; ALD converged on {d.n_reference}, the "
         "reference of the cost ratios), proposal models trained on "
