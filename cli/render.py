@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 from rich.table import Table
 
-from pkmpipe.formatting import unit_text
+from pkmpipe.formatting import speed_unit_text, unit_text
 from pkmpipe.result import PlanResult, Status
 
 if TYPE_CHECKING:
@@ -102,7 +102,7 @@ def move_table(
     table.add_row("travel time (s)", f"{p.travel_time:.4f}")
     table.add_row("worst scaled violation", f"{p.worst_violation:.1e}")
     table.add_row(f"final position error ({u})", f"{p.final_position_error:.1e}")
-    table.add_row(f"final speed ({u}/s)", f"{p.final_speed:.1e}")
+    table.add_row(f"final speed ({speed_unit_text(units)})", f"{p.final_speed:.1e}")
     if p.stage != "ald":
         table.add_row("learned stage (ms per move)", f"{1e3 * p.learned_seconds:.3f}")
     if p.stage == "refined":

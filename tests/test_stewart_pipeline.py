@@ -319,3 +319,4 @@ def test_a_pairs_file_of_one_stewart_move_shows_its_six_coordinates(runner, tmp_
         assert f"{v:.4f}" in move
     assert "m, rad, rest to rest" in move
     assert "final position error (m, rad)" in " ".join(res.output.split())
+    assert "final speed (m/s, rad/s)" in " ".join(res.output.split())
