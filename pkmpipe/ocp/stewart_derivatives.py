@@ -40,6 +40,18 @@ IX, IXD, IV, IH = slice(0, 6), slice(6, 12), slice(12, 18), 18
 M = 3 * D + 1
 
 
+def _check(tr: Transcription) -> None:
+    """The batch's problem is one these closed forms cover: the Stewart platform's, without
+    the signed conditioning row."""
+    if not isinstance(tr.machine, Stewart):
+        raise TypeError(
+            f"these closed-form period derivatives are the Stewart platform's; machine.kind = "
+            f"{tr.machine.kind}: use pkmpipe.ocp.period_autodiff"
+        )
+    if tr.signed_conditioning:
+        raise NotImplementedError("the signed conditioning row is not covered")
+
+
 def period_al_derivatives_stewart(
     tr: Transcription,
     Xk: Tensor,
@@ -57,14 +69,7 @@ def period_al_derivatives_stewart(
     :func:`pkmpipe.ocp.period_autodiff.period_al_derivatives_autodiff` (``Xk, Xdk, vk``
     ``(b, N, 6)``, ``hk`` ``(b, N)``, multipliers, penalties, row weights with the travel-time
     row masked out: :class:`ValueError` otherwise)."""
-    machine = tr.machine
-    if not isinstance(machine, Stewart):
-        raise TypeError(
-            f"these closed-form period derivatives are the Stewart platform's; machine.kind = "
-            f"{machine.kind}: use pkmpipe.ocp.period_autodiff"
-        )
-    if tr.signed_conditioning:
-        raise NotImplementedError("the signed conditioning row is not covered")
+    _check(tr)
     w = period_weights(tr, weights)
     with torch.no_grad():
         return _derivatives(tr, Xk, Xdk, vk, hk, data, rho, sigma, mu, w, None)
@@ -87,8 +92,7 @@ def period_al_row_derivatives_stewart(
     ``select`` mapping their values ``g`` to the rows asked for. The force rows' Jacobians come
     from the block's ``∂tau/∂z``; the conditioning rows' only where asked (``kappa``'s gradient
     by automatic differentiation)."""
-    if tr.signed_conditioning:
-        raise NotImplementedError("the signed conditioning row is not covered")
+    _check(tr)
     w = period_weights(tr, weights)
     out: dict[str, Tensor] = {}
     with torch.no_grad():
